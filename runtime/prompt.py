@@ -1,0 +1,152 @@
+"""Prompt building: one code path for every preset, from a `tokenizers` file and a PromptTemplate.
+
+The prompt follows SimLingo on the InternVL chat template with the system prompt stripped
+(FACTS.md section 3): a user turn with the image block, the ego speed, the navigation target (action
+tokens of the codebook, or a text command), an optional instruction and the question; then the
+assistant turn. For planning, the path-goal and waypoint-goal tokens close the prompt: the model's
+outputs at those two positions are the two trajectory endpoints (paper, section 3.3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tokenizers import Tokenizer
+
+from .codebook import ActionCodebook
+from .vocab import TokenLayout
+
+# The chat-template special tokens; InternVL2 adds the image ones to Qwen2's vocabulary.
+SPECIAL_TOKENS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>", "<img>", "</img>", "<IMG_CONTEXT>")
+
+
+class PromptError(ValueError):
+    """A prompt input (tokenizer, speed, target, text) is not what the model expects."""
+
+
+@dataclass(frozen=True)
+class SpecialIds:
+    endoftext: int
+    im_start: int
+    im_end: int
+    img_start: int
+    img_end: int
+    img_context: int
+
+    @classmethod
+    def from_tokenizer(cls, tokenizer: Tokenizer) -> "SpecialIds":
+        ids = {tok: tokenizer.token_to_id(tok) for tok in SPECIAL_TOKENS}
+        missing = [tok for tok, i in ids.items() if i is None]
+        if missing:
+            raise PromptError(
+                f"tokenizer lacks the chat-template special tokens {missing}; use the tokenizer.json of an "
+                "InternVL2 checkpoint (or the toolkit's tiny tokenizer), which defines all of "
+                f"{list(SPECIAL_TOKENS)}"
+            )
+        return cls(*ids.values())
+
+
+@dataclass(frozen=True)
+class PromptTemplate:
+    """Text pieces of the prompt; `{...}` fields are filled by build_prompt. Stored in the bundle."""
+
+    user_open: str = "<|im_start|>user\n"
+    speed: str = "\nCurrent speed: {speed:.1f} m/s."
+    target: str = " Target waypoints:"  # followed by the target points' action tokens
+    command: str = " Command: {command}."
+    instruction: str = " Instruction: {instruction}."
+    question: str = " Predict the waypoints.<|im_end|>\n"
+    assistant_open: str = "<|im_start|>assistant\n"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PromptTemplate":
+        return cls(**{k: d[k] for k in asdict(cls()) if k in d})
+
+
+def load_tokenizer(path: str | Path) -> Tokenizer:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "tokenizer.json"
+    if not path.is_file():
+        raise PromptError(f"no tokenizer file at {path}: expected a `tokenizers` JSON file (tokenizer.json)")
+    return Tokenizer.from_file(str(path))
+
+
+@dataclass(frozen=True)
+class Prompt:
+    ids: np.ndarray  # (T,) int64 vocabulary ids
+    image_positions: np.ndarray  # (n_image_tokens,) int64 positions of the image-context tokens in ids
+
+
+def build_prompt(
+    tokenizer: Tokenizer,
+    layout: TokenLayout,
+    codebook: ActionCodebook,
+    *,
+    n_image_tokens: int,
+    speed: float,
+    target: np.ndarray | None = None,
+    command: str | None = None,
+    instruction: str | None = None,
+    goals: bool = True,
+    template: PromptTemplate = PromptTemplate(),
+) -> Prompt:
+    """Token ids of one planning prompt.
+
+    target: (M, 2) navigation points in metres (ego frame), tokenised with the codebook; or command: text.
+    goals: append the path-goal and waypoint-goal tokens (planning); False leaves the assistant turn open
+    (for commentary first, then the goals).
+    """
+    special = SpecialIds.from_tokenizer(tokenizer)
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0.0 <= speed <= 100.0):
+        raise PromptError(f"speed must be a finite ego speed in m/s within [0, 100], got {speed!r}")
+    if (target is None) == (command is None):
+        raise PromptError("give exactly one navigation input: target points (M, 2) in metres or a text command")
+
+    def text(s: str) -> list[int]:
+        return tokenizer.encode(s, add_special_tokens=False).ids
+
+    pieces: list[list[int]] = [text(template.user_open)]
+    image_start = len(pieces[0]) + 1
+    pieces.append([special.img_start] + [special.img_context] * n_image_tokens + [special.img_end])
+    pieces.append(text(template.speed.format(speed=speed)))
+    if target is not None:
+        pts = np.asarray(target, dtype=np.float64)
+        if pts.ndim == 1:
+            pts = pts.reshape(1, -1)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
+            raise PromptError(f"target must be (M, 2) points in metres, got shape {np.shape(target)}")
+        enc = codebook.encode(pts, report=True)
+        if enc.n_clamped:
+            raise PromptError(
+                f"{enc.n_clamped} target point(s) lie outside the action grid x in {codebook.x_range}, "
+                f"y in {codebook.y_range} m: {pts[enc.clamped].tolist()}; pass a nearer route point"
+            )
+        pieces.append(text(template.target))
+        pieces.append(layout.action_ids(enc.indices).tolist())
+    else:
+        pieces.append(text(template.command.format(command=_clean_text(command, "command"))))
+    if instruction:
+        pieces.append(text(template.instruction.format(instruction=_clean_text(instruction, "instruction"))))
+    pieces.append(text(template.question))
+    pieces.append(text(template.assistant_open))
+    if goals:
+        pieces.append([layout.path_goal, layout.waypoint_goal])
+    ids = np.fromiter((i for p in pieces for i in p), dtype=np.int64)
+    positions = np.arange(image_start, image_start + n_image_tokens, dtype=np.int64)
+    assert (ids[positions] == special.img_context).all(), "image block landed off its positions"
+    return Prompt(ids=ids, image_positions=positions)
+
+
+def _clean_text(s: str | None, what: str) -> str:
+    if not isinstance(s, str):
+        raise PromptError(f"{what} must be text, got {type(s).__name__}")
+    if any(tok in s for tok in SPECIAL_TOKENS):
+        raise PromptError(f"{what} must not contain chat-template special tokens {list(SPECIAL_TOKENS)}")
+    return " ".join(s.split())
