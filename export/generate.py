@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
 from linkvla.runtime.codebook import coarse_trajectory
 from linkvla.runtime.prompt import Prompt
 

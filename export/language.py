@@ -136,7 +136,7 @@ class Decoder(nn.Module):
             raise ValueError(f"Decoder: past cache has {len(past)} layers, the model has {len(self.layers)}")
         cos, sin = rotary(positions, self.cfg.head_dim, self.cfg.rope_theta)
         x, present = embeds, []
-        for layer, (pk, pv) in zip(self.layers, past):
+        for layer, (pk, pv) in zip(self.layers, past, strict=False):
             x, k, v = layer(x, cos, sin, mask, pk, pv)
             present.append((k, v))
         return self.norm(x), tuple(present)

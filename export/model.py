@@ -12,9 +12,8 @@ reads `action_logits`, a (K, A) slice of the head, so a plan never multiplies by
 from __future__ import annotations
 
 import torch
-from torch import nn
-
 from linkvla.runtime.vocab import TokenLayout
+from torch import nn
 
 from .config import LinkVLAConfig
 from .language import Decoder, KVCache, block_mask, causal_mask

@@ -13,9 +13,8 @@ import argparse
 import itertools
 from pathlib import Path
 
-from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
-
 from linkvla.runtime.prompt import SPECIAL_TOKENS, PromptTemplate
+from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 
 TINY_TOKENIZER = Path(__file__).parent / "assets" / "tiny-tokenizer.json"
 TINY_TEXT_VOCAB = 512

@@ -5,11 +5,8 @@ import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
-from safetensors.torch import save_file
-
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.checkpoint import (
     CheckpointError,
@@ -20,6 +17,7 @@ from linkvla.export.checkpoint import (
     to_internvl_state,
 )
 from linkvla.export.tokenizer import TINY_TOKENIZER
+from safetensors.torch import save_file
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

@@ -1,7 +1,6 @@
 import dataclasses
 
 import pytest
-
 from linkvla.export import ActionConfig, LanguageConfig, LinkVLAConfig, VisionConfig, preset
 from linkvla.export.config import PRESETS
 

@@ -4,7 +4,6 @@ import json
 from pathlib import Path
 
 import torch
-
 from linkvla.export import LinkVLA, LinkVLAConfig, preset
 from linkvla.export.keymap import internvl_key_map
 

@@ -53,7 +53,7 @@ def _hf_vision_config(cfg):
 def _load_vision(hf_vision, ours: LinkVLA):
     sd = ours.state_dict()
     with torch.no_grad():
-        for name, p in hf_vision.named_parameters():
+        for p in hf_vision.parameters():
             p.copy_(torch.randn_like(p) * 0.2)  # overwrite HF's init; ls1/ls2 random too
         hsd = hf_vision.state_dict()
         mapped = set()

@@ -2,7 +2,6 @@ import math
 
 import numpy as np
 import pytest
-
 from linkvla.runtime import ActionCodebook, coarse_trajectory
 
 

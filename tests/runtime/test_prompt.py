@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-from tokenizers import Tokenizer, models
-
 from linkvla.runtime import ActionCodebook, PromptError, SpecialIds, TokenLayout, build_prompt
+from tokenizers import Tokenizer, models
 
 
 def test_token_layout_appends_action_and_goal_rows_after_the_text_vocabulary():
