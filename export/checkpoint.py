@@ -21,7 +21,7 @@ from safetensors.torch import load_file, save_file
 import linkvla
 
 from .config import ActionConfig, LinkVLAConfig
-from .keymap import VOCAB_KEYS, internvl_key_map
+from .keymap import GLOBAL_KEYS, HEAD_ACTION, internvl_key_map
 from .model import LinkVLA
 
 CHECKPOINT_FORMAT = "linkvla-edge-checkpoint"
@@ -77,64 +77,75 @@ def merge_lora(state: dict[str, torch.Tensor], alpha_over_rank: float = 2.0) -> 
     return out
 
 
-def _extend_rows(base: torch.Tensor, rows: int, seed: int) -> torch.Tensor:
-    """Append rows drawn from a diagonal Gaussian fitted to the existing rows (mean, per-dim std).
+def _draw_rows(base: torch.Tensor, rows: int, seed: int) -> torch.Tensor:
+    """`rows` new rows from a diagonal Gaussian fitted to the existing rows (per-dimension mean and std).
 
     New tokens then start with the statistics of real ones instead of zeros, which would give every action
     token the same logit; the seed makes the import reproducible.
     """
     base = base.float()
-    gen = torch.Generator().manual_seed(seed)
-    noise = torch.randn(rows - base.shape[0], base.shape[1], generator=gen)
-    return torch.cat([base, base.mean(0) + base.std(0) * noise])
+    noise = torch.randn(rows, base.shape[1], generator=torch.Generator().manual_seed(seed))
+    return base.mean(0) + base.std(0) * noise
+
+
+EMBED, LM_HEAD = GLOBAL_KEYS["embed.weight"], GLOBAL_KEYS["head_text.weight"]
 
 
 def convert_internvl_state(state: dict[str, torch.Tensor], cfg: LinkVLAConfig) -> dict[str, torch.Tensor]:
     """InternVL-named tensors -> LinkVLA(cfg) state dict, float32, vocabulary extended.
 
-    Missing, unexpected and mis-shaped keys are reported together in one CheckpointError.
+    embed_tokens and lm_head may have K_text rows (a base InternVL2 checkpoint: the action and goal rows
+    are drawn) or V rows (a LinkVLA checkpoint: kept). Missing, unexpected and mis-shaped keys are
+    reported together in one CheckpointError.
     """
     expected = LinkVLA.parameter_shapes(cfg)
     key_map = internvl_key_map(cfg)
-    assert set(key_map) == set(expected), "keymap.py and the model disagree; update the literal tables"
+    assert set(key_map) | {HEAD_ACTION} == set(expected), "keymap.py and the model disagree; update the tables"
+    vocab, width = expected["embed.weight"]
+    text = cfg.language.text_vocab
+    allowed = {ours: {expected[ours]} for ours in key_map}
+    allowed["embed.weight"] = allowed["head_text.weight"] = {(text, width), (vocab, width)}
     theirs = set(key_map.values())
     missing = sorted(theirs - state.keys())
     unexpected = sorted(state.keys() - theirs)
-    vocab = expected["embed.weight"][0]
-    bad_shape = []
-    for ours, key in key_map.items():
-        if key not in state:
-            continue
-        got, want = tuple(state[key].shape), expected[ours]
-        ok = got == want or (ours in VOCAB_KEYS and got == (cfg.language.text_vocab, want[1]))
-        if not ok:
-            bad_shape.append(f"{key}: {got}, expected {want}")
+    bad_shape = [
+        f"{key}: {tuple(state[key].shape)}, expected {' or '.join(map(str, sorted(allowed[ours])))}"
+        for ours, key in key_map.items()
+        if key in state and tuple(state[key].shape) not in allowed[ours]
+    ]
+    if not (missing or unexpected or bad_shape) and state[EMBED].shape[0] != state[LM_HEAD].shape[0]:
+        bad_shape.append(f"{EMBED} has {state[EMBED].shape[0]} rows but {LM_HEAD} {state[LM_HEAD].shape[0]}")
     if missing or unexpected or bad_shape:
         lines = [f"checkpoint does not match the {cfg.name} model:"]
         for title, items in (("missing", missing), ("unexpected", unexpected), ("wrong shape", bad_shape)):
             if items:
-                lines.append(f"  {title} ({len(items)}): " + ", ".join(items[:20]) + (" ..." if len(items) > 20 else ""))
+                more = " ..." if len(items) > 20 else ""
+                lines.append(f"  {title} ({len(items)}): " + ", ".join(items[:20]) + more)
         raise CheckpointError("\n".join(lines))
-    out = {}
-    for ours, key in key_map.items():
-        t = state[key].float()
-        if ours in VOCAB_KEYS and t.shape[0] != vocab:
-            t = _extend_rows(t, vocab, NEW_ROW_SEED + VOCAB_KEYS.index(ours))
-        out[ours] = t
+    out = {ours: state[key].float() for ours, key in key_map.items()}
+    embed, head = out["embed.weight"], out["head_text.weight"]
+    if embed.shape[0] == text:  # a base checkpoint: draw the action and goal rows
+        out["embed.weight"] = torch.cat([embed, _draw_rows(embed, vocab - text, NEW_ROW_SEED)])
+        out[HEAD_ACTION] = _draw_rows(head, vocab - text, NEW_ROW_SEED + 1)
+    else:
+        out["head_text.weight"], out[HEAD_ACTION] = head[:text], head[text:]
     return out
 
 
 def to_internvl_state(model: LinkVLA, dtype: torch.dtype = torch.bfloat16, text_only_vocab: bool = True) -> dict[str, torch.Tensor]:
     """LinkVLA -> InternVL-named tensors (the inverse of convert_internvl_state), for test fixtures.
 
-    text_only_vocab drops the action and goal rows, as a base InternVL2 checkpoint has none.
+    text_only_vocab drops the action and goal rows, as a base InternVL2 checkpoint has none; otherwise
+    lm_head carries them as its tail.
     """
     sd = model.state_dict()
     out = {}
     for ours, theirs in internvl_key_map(model.cfg).items():
         t = sd[ours]
-        if text_only_vocab and ours in VOCAB_KEYS:
+        if ours == "embed.weight" and text_only_vocab:
             t = t[: model.cfg.language.text_vocab]
+        if ours == "head_text.weight" and not text_only_vocab:
+            t = torch.cat([t, sd[HEAD_ACTION]])
         out[theirs] = t.detach().to(dtype).contiguous()
     return out
 

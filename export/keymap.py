@@ -22,8 +22,12 @@ GLOBAL_KEYS: dict[str, str] = {
     "vision.projector.fc2.bias": "mlp1.3.bias",
     "embed.weight": "language_model.model.embed_tokens.weight",  # rows extended on import
     "decoder.norm.weight": "language_model.model.norm.weight",
-    "head.weight": "language_model.lm_head.weight",  # rows extended on import
+    "head_text.weight": "language_model.lm_head.weight",  # lm_head rows [0, K_text)
 }
+
+# Ours only: rows [K_text, V) of the unified head. A base InternVL2 checkpoint has none (they are drawn
+# on import); a LinkVLA checkpoint in InternVL layout carries them as the tail of lm_head.
+HEAD_ACTION = "head_action.weight"
 
 VISION_LAYER_KEYS: dict[str, str] = {
     "vision.encoder.blocks.{i}.norm1.weight": "vision_model.encoder.layers.{i}.norm1.weight",
@@ -57,12 +61,10 @@ LANGUAGE_LAYER_KEYS: dict[str, str] = {
     "decoder.layers.{i}.mlp.down.weight": "language_model.model.layers.{i}.mlp.down_proj.weight",
 }
 
-# Rows of these are the unified vocabulary (text, then action and goal tokens).
-VOCAB_KEYS = ("embed.weight", "head.weight")
 
 
 def internvl_key_map(cfg: LinkVLAConfig) -> dict[str, str]:
-    """Every parameter of LinkVLA(cfg) -> its InternVL checkpoint key."""
+    """Every parameter of LinkVLA(cfg) but head_action -> its InternVL checkpoint key."""
     out = dict(GLOBAL_KEYS)
     for table, n in ((VISION_LAYER_KEYS, cfg.vision.layers), (LANGUAGE_LAYER_KEYS, cfg.language.layers)):
         for i in range(n):

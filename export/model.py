@@ -5,8 +5,11 @@ Notation
     V   unified vocabulary = K_text + K_action + 2 (TokenLayout)   K   action tokens (K_action)
     N   image tiles  S   image tokens per tile
 
-The embedding and the head have V rows in the order of linkvla.runtime.vocab.TokenLayout. The planner
-reads `action_logits`, a (K, A) slice of the head, so a plan never multiplies by the 151k text rows.
+The embedding has V rows in the order of linkvla.runtime.vocab.TokenLayout. The head is stored as two
+matrices, head_text (K_text rows) and head_action (K + 2 rows: actions, then the two goal tokens), whose
+concatenation is the unified head. The planner multiplies by head_action only, so a plan never touches the
+151k text rows; and because it is a weight of its own, an ONNX graph stores it once instead of slicing
+the full head on every call.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ class LinkVLA(nn.Module):
         self.vision = ImageEmbedder(cfg)
         self.embed = nn.Embedding(self.layout.vocab_size, a)
         self.decoder = Decoder(cfg.language)
-        self.head = nn.Linear(a, self.layout.vocab_size, bias=False)  # untied, as InternVL2-1B's lm_head
+        # untied, as InternVL2-1B's lm_head; together (K_text + K + 2, A) = (V, A)
+        self.head_text = nn.Linear(a, self.layout.text_vocab, bias=False)
+        self.head_action = nn.Linear(a, self.layout.vocab_size - self.layout.text_vocab, bias=False)
 
     @staticmethod
     def parameter_shapes(cfg: LinkVLAConfig) -> dict[str, tuple[int, ...]]:
@@ -57,12 +62,11 @@ class LinkVLA(nn.Module):
 
     def action_logits(self, hidden: torch.Tensor) -> torch.Tensor:
         """hidden (..., A) -> logits over the action tokens only (..., K)."""
-        w = self.head.weight[self.layout.action_start : self.layout.action_stop]  # (K, A)
-        return hidden @ w.t()
+        return self.head_action(hidden)[..., : self.layout.n_action]  # drop the two goal-token columns
 
     def text_logits(self, hidden: torch.Tensor) -> torch.Tensor:
         """hidden (..., A) -> logits over the whole unified vocabulary (..., V), for commentary."""
-        return self.head(hidden)
+        return torch.cat([self.head_text(hidden), self.head_action(hidden)], dim=-1)
 
     def run(self, embeds: torch.Tensor, start: int, past: KVCache, block: bool = False) -> tuple[torch.Tensor, KVCache]:
         """Decoder over T new embeddings at positions start..start+T-1. block=True: the refinement block."""

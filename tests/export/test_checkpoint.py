@@ -58,17 +58,30 @@ def test_import_keeps_every_base_weight_and_extends_the_vocabulary(tmp_path, sou
     assert model.cfg == source.cfg
     sd, ref = model.state_dict(), source.state_dict()
     text = source.cfg.language.text_vocab
-    for key in ref:
-        want = ref[key][:text] if key in ("embed.weight", "head.weight") else ref[key]
-        got = sd[key][:text] if key in ("embed.weight", "head.weight") else sd[key]
+    for key in set(ref) - {"head_action.weight"}:
+        want = ref[key][:text] if key == "embed.weight" else ref[key]
+        got = sd[key][:text] if key == "embed.weight" else sd[key]
         torch.testing.assert_close(got, want.to(torch.bfloat16).float(), atol=0, rtol=0)
     # the new rows follow the statistics of the text rows and are the same on every import
     new = sd["embed.weight"][text:]
     assert new.shape[0] == model.layout.n_action + 2
     torch.testing.assert_close(new.mean(0), sd["embed.weight"][:text].mean(0), atol=0.02, rtol=0)
+    assert sd["head_action.weight"].shape == (model.layout.n_action + 2, model.cfg.language.hidden)
     again = import_internvl(tmp_path / "ckpt", name="tiny")
-    assert torch.equal(again.state_dict()["head.weight"], sd["head.weight"])
-    assert not torch.equal(sd["embed.weight"][text:], sd["head.weight"][text:])
+    assert torch.equal(again.state_dict()["head_action.weight"], sd["head_action.weight"])
+    assert torch.equal(again.state_dict()["embed.weight"], sd["embed.weight"])
+    assert not torch.equal(sd["embed.weight"][text:], sd["head_action.weight"])
+
+
+@torch.no_grad()
+def test_import_of_an_extended_linkvla_checkpoint_keeps_its_action_rows(tmp_path, source):
+    state = to_internvl_state(source, dtype=torch.float32, text_only_vocab=False)
+    assert state["language_model.lm_head.weight"].shape[0] == source.layout.vocab_size
+    model = import_internvl(_write_internvl_dir(tmp_path / "ext", state), name="tiny")
+    for key, value in source.state_dict().items():
+        assert torch.equal(model.state_dict()[key], value), key
+    ids = torch.arange(0, 50)[None] * 113 % source.layout.vocab_size
+    assert torch.equal(model(ids), source(ids))
 
 
 def test_lora_pairs_are_merged_into_the_base_weight():

@@ -32,7 +32,7 @@ def test_parameter_count_before_and_after_the_vocabulary_extension():
     model = _meta_model()
     total = sum(p.numel() for p in model.parameters())
     assert total == EXTENDED_PARAMS
-    added = sum(p[model.layout.text_vocab :].numel() for p in (model.embed.weight, model.head.weight))
+    added = model.embed.weight[model.layout.text_vocab :].numel() + model.head_action.weight.numel()
     assert total - added == INTERNVL2_1B_PARAMS
 
 
@@ -54,7 +54,7 @@ def test_key_names_are_exactly_those_of_facts_md():
         facts |= {f"{t}.input_layernorm.weight", f"{t}.post_attention_layernorm.weight"}
     model = _meta_model()
     key_map = internvl_key_map(model.cfg)
-    assert set(key_map) == set(model.state_dict())
+    assert set(key_map) | {"head_action.weight"} == set(model.state_dict())  # the action rows are ours alone
     assert set(key_map.values()) == facts
 
 
