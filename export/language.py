@@ -5,7 +5,7 @@ Notation
     A   model width (896)            H   query heads (14)   Hkv  key/value heads (2)   hd  head dim (64)
     L   layers (24)                  F   MLP width (4864)
 
-forward(embeds (B, T, A), positions (B, T), mask (B|1, 1, T, P+T) bool, past) -> (hidden (B, T, A), present)
+forward(embeds (B, T, A), positions (B, T), mask (B|1, 1, T, P+T) bool or None, past) -> (hidden (B, T, A), present)
 with past / present a tuple of L (key, value) pairs, each (B, Hkv, P, hd) / (B, Hkv, P+T, hd). The caller
 owns the cache, so each ONNX graph (prefill, refine, decode) is this one function with different shapes.
 """
@@ -83,7 +83,9 @@ class Attention(nn.Module):
         qg = q.reshape(b, hkv, g * t, hd)  # (B, Hkv, g*T, hd)
         att = (qg @ k.transpose(-2, -1)) * hd**-0.5  # (B, Hkv, g*T, P+T)
         att = att.reshape(b, hkv, g, t, -1)  # (B, Hkv, g, T, P+T)
-        att = att.masked_fill(~mask[:, :, None], torch.finfo(att.dtype).min).softmax(dim=-1)
+        if mask is not None:  # None: every new token sees everything (refinement block, one-token decode)
+            att = att.masked_fill(~mask[:, :, None], torch.finfo(att.dtype).min)
+        att = att.softmax(dim=-1)
         y = att.reshape(b, hkv, g * t, -1) @ v  # (B, Hkv, g*T, hd)
         y = y.reshape(b, h, t, hd).transpose(1, 2).reshape(b, t, h * hd)  # (B, T, H*hd)
         return self.wo(y), k, v
@@ -130,7 +132,7 @@ class Decoder(nn.Module):
         return tuple((torch.zeros(shape, dtype=dtype), torch.zeros(shape, dtype=dtype)) for _ in self.layers)
 
     def forward(
-        self, embeds: torch.Tensor, positions: torch.Tensor, mask: torch.Tensor, past: KVCache
+        self, embeds: torch.Tensor, positions: torch.Tensor, mask: torch.Tensor | None, past: KVCache
     ) -> tuple[torch.Tensor, KVCache]:
         if len(past) != len(self.layers):
             raise ValueError(f"Decoder: past cache has {len(past)} layers, the model has {len(self.layers)}")

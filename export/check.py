@@ -1,0 +1,203 @@
+"""`linkvla-export --check BUNDLE`: is this bundle whole, consistent with its contract, and faithful?
+
+1. bundle.json readable, every file present with its recorded size and SHA-256 (runtime/bundle.py);
+2. onnx.checker on every graph, and each graph's inputs and outputs equal to the contract table, which in
+   turn must equal the table this toolkit derives from the bundle's model config;
+3. the golden cases through onnxruntime against the PyTorch outputs stored at export time:
+   float32 within 1e-4 and identical tokens; quantized within the recipe's waypoint bound;
+4. with torch installed and the source model reachable, the stored golden outputs against a fresh run
+   of the PyTorch model, so a bundle cannot pass with golden data of another model.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from linkvla.runtime.bundle import Bundle, BundleError
+from linkvla.runtime.phases import Phases
+
+from .config import LinkVLAConfig
+from .contract import GRAPH_NAMES, graph_table
+
+FLOAT_TOLERANCE = 1e-4
+# What a quantized bundle must keep of the float32 model on the golden cases (docs/export.md has the
+# measurements). min_logit_r: Pearson correlation of goal and last-position logits with PyTorch's.
+# c2f_mean_m: mean C2F waypoint deviation in metres; None where no waypoint bound is enforced. The
+# seeded random default has near-tied action logits (median top-2 gap 0.5 at a logit spread of 1.6), so
+# small perturbations flip tokens: int4's waypoints are close to chance on it and only its logits are
+# bounded. Tighten these once the trained default model lands.
+QUANT_BOUNDS = {"int8": {"min_logit_r": 0.98, "c2f_mean_m": 8.0}, "int4": {"min_logit_r": 0.90, "c2f_mean_m": None}}
+
+_DTYPES = {onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.INT64: "int64"}
+# Ops that onnxruntime registers in the default ONNX domain although onnx does not define them; the
+# transformer optimizer emits them there and onnxruntime loads them only there. onnx.checker sees them
+# as contrib ops (it skips schemas of non-standard domains) so that it can check everything else.
+ORT_DEFAULT_DOMAIN_OPS = {"SimplifiedLayerNormalization"}
+
+
+def onnx_check(path: Path) -> None:
+    proto = onnx.load(str(path), load_external_data=False)
+    for node in proto.graph.node:
+        if node.domain == "" and node.op_type in ORT_DEFAULT_DOMAIN_OPS:
+            node.domain = "com.microsoft"
+    if any(n.domain == "com.microsoft" for n in proto.graph.node) and not any(o.domain == "com.microsoft" for o in proto.opset_import):
+        proto.opset_import.append(onnx.helper.make_opsetid("com.microsoft", 1))
+    # The in-memory check resolves external data against the working directory. Changing it is process-wide,
+    # acceptable for this offline command; the alternatives write into the bundle (which may be read-only) or
+    # copy weights.bin (the checker refuses symbolic links).
+    with contextlib.chdir(path.parent):
+        onnx.checker.check_model(proto)
+
+
+class CheckError(BundleError):
+    """The bundle is readable but wrong: contract, numerics or provenance."""
+
+
+@dataclass
+class CheckReport:
+    lines: list[str] = field(default_factory=list)
+    deviation_m: dict[str, dict[str, float]] = field(default_factory=dict)
+    min_logit_r: float = 1.0
+
+    def add(self, line: str) -> None:
+        self.lines.append(line)
+
+
+def _io_of(proto: onnx.ModelProto) -> dict:
+    def entries(values):
+        return [{"name": v.name, "dtype": _DTYPES.get(v.type.tensor_type.elem_type, str(v.type.tensor_type.elem_type)),
+                 "shape": [d.dim_param if d.dim_param else d.dim_value for d in v.type.tensor_type.shape.dim]}
+                for v in values]
+    return {"inputs": entries(proto.graph.input), "outputs": entries(proto.graph.output)}
+
+
+def check_contract(bundle: Bundle, report: CheckReport) -> None:
+    cfg = LinkVLAConfig.from_dict(bundle.manifest["model"])
+    expected = graph_table(cfg)
+    for name in GRAPH_NAMES:
+        path = bundle.graph_file(name)
+        try:
+            onnx_check(path)
+        except (onnx.checker.ValidationError, onnx.onnx_cpp2py_export.checker.ValidationError) as e:
+            raise CheckError(f"{path.name}: onnx.checker failed: {str(e).splitlines()[0]}") from None
+        got = _io_of(onnx.load(str(path), load_external_data=False))
+        if bundle.graph_io(name) != expected[name]:
+            raise CheckError(f"bundle.json's table for {name} differs from the contract of its model config")
+        if got != expected[name]:
+            diff = [f"{kind} {a['name']}: {a['dtype']} {a['shape']}, contract {b['name']}: {b['dtype']} {b['shape']}"
+                    for kind in ("inputs", "outputs") for a, b in zip(got[kind], expected[name][kind]) if a != b]
+            if len(got["inputs"]) != len(expected[name]["inputs"]) or len(got["outputs"]) != len(expected[name]["outputs"]):
+                diff.append("different number of inputs or outputs")
+            raise CheckError(f"{path.name} does not match the contract: " + "; ".join(diff[:5]))
+    report.add(f"contract: {len(GRAPH_NAMES)} graphs pass onnx.checker and match the table")
+
+
+def waypoint_deviation(codebook, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-waypoint distance in metres between two token sequences."""
+    return np.linalg.norm(codebook.decode(a) - codebook.decode(b), axis=-1)
+
+
+def check_golden(bundle: Bundle, report: CheckReport, threads: int = 2) -> None:
+    from .bundle import load_golden
+
+    recipe = bundle.manifest["quantization"]["recipe"]
+    phases = Phases(bundle, threads=threads)
+    cb = bundle.codebook
+    dev: dict[str, list[np.ndarray]] = {"c2f": [], "ar": []}
+    worst, min_r = 0.0, 1.0
+    cases = load_golden(bundle.path / bundle.manifest["golden"])
+    for i, case in enumerate(cases):
+        embeds = phases.encode_image(case["pixel_values"])
+        goal, last, _ = phases.prefill(case["input_ids"], embeds, case["image_positions"], 0, phases.empty_cache())
+        c2f = phases.plan_c2f(case["pixel_values"], case["input_ids"], case["image_positions"])
+        ar = phases.plan_ar(case["pixel_values"], case["input_ids"], case["image_positions"])
+        dev["c2f"].append(waypoint_deviation(cb, c2f.tokens, case["c2f_tokens"]))
+        dev["ar"].append(waypoint_deviation(cb, ar.tokens, case["ar_tokens"]))
+        min_r = min([min_r, np.corrcoef(last, case["last_logits"])[0, 1]]
+                    + [np.corrcoef(goal[k], case["goal_logits"][k])[0, 1] for k in range(2)])
+        if recipe != "float32":
+            continue
+        for what, got, want in (("image_embeds", embeds, case["image_embeds"]), ("goal_logits", goal, case["goal_logits"]),
+                                ("last_logits", last, case["last_logits"])):
+            err = float(np.abs(got - want).max())
+            worst = max(worst, err)
+            if err > FLOAT_TOLERANCE:
+                raise CheckError(f"golden case {i}: {what} differs from PyTorch by {err:.2e} (> {FLOAT_TOLERANCE})")
+        for what, got, want in (("C2F", c2f.tokens, case["c2f_tokens"]), ("AR", ar.tokens, case["ar_tokens"])):
+            if not np.array_equal(got, want):
+                raise CheckError(f"golden case {i}: {what} tokens differ from PyTorch at {np.flatnonzero(got != want).tolist()}")
+    for plan, values in dev.items():
+        v = np.concatenate(values)
+        report.deviation_m[plan] = {"mean": round(float(v.mean()), 3), "max": round(float(v.max()), 3)}
+    report.min_logit_r = float(min_r)
+    if recipe == "float32":
+        report.add(f"golden: {len(cases)} cases, max error {worst:.1e} (<= {FLOAT_TOLERANCE:g}), C2F and AR tokens identical")
+        return
+    bounds = QUANT_BOUNDS[recipe]
+    text = "; ".join(f"{p.upper()} mean {d['mean']:.2f} m, max {d['max']:.2f} m" for p, d in report.deviation_m.items())
+    report.add(f"golden: {len(cases)} cases, {recipe} against PyTorch float32: logit correlation >= {min_r:.4f}; "
+               f"waypoint deviation {text}")
+    if min_r < bounds["min_logit_r"]:
+        raise CheckError(f"{recipe} logits correlate {min_r:.4f} with float32, bound {bounds['min_logit_r']}")
+    if bounds["c2f_mean_m"] is not None and report.deviation_m["c2f"]["mean"] > bounds["c2f_mean_m"]:
+        raise CheckError(f"{recipe} C2F waypoints deviate {report.deviation_m['c2f']['mean']:.2f} m on average from "
+                         f"float32, bound {bounds['c2f_mean_m']} m")
+
+
+def check_source(bundle: Bundle, report: CheckReport) -> None:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        report.add("source: torch not installed, PyTorch re-run skipped (golden outputs were checked)")
+        return
+    from .bundle import golden_outputs, load_golden
+    from .checkpoint import load_checkpoint
+    from .default import default_model, default_source
+
+    source = bundle.manifest["source"]
+    if source == default_source():
+        model, _ = default_model()
+    elif source.get("kind") == "checkpoint" and Path(source["path"]).is_dir():
+        model = load_checkpoint(source["path"])
+    else:
+        report.add(f"source: {source} not reachable here, PyTorch re-run skipped")
+        return
+    cases = load_golden(bundle.path / bundle.manifest["golden"])
+    for i, (case, fresh) in enumerate(zip(cases, golden_outputs(model, cases))):
+        for key, value in fresh.items():
+            if value.shape != case[key].shape or not np.allclose(value, case[key], atol=1e-5, rtol=0):
+                raise CheckError(f"golden case {i}: stored {key} is not what the source model computes; the bundle "
+                                 "was exported from other weights than bundle.json names")
+    report.add(f"source: PyTorch re-run of {source.get('kind')} model reproduces the golden outputs")
+
+
+def check_golden_into_manifest(path: Path, threads: int = 2) -> str:
+    """Run the golden cases on a fresh bundle and record the result in its bundle.json (not itself hashed)."""
+    bundle = Bundle.open(path, verify=False)
+    report = CheckReport()
+    try:
+        check_golden(bundle, report, threads)
+    finally:
+        if report.deviation_m:
+            manifest = dict(bundle.manifest)
+            manifest["quantization"] = {**manifest["quantization"], "golden_deviation_m": report.deviation_m,
+                                        "golden_min_logit_r": round(report.min_logit_r, 5),
+                                        "bounds": QUANT_BOUNDS.get(manifest["quantization"]["recipe"])}
+            (Path(path) / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return report.lines[-1]
+
+
+def check_bundle(path: str | Path, threads: int = 2) -> CheckReport:
+    report = CheckReport()
+    bundle = Bundle.open(path, verify=True)
+    report.add(f"files: {len(bundle.manifest['files'])} present, sizes and SHA-256 match bundle.json")
+    check_contract(bundle, report)
+    check_golden(bundle, report, threads)
+    check_source(bundle, report)
+    return report

@@ -1,0 +1,97 @@
+"""linkvla-export: write a deployable bundle, or check one.
+
+    linkvla-export -o bundle                       # the embedded default model, float32
+    linkvla-export --quantize -o bundle            # int8 (bare --quantize, as the user's card writes it)
+    linkvla-export CKPT --quantize int4 -o bundle  # a toolkit checkpoint or an InternVL2 directory
+    linkvla-export --check bundle
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from linkvla.runtime.bundle import BundleError
+
+from .quantize import RECIPES
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="linkvla-export", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    p.add_argument("checkpoint", nargs="?", type=Path,
+                   help="toolkit checkpoint (linkvla.json) or InternVL2 directory (config.json + safetensors); "
+                        "default: the embedded default model")
+    p.add_argument("-o", "--output", type=Path, help="bundle directory to write")
+    p.add_argument("--quantize", nargs="?", const="int8", default="float32", choices=RECIPES,
+                   help="weights: float32 (default), int8 (bare --quantize) or int4")
+    p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
+    p.add_argument("--tiles", type=int, help="image tiles per frame (default: the model's, 2 for SimLingo's camera)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads for export and for the parity run (default 2)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bundle directory")
+    p.add_argument("--check", type=Path, metavar="BUNDLE", help="validate a bundle instead of writing one")
+    return p
+
+
+def _load(checkpoint: Path | None):
+    from .checkpoint import import_internvl, load_checkpoint
+    from .default import default_model, default_source
+
+    if checkpoint is None:
+        model, tokenizer = default_model()
+        return model, tokenizer, default_source()
+    if (checkpoint / "linkvla.json").is_file():
+        return load_checkpoint(checkpoint), checkpoint / "tokenizer.json", {"kind": "checkpoint", "path": str(checkpoint.resolve())}
+    model = import_internvl(checkpoint)
+    return model, checkpoint / "tokenizer.json", {"kind": "internvl", "path": str(checkpoint.resolve())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.check:
+        from .check import check_bundle
+
+        try:
+            report = check_bundle(args.check, threads=args.threads)
+        except BundleError as e:
+            print(f"linkvla-export --check: FAILED: {e}", file=sys.stderr)
+            return 1
+        print("\n".join(report.lines))
+        print(f"{args.check}: OK")
+        return 0
+    if args.output is None:
+        print("linkvla-export: give -o BUNDLE_DIR (or --check BUNDLE)", file=sys.stderr)
+        return 2
+    import torch
+
+    from .bundle import ExportError, write_bundle
+    from .checkpoint import CheckpointError
+
+    torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    try:
+        model, tokenizer, source = _load(args.checkpoint)
+        if args.tiles:
+            model.cfg = dataclasses.replace(model.cfg, tiles_per_frame=args.tiles)
+        write_bundle(model, tokenizer, args.output, recipe=args.quantize, opset=args.opset, source=source,
+                     overwrite=args.overwrite, progress=lambda s: print(f"  {s}", flush=True))
+    except (ExportError, CheckpointError, ValueError) as e:
+        print(f"linkvla-export: {e}", file=sys.stderr)
+        return 1
+    size = sum(f.stat().st_size for f in args.output.iterdir())
+    print(f"wrote {args.output} ({args.quantize}, {size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s")
+    from .check import check_golden_into_manifest
+
+    try:
+        print("  " + check_golden_into_manifest(args.output, threads=args.threads))
+    except BundleError as e:
+        print(f"linkvla-export: the bundle was written but fails its golden check: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

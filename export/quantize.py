@@ -1,0 +1,120 @@
+"""Graph optimisation and quantization recipes: float32, int8, int4. Each writes a file and reports what it did.
+
+    float32  onnxruntime transformer-optimizer fusions only
+    int8     fusions, then dynamic int8 (onnxruntime.quantization.quantize_dynamic) of every MatMul, the
+             patch-embedding Conv and the embedding Gather: int8 weights, activations quantised per call
+    int4     fusions; decoder graphs: weight-only 4-bit MatMulNBits (block 32, symmetric, accuracy level 4:
+             int8 activations in the kernel) for every MatMul but the two heads, which get dynamic int8,
+             as FACTS.md warns that a 4-bit lm_head damages token choice; vision as int8
+
+Where the fusions come from: optimize_model(opt_level=0), the Python fusions only, so the graph stays
+portable; onnxruntime's own graph optimizer runs again when a session opens.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import onnx
+
+RECIPES = ("float32", "int8", "int4")
+OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2"}
+
+
+@dataclass(frozen=True)
+class GraphReport:
+    fusions: dict[str, int]  # fused operator -> count, from the transformer optimizer
+    quantized_ops: dict[str, int]  # quantized operator types in the result -> count
+
+    def to_dict(self) -> dict:
+        return {"fusions": self.fusions, "quantized_ops": self.quantized_ops}
+
+
+@contextlib.contextmanager
+def _quiet():
+    """onnxruntime's optimizer and quantizer log per node; the CLI prints its own summary instead."""
+    previous = logging.root.manager.disable
+    logging.disable(logging.WARNING)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        logging.disable(previous)
+
+
+def optimize(src: Path, dst: Path, graph: str, heads: int, hidden: int) -> dict[str, int]:
+    from onnxruntime.transformers.optimizer import optimize_model
+
+    with _quiet():
+        opt = optimize_model(str(src), model_type=OPTIMIZER_MODEL_TYPE[graph], num_heads=heads, hidden_size=hidden,
+                             opt_level=0)
+        fused = {k: int(v) for k, v in opt.get_fused_operator_statistics().items() if v}
+        # intermediate shapes recorded before fusion can contradict the fused graph; the quantizer re-infers them
+        del opt.model.graph.value_info[:]
+        opt.save_model_to_file(str(dst), use_external_data_format=True, all_tensors_to_one_file=True)
+    return fused
+
+
+def _head_matmuls(model: onnx.ModelProto, widths: set[int]) -> list[str]:
+    """MatMul nodes whose constant right operand has `widths` columns: the text and action heads."""
+    shapes = {t.name: tuple(t.dims) for t in model.graph.initializer}
+    return [n.name for n in model.graph.node
+            if n.op_type == "MatMul" and len(shapes.get(n.input[1], ())) == 2 and shapes[n.input[1]][1] in widths]
+
+
+def _count_ops(path: Path, kinds: tuple[str, ...]) -> dict[str, int]:
+    proto = onnx.load(str(path), load_external_data=False)
+    return dict(sorted(Counter(n.op_type for n in proto.graph.node if n.op_type in kinds).items()))
+
+
+QUANT_OPS = ("MatMulInteger", "ConvInteger", "DynamicQuantizeLinear", "DequantizeLinear", "MatMulNBits",
+             "DynamicQuantizeMatMul", "QGather")
+
+
+def int8(src: Path, dst: Path, nodes: list[str] | None = None) -> None:
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    with _quiet():
+        quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Conv", "Gather"],
+                         nodes_to_quantize=nodes, use_external_data_format=True,
+                         # DefaultTensorType: onnx's shape inference cannot type the outputs of the fused
+                         # com.microsoft norms; every such tensor here is float32
+                         extra_options={"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT})
+
+
+def int4_decoder(src: Path, dst: Path, head_widths: set[int]) -> None:
+    from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
+
+    model = onnx.load(str(src))
+    heads = _head_matmuls(model, head_widths)
+    assert heads, "int4: found no head MatMul to keep at 8 bit; the graph layout changed"
+    gathers = [n.name for n in model.graph.node if n.op_type == "Gather" and n.input[0] in {t.name for t in model.graph.initializer}]
+    mid = dst.with_name(dst.stem + ".nbits.onnx")
+    with _quiet():
+        q = MatMulNBitsQuantizer(model, bits=4, block_size=32, is_symmetric=True, accuracy_level=4,
+                                 nodes_to_exclude=heads, op_types_to_quantize=("MatMul",))
+        q.process()
+        q.model.save_model_to_file(str(mid), use_external_data_format=True)
+    int8(mid, dst, nodes=heads + gathers)  # the heads and the embedding at 8 bit
+
+
+def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden: int, head_widths: set[int]) -> tuple[Path, GraphReport]:
+    """Run one recipe on one exported graph; returns the resulting file and what was done."""
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown quantization {recipe!r}; choose one of {RECIPES}")
+    fused_path = work / f"{graph}.fused.onnx"
+    fusions = optimize(src, fused_path, graph, heads, hidden)
+    if recipe == "float32":
+        out = fused_path
+    else:
+        out = work / f"{graph}.{recipe}.onnx"
+        if recipe == "int4" and graph != "vision":
+            int4_decoder(fused_path, out, head_widths)
+        else:
+            int8(fused_path, out)
+    return out, GraphReport(fusions=fusions, quantized_ops=_count_ops(out, QUANT_OPS))
