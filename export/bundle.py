@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import onnx
 import torch
-
-import linkvla
 from linkvla.runtime.bundle import BUNDLE_FORMAT, BUNDLE_VERSION, sha256
 from linkvla.runtime.prompt import SPECIAL_TOKENS, PromptTemplate, build_prompt, load_tokenizer
+
+import linkvla
 
 from .contract import GRAPH_NAMES, graph_table
 from .generate import generate_ar, generate_c2f
@@ -52,12 +52,13 @@ class ExportError(RuntimeError):
     """The export cannot proceed (existing output, bad option); the message says what to do."""
 
 
-def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, seed: int = 1234) -> list[dict]:
+def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, seed: int = 1234,
+                  n: int = len(GOLDEN_CASES)) -> list[dict]:
     cfg, tok = model.cfg, load_tokenizer(tokenizer_file)
     gen = torch.Generator().manual_seed(seed)
     side, n_img = cfg.vision.image_size, cfg.tiles_per_frame * cfg.tokens_per_tile
     cases = []
-    for speed, target, instruction in GOLDEN_CASES:
+    for speed, target, instruction in GOLDEN_CASES[:n]:
         prompt = build_prompt(tok, model.layout, model.codebook, n_image_tokens=n_img, speed=speed,
                               target=np.array([target]), instruction=instruction, template=template)
         pixels = torch.randn(cfg.tiles_per_frame, 3, side, side, generator=gen)
@@ -87,7 +88,7 @@ def golden_outputs(model: LinkVLA, cases: list[dict]) -> list[dict]:
 
 
 def _save_golden(path: Path, cases: list[dict], outputs: list[dict]) -> None:
-    arrays = {f"{i}/{k}": v for i, (c, o) in enumerate(zip(cases, outputs)) for k, v in {**c, **o}.items()}
+    arrays = {f"{i}/{k}": v for i, (c, o) in enumerate(zip(cases, outputs, strict=True)) for k, v in {**c, **o}.items()}
     np.savez(path, **arrays)
 
 
@@ -109,13 +110,15 @@ def write_bundle(
     opset: int = 18,
     source: dict,
     overwrite: bool = False,
-    template: PromptTemplate = PromptTemplate(),
+    template: PromptTemplate | None = None,
+    golden_cases: int = len(GOLDEN_CASES),
     progress: Callable[[str], None] = lambda s: None,
 ) -> Path:
     """Export `model` into the bundle directory `out`; returns `out`."""
     if recipe not in RECIPES:
         raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
     out = Path(out)
+    template = template or PromptTemplate()
     if out.exists() and any(out.iterdir()):
         if not overwrite:
             raise ExportError(f"{out} exists and is not empty; pass --overwrite to replace it or choose another -o")
@@ -139,13 +142,14 @@ def write_bundle(
                 heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == "vision" else (lc.heads, lc.hidden)
                 done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths)
                 reports[name] = report.to_dict()
-                proto = store.externalize(onnx.load(str(done)))
-                onnx.save(proto, str(final / f"{name}.onnx"))
+                onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
+                shutil.rmtree(staging / "raw")  # GBs at real size: keep one graph's intermediates at a time
+                shutil.rmtree(staging / "work", ignore_errors=True)
             weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
                        "tensor_bytes": store.bytes_written, "alignment": ALIGN}
         shutil.copyfile(tokenizer_file, final / "tokenizer.json")
         progress("golden inputs and PyTorch outputs")
-        cases = golden_inputs(model, tokenizer_file, template)
+        cases = golden_inputs(model, tokenizer_file, template, n=golden_cases)
         _save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
         manifest = {
             "format": BUNDLE_FORMAT,

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-
 from linkvla.runtime.bundle import Bundle, BundleError
 from linkvla.runtime.phases import Phases
 
@@ -91,7 +90,7 @@ def check_contract(bundle: Bundle, report: CheckReport) -> None:
             raise CheckError(f"bundle.json's table for {name} differs from the contract of its model config")
         if got != expected[name]:
             diff = [f"{kind} {a['name']}: {a['dtype']} {a['shape']}, contract {b['name']}: {b['dtype']} {b['shape']}"
-                    for kind in ("inputs", "outputs") for a, b in zip(got[kind], expected[name][kind]) if a != b]
+                    for kind in ("inputs", "outputs") for a, b in zip(got[kind], expected[name][kind], strict=False) if a != b]
             if len(got["inputs"]) != len(expected[name]["inputs"]) or len(got["outputs"]) != len(expected[name]["outputs"]):
                 diff.append("different number of inputs or outputs")
             raise CheckError(f"{path.name} does not match the contract: " + "; ".join(diff[:5]))
@@ -169,7 +168,7 @@ def check_source(bundle: Bundle, report: CheckReport) -> None:
         report.add(f"source: {source} not reachable here, PyTorch re-run skipped")
         return
     cases = load_golden(bundle.path / bundle.manifest["golden"])
-    for i, (case, fresh) in enumerate(zip(cases, golden_outputs(model, cases))):
+    for i, (case, fresh) in enumerate(zip(cases, golden_outputs(model, cases), strict=True)):
         for key, value in fresh.items():
             if value.shape != case[key].shape or not np.allclose(value, case[key], atol=1e-5, rtol=0):
                 raise CheckError(f"golden case {i}: stored {key} is not what the source model computes; the bundle "

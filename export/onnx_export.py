@@ -7,6 +7,7 @@ dimensions get the contract's names in the saved file, so a reader of the graph 
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import warnings
 from pathlib import Path
@@ -62,7 +63,7 @@ def _name_dims(proto: onnx.ModelProto, table: dict) -> None:
         for entry in entries:
             dims = by_name[entry["name"]].type.tensor_type.shape.dim
             assert len(dims) == len(entry["shape"]), f"{entry['name']}: rank {len(dims)}, contract {entry['shape']}"
-            for d, want in zip(dims, entry["shape"]):
+            for d, want in zip(dims, entry["shape"], strict=True):
                 if isinstance(want, str):
                     d.dim_param = want
                 else:
@@ -86,6 +87,8 @@ def export_graph(model: LinkVLA, name: str, path: Path, opset: int = 18) -> Path
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     program.save(str(path), external_data=True)
+    del program  # it holds folded copies of the weights (GBs at real size)
+    gc.collect()
     proto = onnx.load(str(path), load_external_data=False)
     _name_dims(proto, table)
     onnx.save(proto, str(path))

@@ -48,15 +48,21 @@ def _quiet():
 
 
 def optimize(src: Path, dst: Path, graph: str, heads: int, hidden: int) -> dict[str, int]:
+    """Fuse on the graph's structure: the weights stay in src's data file, which dst (written beside it) keeps
+    referencing. Loading them all would cost GBs at real size; the few a fusion reads (biases, norm weights)
+    numpy_helper loads on demand, relative to the working directory, hence the chdir."""
     from onnxruntime.transformers.optimizer import optimize_model
 
-    with _quiet():
-        opt = optimize_model(str(src), model_type=OPTIMIZER_MODEL_TYPE[graph], num_heads=heads, hidden_size=hidden,
+    if dst.parent != src.parent:
+        raise ValueError("optimize: dst must sit beside src so that its external-data references stay valid")
+    structure = onnx.load(str(src), load_external_data=False)
+    with _quiet(), contextlib.chdir(src.parent):
+        opt = optimize_model(structure, model_type=OPTIMIZER_MODEL_TYPE[graph], num_heads=heads, hidden_size=hidden,
                              opt_level=0)
         fused = {k: int(v) for k, v in opt.get_fused_operator_statistics().items() if v}
-        # intermediate shapes recorded before fusion can contradict the fused graph; the quantizer re-infers them
-        del opt.model.graph.value_info[:]
-        opt.save_model_to_file(str(dst), use_external_data_format=True, all_tensors_to_one_file=True)
+    # intermediate shapes recorded before fusion can contradict the fused graph; the quantizer re-infers them
+    del opt.model.graph.value_info[:]
+    opt.save_model_to_file(str(dst))  # its saver also declares the com.microsoft opset of the fused ops
     return fused
 
 
@@ -107,11 +113,12 @@ def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden:
     """Run one recipe on one exported graph; returns the resulting file and what was done."""
     if recipe not in RECIPES:
         raise ValueError(f"unknown quantization {recipe!r}; choose one of {RECIPES}")
-    fused_path = work / f"{graph}.fused.onnx"
+    fused_path = src.with_name(f"{graph}.fused.onnx")
     fusions = optimize(src, fused_path, graph, heads, hidden)
     if recipe == "float32":
         out = fused_path
     else:
+        work.mkdir(parents=True, exist_ok=True)
         out = work / f"{graph}.{recipe}.onnx"
         if recipe == "int4" and graph != "vision":
             int4_decoder(fused_path, out, head_widths)

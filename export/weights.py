@@ -12,7 +12,7 @@ from pathlib import Path
 
 import onnx
 from onnx import numpy_helper
-from onnx.external_data_helper import set_external_data
+from onnx.external_data_helper import ExternalDataInfo, set_external_data
 
 ALIGN = 4096  # page-aligned offsets let onnxruntime memory-map tensors instead of copying them
 INLINE_BELOW = 1024  # bytes; smaller tensors stay inside the graph file
@@ -45,15 +45,27 @@ class WeightStore:
             self.bytes_written += len(data)
         return self._index[key]
 
-    def externalize(self, model: onnx.ModelProto) -> onnx.ModelProto:
-        """Move every large initializer of `model` (loaded with its data) into the store, in place."""
+    def externalize(self, path: Path) -> onnx.ModelProto:
+        """The graph at `path` with every large initializer moved into the store.
+
+        Streams: the graph is loaded without its external data and each tensor is read from its data file
+        by offset, so memory holds one tensor at a time (a real-size decoder graph has 2.5 GB of weights).
+        """
+        model = onnx.load(str(path), load_external_data=False)
         for node in model.graph.node:
             for attr in node.attribute:
                 if attr.type == onnx.AttributeProto.TENSOR and len(attr.t.raw_data) >= INLINE_BELOW:
                     raise ValueError(f"node {node.name} holds a {len(attr.t.raw_data)}-byte constant; expected initializers")
         for t in model.graph.initializer:
-            data = t.raw_data if t.HasField("raw_data") else numpy_helper.to_array(t).tobytes()
+            if t.data_location == onnx.TensorProto.EXTERNAL:
+                data = _read_external(t, path.parent)
+            else:
+                data = t.raw_data if t.HasField("raw_data") else numpy_helper.to_array(t).tobytes()
             if len(data) < INLINE_BELOW:
+                if t.data_location == onnx.TensorProto.EXTERNAL:  # keep small tensors inside the graph
+                    del t.external_data[:]
+                    t.data_location = onnx.TensorProto.DEFAULT
+                    t.raw_data = data
                 continue
             key = (t.data_type, tuple(t.dims), hashlib.sha256(data).hexdigest())
             offset, length = self._put(data, key)
@@ -65,3 +77,10 @@ class WeightStore:
             t.data_location = onnx.TensorProto.EXTERNAL
             self.references += 1
         return model
+
+
+def _read_external(t: onnx.TensorProto, base: Path) -> bytes:
+    info = ExternalDataInfo(t)
+    with open(base / info.location, "rb") as f:
+        f.seek(info.offset or 0)
+        return f.read(info.length) if info.length else f.read()

@@ -45,7 +45,7 @@ class Phases:
             name: ort.InferenceSession(str(bundle.graph_file(name)), so, providers=["CPUExecutionProvider"])
             for name in ("vision", "prefill", "refine", "decode")
         }
-        cache = bundle.graph_io("prefill")["inputs"][4:]
+        cache = [io for io in bundle.graph_io("prefill")["inputs"] if io["name"].startswith("past_")]
         self.past_names = [c["name"] for c in cache]
         self.cache_shape = cache[0]["shape"]  # [1, Hkv, "past", hd]
         self.n_path, self.n_speed = bundle.plan["n_path"], bundle.plan["n_speed"]
@@ -56,7 +56,7 @@ class Phases:
         return [np.zeros((1, hkv, 0, hd), np.float32) for _ in self.past_names]
 
     def _run(self, graph: str, feed: dict, past: Cache) -> list[np.ndarray]:
-        feed.update(zip(self.past_names, past))
+        feed.update(zip(self.past_names, past, strict=True))
         return self.sessions[graph].run(None, feed)
 
     # ---- phases ------------------------------------------------------------------------------------
