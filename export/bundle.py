@@ -32,8 +32,9 @@ WEIGHTS_FILE = "weights.bin"
 GOLDEN_FILE = "golden.npz"
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # FACTS.md section 3
 IMAGENET_STD = (0.229, 0.224, 0.225)
-# Bottom crop of SimLingo's 1024 x 512 front camera: 512 -> 359 rows (FACTS.md section 3)
-CAMERA = {"width": 1024, "height": 512, "fov_deg": 110.0, "crop_rows": 359}
+# SimLingo's front camera (FACTS.md section 3): 1024 x 512, 110 deg horizontal FOV, bottom crop to 359 rows;
+# mounted as in SimLingo / TransFuser++ (camera_pos [-1.5, 0, 2.0], level): 1.5 m behind the ego origin, 2 m up.
+CAMERA = {"width": 1024, "height": 512, "fov_deg": 110.0, "crop_rows": 359, "mount_x_m": -1.5, "mount_z_m": 2.0}
 
 RECIPE_TEXT = {
     "float32": "float32 weights; onnxruntime transformer-optimizer fusions",

@@ -89,3 +89,31 @@ def generate_ar(model: LinkVLA, pixels: torch.Tensor, prompt: Prompt) -> PlanTok
     path = generated[: n_path - 1] + [int(endpoints[0])]
     speed = generated[n_path - 1 :] + [int(endpoints[1])]
     return PlanTokens(endpoints=endpoints, coarse=np.zeros(0, np.int64), tokens=np.array(path + speed, np.int64))
+
+
+@torch.no_grad()
+def generate_commentary(model: LinkVLA, pixels: torch.Tensor, prompt: Prompt, stop_ids: tuple[int, ...],
+                        max_tokens: int = 64) -> list[int]:
+    """Greedy commentary (chain of thought) after a prompt without goal tokens.
+
+    Choices are the text tokens and the path-goal token: a model trained on [commentary, goals, actions]
+    ends its commentary by predicting the path-goal token. Generation stops after a token in stop_ids
+    (which should include path_goal and <|im_end|>) or after max_tokens; the stop token is returned last.
+    The plan then continues as generate_c2f on prompt + commentary (without a final path_goal) + goals.
+    """
+    layout = model.layout
+    allowed = torch.zeros(layout.vocab_size, dtype=torch.bool)
+    allowed[: layout.text_vocab] = True
+    allowed[layout.path_goal] = True
+    ids = torch.from_numpy(prompt.ids)[None]
+    embeds = model.embed_prompt(ids, model.vision(pixels), torch.from_numpy(prompt.image_positions))
+    hidden, cache = model.run(embeds, 0, model.decoder.empty_cache(1, embeds.dtype))
+    pos, out = len(prompt.ids), []
+    while len(out) < max_tokens:
+        logits = model.text_logits(hidden[0, -1]).masked_fill(~allowed, float("-inf"))
+        out.append(int(logits.argmax()))
+        if out[-1] in stop_ids:
+            break
+        hidden, cache = model.run(model.embed(torch.tensor([[out[-1]]])), pos, cache)
+        pos += 1
+    return out

@@ -22,6 +22,22 @@ def tiny_model():
     return init_weights(LinkVLA(preset("tiny")), seed=1, std=0.2).eval()
 
 
+@pytest.fixture(scope="session")
+def bundles(tmp_path_factory):
+    """Bundles of the embedded default model, float32, int8 and int4, built once per test session."""
+    from linkvla.export.bundle import write_bundle
+    from linkvla.export.check import check_golden_into_manifest
+    from linkvla.export.default import default_model, default_source
+
+    model, tok = default_model()
+    out = {}
+    for recipe in ("float32", "int8", "int4"):
+        path = write_bundle(model, tok, tmp_path_factory.mktemp("bundle") / recipe, recipe=recipe, source=default_source())
+        check_golden_into_manifest(path)
+        out[recipe] = path
+    return out
+
+
 @pytest.fixture()
 def rng():
     return np.random.default_rng(0)

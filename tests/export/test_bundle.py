@@ -8,10 +8,9 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-from linkvla.export.bundle import write_bundle
-from linkvla.export.check import QUANT_BOUNDS, check_golden_into_manifest
+from linkvla.export.check import QUANT_BOUNDS
 from linkvla.export.cli import main as export_main
-from linkvla.export.default import default_model, default_source
+from linkvla.export.default import default_model
 from linkvla.export.generate import generate_ar, generate_c2f
 from linkvla.export.graphs import GRAPH_MODULES
 from linkvla.runtime import build_prompt
@@ -24,17 +23,6 @@ ORT_TYPES = {"tensor(float)": "float32", "tensor(int64)": "int64"}
 @pytest.fixture(scope="module")
 def model():
     return default_model()
-
-
-@pytest.fixture(scope="module")
-def bundles(tmp_path_factory, model):
-    m, tok = model
-    out = {}
-    for recipe in ("float32", "int8", "int4"):
-        path = write_bundle(m, tok, tmp_path_factory.mktemp("b") / recipe, recipe=recipe, source=default_source())
-        check_golden_into_manifest(path)
-        out[recipe] = path
-    return out
 
 
 @pytest.mark.parametrize("recipe", ["float32", "int8", "int4"])

@@ -1,0 +1,161 @@
+"""linkvla-run: plan on camera frames with a bundle, one JSON line per frame.
+
+    linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --instruction "change to the left lane"
+    linkvla-run --images frames/ --overlay out/          # no BUNDLE: the embedded default, exported once
+    linkvla-run BUNDLE --video drive.mp4 --plan ar --json plans.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import linkvla
+
+from .bundle import BundleError
+from .engine import PLANS, Engine
+from .overlay import draw
+from .preprocess import InputError, load_image
+from .prompt import PromptError
+
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"}
+
+
+def default_bundle_dir() -> Path:
+    root = Path(os.environ.get("LINKVLA_CACHE", Path.home() / ".cache" / "linkvla-edge"))
+    return root / f"default-{linkvla.__version__}-int8"
+
+
+def ensure_default_bundle() -> Path:
+    """The embedded default model as an int8 bundle, exported into the cache on first use (needs torch once)."""
+    path = default_bundle_dir()
+    if (path / "bundle.json").is_file():
+        return path
+    try:
+        from linkvla.export.bundle import write_bundle
+        from linkvla.export.check import check_golden_into_manifest
+        from linkvla.export.default import default_model, default_source
+    except ImportError as e:
+        raise BundleError(f"no bundle given, and exporting the embedded default needs the export extra ({e}); "
+                          "pip install 'linkvla-edge[export]' once, or pass a bundle directory") from None
+    print(f"linkvla-run: exporting the embedded default model to {path} (once)", file=sys.stderr)
+    model, tokenizer = default_model()
+    write_bundle(model, tokenizer, path, recipe="int8", source=default_source())
+    check_golden_into_manifest(path)
+    return path
+
+
+def _frames(args) -> Iterator[tuple[str, np.ndarray | Exception]]:
+    if args.image:
+        yield Path(args.image).name, _read(args.image)
+    elif args.images:
+        files = sorted(p for p in Path(args.images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise InputError(f"no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in {args.images}")
+        for f in files:
+            yield f.name, _read(f)
+    else:
+        cap = cv2.VideoCapture(str(args.video))
+        if not cap.isOpened():
+            raise InputError(f"cannot open video {args.video}")
+        i = 0
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            yield f"{Path(args.video).name}#{i}", frame
+            i += 1
+        cap.release()
+
+
+def _read(path) -> np.ndarray | Exception:
+    try:
+        return load_image(path)
+    except InputError as e:
+        return e
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y in metres (for example 30,-4), got {text!r}") from None
+    return x, y
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="linkvla-run", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    p.add_argument("bundle", nargs="?", type=Path, help="bundle directory (default: the embedded default model)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--image", type=Path, help="one image file")
+    src.add_argument("--images", type=Path, help="a directory of image files, in name order")
+    src.add_argument("--video", type=Path, help="a video file")
+    p.add_argument("--speed", type=float, default=0.0, help="ego speed in m/s (default 0)")
+    nav = p.add_mutually_exclusive_group()
+    nav.add_argument("--target", type=_point, help="navigation target X,Y in metres, ego frame (x forward, y right)")
+    nav.add_argument("--command", help="navigation command text instead of a target (for example 'turn left')")
+    p.add_argument("--instruction", help="optional driving instruction")
+    p.add_argument("--plan", choices=PLANS, default="c2f", help="c2f (default) or the autoregressive baseline")
+    p.add_argument("--cot", action="store_true", help="write a commentary first, then plan")
+    p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
+    p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    target = args.target if args.target or args.command else (20.0, 0.0)
+    try:
+        engine = Engine.load(args.bundle or ensure_default_bundle(), threads=args.threads)
+    except BundleError as e:
+        print(f"linkvla-run: {e}", file=sys.stderr)
+        return 2
+    if args.overlay:
+        args.overlay.mkdir(parents=True, exist_ok=True)
+    sink = open(args.json, "w") if args.json else None
+    failed = 0
+    try:
+        frames = _frames(args)
+        for i, (name, frame) in enumerate(frames):
+            try:
+                if isinstance(frame, Exception):
+                    raise frame
+                plan = engine.plan(frame, speed=args.speed, target=target if not args.command else None,
+                                   command=args.command, instruction=args.instruction, plan=args.plan, cot=args.cot)
+                record = {"frame": i, "source": name, **plan.to_dict()}
+                if args.overlay:
+                    cv2.imwrite(str(args.overlay / f"{Path(name).stem.replace('#', '_')}.png"),
+                                draw(frame, plan, engine.bundle.image["camera"]))
+            except (InputError, PromptError) as e:
+                failed += 1
+                record = {"frame": i, "source": name, "valid": False, "error": str(e)}
+                print(f"linkvla-run: {name}: {e}", file=sys.stderr)
+            line = json.dumps(record)
+            print(line, flush=True)
+            if sink:
+                sink.write(line + "\n")
+            if not args.image and "timings_ms" in record:
+                print(f"\rlinkvla-run: frame {i + 1} ({name}) {record['timings_ms']['total']:.0f} ms", end="",
+                      file=sys.stderr, flush=True)
+        if not args.image:
+            print(file=sys.stderr)
+    except InputError as e:
+        print(f"linkvla-run: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if sink:
+            sink.close()
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,156 @@
+"""linkvla.runtime.Engine: camera frame + ego speed + navigation + instruction -> Plan, torch-free.
+
+    engine = Engine.load("bundle", threads=2)
+    plan = engine.plan(frame_bgr, speed=6.0, target=(30.0, -4.0), instruction="change to the left lane")
+    plan.path        (20, 2) metres, ego frame (x forward, y right as in CARLA / SimLingo)
+    plan.speed       (10, 2) metres: positions at 0.25 s .. 2.5 s
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bundle import Bundle
+from .phases import Phases, PlanTokens, Timer
+from .preprocess import ImageSpec, InputError, preprocess
+from .prompt import SpecialIds, build_prompt
+
+PLANS = ("c2f", "ar")
+# Plausibility of a plan (validity flag). The path is 1 m arc-length spacing and the speed waypoints are
+# 0.25 s apart; anything far off those is not a trajectory a controller should follow.
+MAX_PATH_STEP_M = 3.0
+MAX_FIRST_POINT_M = 3.0
+MAX_SPEED_STEP_M = 0.25 * 40.0  # 40 m/s
+
+
+@dataclass(frozen=True)
+class Controls:
+    """What a vehicle controller derives from a plan (SimLingo's agent; docs/runtime.md has the formulas)."""
+
+    desired_speed: float  # m/s: |s_0 - s_2| / 0.5 s
+    brake: bool  # desired_speed < 0.4, or speed / desired_speed > 1.1
+    lookahead_m: float  # clip(2 + 0.5 * speed, 2, 19)
+    heading: float  # rad: atan2(y, x) of the path point at lookahead_m of arc length, positive to the right
+
+
+def controls(path: np.ndarray, speed_wps: np.ndarray, speed: float) -> Controls:
+    desired = float(np.linalg.norm(speed_wps[0] - speed_wps[2]) * 2.0)
+    brake = desired < 0.4 or (desired > 0 and speed / desired > 1.1)
+    lookahead = float(np.clip(2.0 + 0.5 * speed, 2.0, 19.0))
+    pts = np.vstack([np.zeros((1, 2)), path])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    aim = np.array([np.interp(lookahead, arc, pts[:, 0]), np.interp(lookahead, arc, pts[:, 1])])
+    return Controls(desired_speed=desired, brake=bool(brake), lookahead_m=lookahead, heading=float(math.atan2(aim[1], aim[0])))
+
+
+def plausibility(path: np.ndarray, speed_wps: np.ndarray) -> str | None:
+    """None when the plan looks like a trajectory, else the reason it does not."""
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    if np.linalg.norm(path[0]) > MAX_FIRST_POINT_M:
+        return f"path starts {np.linalg.norm(path[0]):.1f} m from the vehicle (expected about 1 m)"
+    if steps.max() > MAX_PATH_STEP_M:
+        i = int(steps.argmax())
+        return f"path waypoints {i + 1} and {i + 2} are {steps[i]:.1f} m apart (expected about 1 m)"
+    sp = np.vstack([np.zeros((1, 2)), speed_wps])
+    jumps = np.linalg.norm(np.diff(sp, axis=0), axis=1)
+    if jumps.max() > MAX_SPEED_STEP_M:
+        i = int(jumps.argmax())
+        return f"speed waypoint {i + 1} moves {jumps[i]:.1f} m in 0.25 s (over {MAX_SPEED_STEP_M / 0.25:.0f} m/s)"
+    return None
+
+
+@dataclass(frozen=True)
+class Plan:
+    path: np.ndarray  # (n_path, 2) metres
+    speed: np.ndarray  # (n_speed, 2) metres
+    tokens: np.ndarray  # (n_path + n_speed,) codebook indices
+    endpoints: np.ndarray  # (2,) codebook indices of the two goal predictions
+    commentary: str | None
+    commentary_tokens: np.ndarray  # (C,) vocabulary ids of the commentary, empty without cot
+    timings_ms: dict[str, float]
+    valid: bool
+    reason: str
+    controls: Controls
+    plan: str = "c2f"
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {
+            "plan": self.plan, "valid": self.valid, "reason": self.reason,
+            "path": np.round(self.path, 3).tolist(), "speed_waypoints": np.round(self.speed, 3).tolist(),
+            "tokens": self.tokens.tolist(), "commentary": self.commentary,
+            "controls": {k: round(v, 4) if isinstance(v, float) else v for k, v in vars(self.controls).items()},
+            "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()}, **self.extra,
+        }
+
+
+class Engine:
+    def __init__(self, bundle: Bundle, threads: int = 2):
+        self.bundle = bundle
+        self.phases = Phases(bundle, threads=threads)
+        self.tokenizer = bundle.tokenizer()
+        self.special = SpecialIds.from_tokenizer(self.tokenizer)
+        self.image_spec = ImageSpec.from_bundle(bundle.image)
+        self.layout, self.codebook, self.template = bundle.layout, bundle.codebook, bundle.template
+        self.n_path = bundle.plan["n_path"]
+
+    @classmethod
+    def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True) -> "Engine":
+        """Open a bundle (verifying version and file hashes) with onnxruntime's CPU provider."""
+        return cls(Bundle.open(bundle_dir, verify=verify), threads=threads)
+
+    @property
+    def n_image_tokens(self) -> int:
+        return self.image_spec.tiles * self.bundle.image["tokens_per_tile"]
+
+    def plan(
+        self,
+        image: np.ndarray,
+        *,
+        speed: float,
+        target: np.ndarray | tuple | None = None,
+        command: str | None = None,
+        instruction: str | None = None,
+        plan: str = "c2f",
+        cot: bool = False,
+        max_commentary: int = 48,
+        color: str = "bgr",
+    ) -> Plan:
+        """One frame -> one Plan. Raises InputError / PromptError on bad input, never a deep traceback."""
+        if plan not in PLANS:
+            raise InputError(f"plan must be one of {PLANS}, got {plan!r}")
+        timer = Timer()
+        with timer("preprocess"):
+            pixels = preprocess(image, self.image_spec, color=color)
+        if pixels.shape[0] != self.image_spec.tiles:
+            raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
+                             f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
+        with timer("prompt"):
+            prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
+                                  speed=speed, target=None if target is None else np.asarray(target, float),
+                                  command=command, instruction=instruction, goals=not cot, template=self.template)
+        if cot:
+            stop = (self.layout.path_goal, self.special.im_end, self.special.endoftext)
+            tokens = self.phases.plan_cot(pixels, prompt.ids, prompt.image_positions, stop, max_commentary, plan, timer)
+        elif plan == "c2f":
+            tokens = self.phases.plan_c2f(pixels, prompt.ids, prompt.image_positions, timer)
+        else:
+            tokens = self.phases.plan_ar(pixels, prompt.ids, prompt.image_positions, timer)
+        return self._finish(tokens, timer, speed, plan, cot)
+
+    def _finish(self, tokens: PlanTokens, timer: Timer, speed: float, plan: str, cot: bool) -> Plan:
+        with timer("decode_tokens"):
+            pts = self.codebook.decode(tokens.tokens)
+            path, speed_wps = pts[: self.n_path], pts[self.n_path :]
+            why = plausibility(path, speed_wps)
+            ctl = controls(path, speed_wps, speed)
+        commentary = self.tokenizer.decode(tokens.commentary) if cot else None
+        ms = dict(timer.ms)
+        ms["total"] = sum(ms.values())
+        return Plan(path=path, speed=speed_wps, tokens=tokens.tokens, endpoints=tokens.endpoints, commentary=commentary,
+                    commentary_tokens=np.asarray(tokens.commentary, np.int64),
+                    timings_ms=ms, valid=why is None, reason=why or "ok", controls=ctl, plan=plan)

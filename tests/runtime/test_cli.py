@@ -1,0 +1,82 @@
+"""linkvla-run on files, directories and videos; its outputs and its exit codes."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from linkvla.runtime.cli import main as run_main
+from linkvla.runtime.demo import road_frame
+
+
+def _lines(capsys):
+    out = capsys.readouterr()
+    return [json.loads(line) for line in out.out.splitlines()], out.err
+
+
+def test_one_image_gives_one_json_line_and_an_overlay(bundles, tmp_path, capsys):
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), road_frame(0.002))
+    code = run_main([str(bundles["int8"]), "--image", str(img), "--speed", "6", "--target", "30,-4",
+                     "--instruction", "change to the left lane", "--overlay", str(tmp_path / "ov"),
+                     "--json", str(tmp_path / "plans.jsonl")])
+    lines, _ = _lines(capsys)
+    assert code == 0 and len(lines) == 1
+    rec = lines[0]
+    assert rec["source"] == "frame.png" and len(rec["path"]) == 20 and len(rec["speed_waypoints"]) == 10
+    assert {"desired_speed", "heading", "brake", "lookahead_m"} == set(rec["controls"])
+    assert json.loads((tmp_path / "plans.jsonl").read_text()) == rec
+    overlay = cv2.imread(str(tmp_path / "ov" / "frame.png"))
+    assert overlay.shape == (512, 1024, 3) and not np.array_equal(overlay, road_frame(0.002))
+
+
+def test_a_directory_with_a_bad_file_keeps_going_and_reports_it(bundles, tmp_path, capsys):
+    d = tmp_path / "frames"
+    d.mkdir()
+    cv2.imwrite(str(d / "a.jpg"), road_frame(0.0))
+    (d / "b.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated jpeg")
+    cv2.imwrite(str(d / "c.png"), road_frame(-0.003))
+    code = run_main([str(bundles["int8"]), "--images", str(d), "--command", "turn left", "--plan", "ar"])
+    lines, err = _lines(capsys)
+    assert code == 1 and [r["source"] for r in lines] == ["a.jpg", "b.jpg", "c.png"]
+    assert "cannot decode" in lines[1]["error"] and lines[1]["valid"] is False
+    assert lines[0]["plan"] == "ar" and lines[2]["tokens"]
+    assert "b.jpg: cannot decode" in err
+
+
+def test_a_video_gives_a_line_per_frame(bundles, tmp_path, capsys):
+    path = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1024, 512))
+    for c in (0.0, 0.001, 0.002):
+        writer.write(road_frame(c))
+    writer.release()
+    assert run_main([str(bundles["int8"]), "--video", str(path)]) == 0
+    lines, err = _lines(capsys)
+    assert [r["source"] for r in lines] == ["drive.avi#0", "drive.avi#1", "drive.avi#2"]
+    assert "frame 3" in err  # progress
+
+
+def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
+    bad = tmp_path / "x.jpg"
+    bad.write_text("not an image")
+    assert run_main([str(bundles["int8"]), "--image", str(bad)]) == 1
+    assert "cannot decode" in capsys.readouterr().err
+    assert run_main([str(tmp_path / "no-bundle"), "--image", str(bad)]) == 2
+    assert "no bundle directory" in capsys.readouterr().err
+    assert run_main([str(bundles["int8"]), "--video", str(tmp_path / "none.mp4")]) == 2
+    assert "cannot open video" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        run_main([str(bundles["int8"]), "--image", str(bad), "--target", "north"])
+    assert e.value.code == 2 and "expected X,Y" in capsys.readouterr().err
+
+
+def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("LINKVLA_CACHE", str(tmp_path / "cache"))
+    img = tmp_path / "f.png"
+    cv2.imwrite(str(img), road_frame(0.0))
+    assert run_main(["--image", str(img)]) == 0
+    assert "exporting the embedded default" in capsys.readouterr().err
+    assert run_main(["--image", str(img)]) == 0
+    out = capsys.readouterr()
+    assert "exporting" not in out.err and json.loads(out.out)["tokens"]
+    assert len(list((tmp_path / "cache").iterdir())) == 1
