@@ -28,12 +28,21 @@ Cache = list[ort.OrtValue]  # past/present tensors in graph order: key.0, value.
 
 
 def session_options(threads: int) -> ort.SessionOptions:
+    """One pool of `threads` per session, not spinning.
+
+    Four sessions share two cores; a pool that spins after its graph finishes takes the core the next
+    phase needs (tiny default, median C2F plan: 15.4 ms spinning, 4.5 ms not). onnxruntime's process-wide
+    pool is faster still (3.5 ms) but, once created, forces every other session in the process onto it,
+    including a user's own models, so it is not what a library should switch on (docs/runtime.md).
+    """
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1  # the graphs are chains; a second pool would only contend for the cores
+    so.inter_op_num_threads = 1  # each graph is a chain: no inter-op parallelism to exploit
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    so.add_session_config_entry("session.intra_op.allow_spinning", "1")  # latency over idle CPU between phases
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return so
 
 

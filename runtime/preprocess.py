@@ -80,9 +80,12 @@ def preprocess(image: np.ndarray, spec: ImageSpec, color: str = "bgr") -> np.nda
     s = spec.tile_size
     cols, rows = tile_grid(img.shape[1], img.shape[0], spec.tiles, s)
     if color == "bgr":
-        img = img[..., ::-1]
-    big = cv2.resize(np.ascontiguousarray(img, dtype=np.float32), (cols * s, rows * s), interpolation=cv2.INTER_CUBIC)
-    tiles = big.reshape(rows, s, cols, s, 3).transpose(0, 2, 4, 1, 3).reshape(rows * cols, 3, s, s)  # (N, 3, S, S)
-    mean = np.asarray(spec.mean, np.float32).reshape(1, 3, 1, 1) * 255.0
-    std = np.asarray(spec.std, np.float32).reshape(1, 3, 1, 1) * 255.0
-    return np.ascontiguousarray((tiles - mean) / std, dtype=np.float32)
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # several times faster than a reversed-channel copy
+    big = cv2.resize(img.astype(np.float32), (cols * s, rows * s), interpolation=cv2.INTER_CUBIC)
+    tiles = big.reshape(rows, s, cols, s, 3).transpose(0, 2, 4, 1, 3)  # (rows, cols, 3, S, S), a view
+    scale = (1.0 / (255.0 * np.asarray(spec.std, np.float32))).reshape(3, 1, 1)
+    shift = (-np.asarray(spec.mean, np.float32) / np.asarray(spec.std, np.float32)).reshape(3, 1, 1)
+    out = np.empty((rows * cols, 3, s, s), np.float32)
+    np.multiply(tiles.reshape(rows * cols, 3, s, s), scale, out=out)  # (x / 255 - mean) / std as one multiply-add
+    out += shift
+    return out
