@@ -73,12 +73,15 @@ class LanguageConfig:
 
 @dataclass(frozen=True)
 class ActionConfig:
-    """The action codebook and the trajectory lengths (paper, section 4.2)."""
+    """The action codebook and the trajectory lengths (paper, section 4.2).
 
-    k: float = 5.0
-    x_range: tuple[float, float] = (0.0, 50.0)
-    y_range: tuple[float, float] = (-30.0, 30.0)
-    step: float = 0.1
+    The grid's defaults are ActionCodebook's, so the paper's numbers are written in one place.
+    """
+
+    k: float = ActionCodebook.k
+    x_range: tuple[float, float] = ActionCodebook.x_range
+    y_range: tuple[float, float] = ActionCodebook.y_range
+    step: float = ActionCodebook.step
     n_path: int = 20  # path waypoints at 1 m arc length (SimLingo)
     n_speed: int = 10  # speed waypoints at 0.25 s (SimLingo)
 
