@@ -3,6 +3,7 @@
     linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --instruction "change to the left lane"
     linkvla-run --images frames/ --overlay out/          # no BUNDLE: the embedded default, exported once
     linkvla-run BUNDLE --video drive.mp4 --plan ar --json plans.jsonl
+    linkvla-run BUNDLE --zenoh --listen tcp/127.0.0.1:7447 --can socketcan:can0     # the service (docs/bridge.md)
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from linkvla.bridge.transport import add_can_args, add_zenoh_args
 
 import linkvla
 
@@ -94,7 +96,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="linkvla-run", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     p.add_argument("bundle", nargs="?", type=Path, help="bundle directory (default: the embedded default model)")
-    src = p.add_mutually_exclusive_group(required=True)
+    src = p.add_mutually_exclusive_group()
     src.add_argument("--image", type=Path, help="one image file")
     src.add_argument("--images", type=Path, help="a directory of image files, in name order")
     src.add_argument("--video", type=Path, help="a video file")
@@ -108,17 +110,34 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
+    svc = p.add_argument_group("service (--zenoh)")
+    svc.add_argument("--zenoh", action="store_true", help="run as a service: frames in and plans out over zenoh")
+    svc.add_argument("--vehicle-id", default="car0", help="key prefix linkvla/<vehicle id> (default car0)")
+    svc.add_argument("--prefix", help="the whole key prefix instead of linkvla/<vehicle id>")
+    svc.add_argument("--camera-key", help="key of the camera frames (default <prefix>/camera), e.g. a ROS 2 topic's key")
+    svc.add_argument("--deadline-ms", type=float, default=250.0,
+                     help="send INVALID on CAN when no fresh plan came within this time (default 250)")
+    svc.add_argument("--heartbeat-ms", type=float, default=50.0, help="CAN status message period (default 50)")
+    add_zenoh_args(p)
+    add_can_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.zenoh == bool(args.image or args.images or args.video):
+        parser.error("give one of --image, --images, --video, or --zenoh to run as a service")
     target = args.target if args.target or args.command else (20.0, 0.0)
     try:
         engine = Engine.load(args.bundle or ensure_default_bundle(), threads=args.threads)
     except BundleError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
+    if args.zenoh:
+        from linkvla.bridge.service import serve
+
+        return serve(engine, args)
     if args.overlay:
         args.overlay.mkdir(parents=True, exist_ok=True)
     sink = open(args.json, "w") if args.json else None

@@ -1,0 +1,251 @@
+"""`linkvla-run --zenoh`: the planner as a service. Frames and inputs in over zenoh, plans out over zenoh and CAN.
+
+Keys under a prefix (default linkvla/<vehicle id>):
+    in   camera (JPEG, PNG, raw LVRW or ROS CompressedImage CDR), ego/speed, nav/target, nav/command, instruction
+    out  plan (JSON), plan/bin (binary layout), plan/ros (nav_msgs/Path CDR), alive (liveliness token),
+         status (queryable: health and counters)
+
+Newest-frame semantics: the subscriber only parks the newest sample in a one-slot mailbox; a frame that
+arrives while a plan runs replaces the parked one, which is counted as dropped. The worker thread decodes,
+plans and publishes. Nothing a sender does can stop the service: malformed payloads are counted and
+dropped with the reason kept in the status.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+
+from linkvla.runtime.engine import Engine
+from linkvla.runtime.preprocess import InputError
+from linkvla.runtime.prompt import PromptError
+
+from . import payloads
+from .canbus import INVALID_PLAN, VALID, CanSender, PlanFrameInput
+
+
+@dataclass
+class Counters:
+    frames_in: int = 0
+    frames_dropped: int = 0  # replaced in the mailbox before a plan took them
+    malformed: int = 0
+    plans_out: int = 0
+    plan_errors: int = 0
+    deadline_misses: int = 0
+    last_latency_ms: float | None = None
+    last_error: str | None = None
+    by_kind: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Keys:
+    camera: str
+    speed: str
+    target: str
+    command: str
+    instruction: str
+    plan: str
+    plan_bin: str
+    plan_ros: str
+    alive: str
+    status: str
+
+    @classmethod
+    def under(cls, prefix: str, camera: str | None = None) -> "Keys":
+        p = prefix.rstrip("/")
+        return cls(camera=camera or f"{p}/camera", speed=f"{p}/ego/speed", target=f"{p}/nav/target",
+                   command=f"{p}/nav/command", instruction=f"{p}/instruction", plan=f"{p}/plan",
+                   plan_bin=f"{p}/plan/bin", plan_ros=f"{p}/plan/ros", alive=f"{p}/alive", status=f"{p}/status")
+
+
+class PlanService:
+    def __init__(self, engine: Engine, session, keys: Keys, *, sender: CanSender | None = None, plan: str = "c2f",
+                 default_target: tuple[float, float] = (20.0, 0.0)):
+        self.engine, self.session, self.keys, self.sender, self.plan_kind = engine, session, keys, sender, plan
+        self.counters = Counters()
+        if sender is not None:
+            sender.counters = self.counters
+        self._cond = threading.Condition()
+        self._mailbox: tuple | None = None
+        self._stop = threading.Event()
+        self._inputs = {"speed": 0.0, "target": default_target, "command": None, "instruction": None}
+        self._seq = 0
+        self._trajectory_id = 0
+        self._entities: list = []
+        self._worker = threading.Thread(target=self._run, name="linkvla-plan", daemon=True)
+        self.started = time.time()
+
+    # ---- lifecycle -----------------------------------------------------------------------------------
+    def start(self) -> "PlanService":
+        import zenoh
+
+        s, k = self.session, self.keys
+        self._entities = [
+            s.declare_subscriber(k.camera, self._on_frame),
+            s.declare_subscriber(k.speed, self._input("speed", payloads.decode_speed)),
+            s.declare_subscriber(k.target, self._input("target", payloads.decode_target)),
+            s.declare_subscriber(k.command, self._input("command", lambda b: payloads.decode_text(b, "command") or None)),
+            s.declare_subscriber(k.instruction, self._input("instruction", lambda b: payloads.decode_text(b, "instruction") or None)),
+            s.declare_queryable(k.status, self._on_status),
+        ]
+        out = dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.INTERACTIVE_HIGH,
+                   express=True, reliability=zenoh.Reliability.RELIABLE)
+        self._pub = {name: s.declare_publisher(key, **out) for name, key in
+                     (("json", k.plan), ("bin", k.plan_bin), ("ros", k.plan_ros))}
+        self._token = s.liveliness().declare_token(k.alive)
+        self._worker.start()
+        return self
+
+    def stop(self) -> dict:
+        """Undeclare everything, stop the worker and the CAN sender; returns the final counters."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        self._worker.join(timeout=5.0)
+        self._token.undeclare()
+        for e in self._entities + list(self._pub.values()):
+            e.undeclare()
+        if self.sender is not None:
+            self.sender.stop()
+            self.counters.deadline_misses = self.sender.deadline_misses
+        return self.status()
+
+    # ---- zenoh callbacks (zenoh's threads: keep them short) ------------------------------------------
+    def _on_frame(self, sample) -> None:
+        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        with self._cond:
+            self.counters.frames_in += 1
+            if self._mailbox is not None:
+                self.counters.frames_dropped += 1
+            self._mailbox = (sample.payload.to_bytes(), attachment, time.monotonic(), time.time_ns())
+            self._cond.notify()
+
+    def _input(self, name: str, parse):
+        def callback(sample) -> None:
+            try:
+                value = parse(sample.payload.to_bytes())
+            except payloads.MalformedPayload as e:
+                self._malformed(f"{sample.key_expr}: {e}")
+                return
+            with self._cond:
+                self._inputs[name] = value
+                if name == "target":
+                    self._inputs["command"] = None
+                elif name == "command" and value:
+                    self._inputs["target"] = None
+        return callback
+
+    def _on_status(self, query) -> None:
+        query.reply(self.keys.status, json.dumps(self.status()))
+
+    def _malformed(self, why: str) -> None:
+        with self._cond:
+            self.counters.malformed += 1
+            self.counters.last_error = why
+
+    def status(self) -> dict:
+        with self._cond:
+            c = asdict(self.counters)
+        if self.sender is not None:
+            c["deadline_misses"] = self.sender.deadline_misses
+            c["can_frames_sent"] = self.sender.frames_sent
+        return {"health": "ok" if not self._stop.is_set() else "stopping", "uptime_s": round(time.time() - self.started, 1),
+                "plan": self.plan_kind, **c}
+
+    # ---- the worker ----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._mailbox is None and not self._stop.is_set():
+                    self._cond.wait(timeout=0.5)
+                if self._stop.is_set():
+                    return
+                payload, attachment, arrived, arrived_ns = self._mailbox
+                self._mailbox = None
+                inputs = dict(self._inputs)
+            self._plan_one(payload, attachment, arrived, arrived_ns, inputs)
+
+    def _plan_one(self, payload, attachment, arrived, arrived_ns, inputs) -> None:
+        try:
+            frame = payloads.decode_frame(payload, attachment)
+        except payloads.MalformedPayload as e:
+            self._malformed(f"{self.keys.camera}: {e}")
+            return
+        self._seq += 1
+        seq = frame.seq if frame.seq is not None else self._seq
+        try:
+            plan = self.engine.plan(frame.image, speed=inputs["speed"], target=inputs["target"],
+                                    command=inputs["command"] if inputs["target"] is None else None,
+                                    instruction=inputs["instruction"], plan=self.plan_kind)
+        except (InputError, PromptError) as e:
+            with self._cond:
+                self.counters.plan_errors += 1
+                self.counters.last_error = f"plan: {e}"
+            return
+        latency_ms = (time.monotonic() - arrived) * 1000
+        record = {"seq": seq, "frame_stamp_ns": frame.stamp_ns if frame.stamp_ns is not None else arrived_ns,
+                  "plan_stamp_ns": time.time_ns(), "latency_ms": round(latency_ms, 2), "frame_kind": frame.kind,
+                  **plan.to_dict()}
+        with self._cond:  # before publishing, so a status query after a plan arrives already counts it
+            self.counters.plans_out += 1
+            self.counters.last_latency_ms = round(latency_ms, 2)
+            self.counters.by_kind[frame.kind] = self.counters.by_kind.get(frame.kind, 0) + 1
+        self._pub["json"].put(payloads.plan_json(record))
+        self._pub["bin"].put(payloads.plan_binary(record))
+        self._pub["ros"].put(payloads.plan_ros_path(record))
+        if self.sender is not None:
+            self._trajectory_id = (self._trajectory_id + 1) % 256
+            self.sender.submit(PlanFrameInput(
+                trajectory_id=self._trajectory_id, status=VALID if plan.valid else INVALID_PLAN,
+                points=[tuple(p) for p in plan.path.tolist() + plan.speed.tolist()], n_path=len(plan.path),
+                desired_speed=plan.controls.desired_speed, frame_time=arrived))
+
+
+def serve(engine: Engine, args) -> int:
+    """Run until SIGINT or SIGTERM; then undeclare, close the bus, print the final counters. Returns 0."""
+    import signal
+
+    import zenoh
+
+    from .canbus import parse_bus
+    from .transport import zenoh_config
+
+    prefix = args.prefix or f"linkvla/{args.vehicle_id}"
+    keys = Keys.under(prefix, camera=args.camera_key)
+    bus = parse_bus(args.can, fd=args.can_fd) if args.can else None
+    logger = None
+    if args.can_log:
+        import can
+
+        logger = can.Logger(args.can_log)
+    if bus is None and logger is not None:
+        import can
+
+        bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=args.can_fd)  # frames go to the log only
+    sender = None
+    if bus is not None:
+        sender = CanSender(bus, fd=args.can_fd, heartbeat_s=args.heartbeat_ms / 1000, deadline_s=args.deadline_ms / 1000,
+                           logger=logger)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = zenoh.open(zenoh_config(args))
+    service = PlanService(engine, session, keys, sender=sender, plan=args.plan).start()
+    if sender is not None:
+        sender.start()
+    print(json.dumps({"serving": prefix, "keys": asdict(keys), "can": args.can, "can_log": args.can_log,
+                      "deadline_ms": args.deadline_ms}), flush=True)
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        final = service.stop()
+        session.close()
+        if bus is not None:
+            bus.shutdown()
+        if logger is not None:
+            logger.stop()
+        print(json.dumps({"stopped": final}), flush=True)
+    return 0

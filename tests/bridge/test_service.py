@@ -1,0 +1,199 @@
+"""The zenoh service with real zenoh sessions on loopback and python-can's virtual bus."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import cv2
+import numpy as np
+import pytest
+from linkvla.bridge import payloads as pl
+from linkvla.bridge.canbus import CanSender
+from linkvla.bridge.candump import Checker
+from linkvla.bridge.service import Keys, PlanService
+from linkvla.runtime import Engine
+from linkvla.runtime.demo import road_frame
+
+zenoh = pytest.importorskip("zenoh")
+
+JPEG = cv2.imencode(".jpg", road_frame(0.001))[1].tobytes()
+
+
+class Harness:
+    def __init__(self, engine, loopback, sender=None):
+        free_port, peer_config = loopback
+        port = free_port()
+        self.keys = Keys.under("linkvla/test")
+        self.service_session = zenoh.open(peer_config(listen=port))
+        self.service = PlanService(engine, self.service_session, self.keys, sender=sender).start()
+        self.client = zenoh.open(peer_config(connect=port))
+        self.plans, self.ros, self.bins = [], [], []
+        self.client.declare_subscriber(self.keys.plan, lambda s: self.plans.append(json.loads(s.payload.to_bytes())))
+        self.client.declare_subscriber(self.keys.plan_ros, lambda s: self.ros.append(s.payload.to_bytes()))
+        self.client.declare_subscriber(self.keys.plan_bin, lambda s: self.bins.append(s.payload.to_bytes()))
+        self.camera = self.client.declare_publisher(self.keys.camera, congestion_control=zenoh.CongestionControl.DROP)
+        time.sleep(0.3)  # let the peers connect
+
+    def wait(self, n, timeout=10.0):
+        end = time.monotonic() + timeout
+        while len(self.plans) < n and time.monotonic() < end:
+            time.sleep(0.02)
+        return self.plans
+
+    def status(self):
+        replies = list(self.client.get(self.keys.status, timeout=5.0))
+        return json.loads(replies[0].ok.payload.to_bytes())
+
+    def close(self):
+        final = self.service.stop()
+        self.client.close()
+        self.service_session.close()
+        return final
+
+
+@pytest.fixture(scope="module")
+def engine(bundles):
+    return Engine.load(bundles["int8"])
+
+
+@pytest.fixture()
+def harness(engine, loopback):
+    h = Harness(engine, loopback)
+    yield h
+    h.close()
+
+
+def test_a_frame_gives_a_plan_on_every_output_key(harness):
+    harness.camera.put(JPEG, attachment=pl.ATTACHMENT.pack(77, 1_700_000_000_000_000_000))
+    (plan,) = harness.wait(1)
+    assert plan["seq"] == 77 and plan["frame_stamp_ns"] == 1_700_000_000_000_000_000
+    assert plan["frame_kind"] == "jpeg" and len(plan["path"]) == 20 and plan["latency_ms"] > 0
+    time.sleep(0.2)
+    assert pl.decode_plan_binary(harness.bins[0])["seq"] == 77
+    np.testing.assert_allclose(pl.decode_ros_path(harness.ros[0])[:, 1], [-p[1] for p in plan["path"]], atol=1e-6)
+    status = harness.status()
+    assert status["plans_out"] == 1 and status["frames_in"] == 1 and status["health"] == "ok"
+
+
+def test_ros_compressed_image_and_inputs_on_their_keys(harness):
+    c = harness.client
+    c.put(harness.keys.speed, b"7.5")
+    c.put(harness.keys.instruction, "change to the left lane".encode())
+    c.put(harness.keys.target, b'{"x": 25, "y": -3.5}')
+    time.sleep(0.2)
+    harness.camera.put(pl.encode_ros_image(JPEG, 42_000_000_001))
+    (plan,) = harness.wait(1)
+    assert plan["frame_kind"] == "ros" and plan["frame_stamp_ns"] == 42_000_000_001
+
+
+def test_malformed_payloads_are_counted_and_dropped_and_the_next_frame_still_plans(harness):
+    raw = pl.encode_raw(road_frame(0.0), 1, 1)
+    for bad in (JPEG[:300], raw[:-10], b"\x00\x01\x00\x00" + os.urandom(64), bytes(50 * 1024 * 1024)):
+        harness.camera.put(bad)
+        time.sleep(0.15)  # one at a time, so none is merely replaced in the mailbox
+    harness.client.put(harness.keys.instruction, b"go \xff\xfe faster")
+    harness.client.put(harness.keys.speed, b"fast")
+    time.sleep(0.3)
+    assert harness.status()["malformed"] == 6
+    harness.camera.put(raw)
+    (plan,) = harness.wait(1)
+    assert plan["frame_kind"] == "raw"
+    status = harness.status()
+    assert status["plans_out"] == 1 and "speed must be a number" in status["last_error"]
+
+
+def test_a_burst_drops_frames_but_every_plan_names_a_real_frame(engine, loopback):
+    class Slow:  # a model four times slower than the 20 ms between frames
+        def __getattr__(self, name):
+            return getattr(engine, name)
+
+        def plan(self, *a, **k):
+            time.sleep(0.08)
+            return engine.plan(*a, **k)
+
+    h = Harness(Slow(), loopback)
+    try:
+        t0 = time.monotonic()
+        for i in range(100):
+            h.camera.put(JPEG, attachment=pl.ATTACHMENT.pack(i, i))
+            time.sleep(max(0.0, t0 + (i + 1) * 0.02 - time.monotonic()))
+        time.sleep(0.5)
+        status = h.status()
+    finally:
+        final = h.close()
+    seqs = [p["seq"] for p in h.plans]
+    assert status["frames_in"] == 100 and status["frames_dropped"] > 50
+    assert 5 <= len(seqs) < 60 and seqs == sorted(seqs) and set(seqs) <= set(range(100))
+    assert final["frames_in"] == final["frames_dropped"] + final["plans_out"]
+    # newest-frame semantics: a plan starts on a frame at most one frame period old, so latency stays near
+    # one plan time (80 ms) instead of growing with the burst (a FIFO would reach seconds)
+    assert max(p["latency_ms"] for p in h.plans) < 1000
+
+
+def test_can_frames_on_a_second_bus_handle_decode_to_the_plan(engine, loopback):
+    channel = f"svc-{os.getpid()}-{time.monotonic_ns()}"
+    tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    sender = CanSender(tx, heartbeat_s=0.05, deadline_s=1.0)
+    h = Harness(engine, loopback, sender=sender)
+    sender.start()
+    try:
+        h.camera.put(JPEG)
+        (plan,) = h.wait(1)
+        time.sleep(0.3)
+    finally:
+        h.close()
+    msgs = []
+    while (m := rx.recv(timeout=0.05)) is not None:
+        msgs.append(m)
+    tx.shutdown()
+    rx.shutdown()
+    checker = Checker()
+    trajs = [t for m in msgs for t in checker.feed(m)]
+    assert checker.errors == [] and len(trajs) == 1
+    assert trajs[0]["status"] == ("VALID" if plan["valid"] else "INVALID_PLAN")
+    np.testing.assert_allclose(trajs[0]["points"], plan["path"] + plan["speed_waypoints"], atol=0.005 + 1e-9)
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
+def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_signal, loopback):
+    free_port, peer_config = loopback
+    port, log = free_port(), tmp_path / "can.log"
+    proc = subprocess.Popen([sys.executable, "-m", "linkvla.runtime.cli", str(bundles["int8"]), "--zenoh",
+                             "--vehicle-id", "t1", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
+                             "--can-log", str(log), "--deadline-ms", "400"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        assert json.loads(proc.stdout.readline())["serving"] == "linkvla/t1"
+        client = zenoh.open(peer_config(connect=port))
+        plans = []
+        client.declare_subscriber("linkvla/t1/plan", lambda s: plans.append(json.loads(s.payload.to_bytes())))
+        time.sleep(0.5)
+        alive = list(client.liveliness().get("linkvla/t1/alive", timeout=3.0))
+        assert len(alive) == 1 and str(alive[0].ok.key_expr) == "linkvla/t1/alive"
+        client.put("linkvla/t1/camera", JPEG, attachment=pl.ATTACHMENT.pack(5, 5))
+        end = time.monotonic() + 10
+        while not plans and time.monotonic() < end:
+            time.sleep(0.05)
+        client.close()
+        assert plans and plans[0]["seq"] == 5
+        time.sleep(0.6)  # past the deadline: INVALID goes out
+        proc.send_signal(stop_signal)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    final = json.loads(out.strip().splitlines()[-1])["stopped"]
+    assert final["plans_out"] == 1 and final["deadline_misses"] >= 1
+    dump = subprocess.run([sys.executable, "-m", "linkvla.bridge.candump", "--log", str(log)], capture_output=True, text=True)
+    trajs = [json.loads(line) for line in dump.stdout.splitlines()]
+    assert dump.returncode == 0, dump.stderr
+    valid = [t for t in trajs if "points" in t and t["points"]]
+    assert len(valid) == 1
+    np.testing.assert_allclose(valid[0]["points"], plans[0]["path"] + plans[0]["speed_waypoints"], atol=0.005 + 1e-9)
+    assert any(t.get("status") == "INVALID_DEADLINE" for t in trajs)
+    assert trajs[-1]["summary"]["last_status"]["state"] == "STOPPING"
