@@ -23,6 +23,13 @@ zenoh = pytest.importorskip("zenoh")
 JPEG = cv2.imencode(".jpg", road_frame(0.001))[1].tobytes()
 
 
+def until(condition, timeout=15.0):
+    end = time.monotonic() + timeout
+    while not condition() and time.monotonic() < end:
+        time.sleep(0.02)
+    return condition()
+
+
 class Harness:
     def __init__(self, engine, loopback, sender=None):
         free_port, peer_config = loopback
@@ -36,17 +43,23 @@ class Harness:
         self.client.declare_subscriber(self.keys.plan_ros, lambda s: self.ros.append(s.payload.to_bytes()))
         self.client.declare_subscriber(self.keys.plan_bin, lambda s: self.bins.append(s.payload.to_bytes()))
         self.camera = self.client.declare_publisher(self.keys.camera, congestion_control=zenoh.CongestionControl.DROP)
-        time.sleep(0.3)  # let the peers connect
+        # connected once the service's queryable answers
+        assert until(lambda: bool(list(self.client.get(self.keys.status, timeout=1.0)))), "zenoh peers did not connect"
 
-    def wait(self, n, timeout=10.0):
-        end = time.monotonic() + timeout
-        while len(self.plans) < n and time.monotonic() < end:
-            time.sleep(0.02)
+    def wait(self, n, timeout=15.0):
+        until(lambda: len(self.plans) >= n, timeout)
         return self.plans
 
     def status(self):
         replies = list(self.client.get(self.keys.status, timeout=5.0))
         return json.loads(replies[0].ok.payload.to_bytes())
+
+    def wait_status(self, done, timeout=15.0):
+        """Poll the status queryable until done(status) holds; returns the last status."""
+        end = time.monotonic() + timeout
+        while not done(status := self.status()) and time.monotonic() < end:
+            time.sleep(0.05)
+        return status
 
     def close(self):
         final = self.service.stop()
@@ -72,7 +85,7 @@ def test_a_frame_gives_a_plan_on_every_output_key(harness):
     (plan,) = harness.wait(1)
     assert plan["seq"] == 77 and plan["frame_stamp_ns"] == 1_700_000_000_000_000_000
     assert plan["frame_kind"] == "jpeg" and len(plan["path"]) == 20 and plan["latency_ms"] > 0
-    time.sleep(0.2)
+    assert until(lambda: harness.bins and harness.ros)
     assert pl.decode_plan_binary(harness.bins[0])["seq"] == 77
     np.testing.assert_allclose(pl.decode_ros_path(harness.ros[0])[:, 1], [-p[1] for p in plan["path"]], atol=1e-6)
     status = harness.status()
@@ -92,13 +105,16 @@ def test_ros_compressed_image_and_inputs_on_their_keys(harness):
 
 def test_malformed_payloads_are_counted_and_dropped_and_the_next_frame_still_plans(harness):
     raw = pl.encode_raw(road_frame(0.0), 1, 1)
-    for bad in (JPEG[:300], raw[:-10], b"\x00\x01\x00\x00" + os.urandom(64), bytes(50 * 1024 * 1024)):
-        harness.camera.put(bad)
-        time.sleep(0.15)  # one at a time, so none is merely replaced in the mailbox
+    bad_frames = (JPEG[:300], raw[:-10], b"\x00\x01\x00\x00" + os.urandom(64), bytes(50 * 1024 * 1024))
+    for i, bad in enumerate(bad_frames, start=1):
+        # BLOCK, not the camera publisher's DROP: this test is about the service, not about zenoh dropping 50 MB
+        harness.client.put(harness.keys.camera, bad, congestion_control=zenoh.CongestionControl.BLOCK)
+        # one at a time, so that none is merely replaced in the mailbox
+        assert harness.wait_status(lambda s, i=i: s["malformed"] == i)["malformed"] == i
     harness.client.put(harness.keys.instruction, b"go \xff\xfe faster")
     harness.client.put(harness.keys.speed, b"fast")
-    time.sleep(0.3)
-    assert harness.status()["malformed"] == 6
+    status = harness.wait_status(lambda s: s["malformed"] == 6)
+    assert status["malformed"] == 6 and status["frames_dropped"] == 0
     harness.camera.put(raw)
     (plan,) = harness.wait(1)
     assert plan["frame_kind"] == "raw"
@@ -116,13 +132,14 @@ def test_a_burst_drops_frames_but_every_plan_names_a_real_frame(engine, loopback
             return engine.plan(*a, **k)
 
     h = Harness(Slow(), loopback)
+    # BLOCK: every frame reaches the service, so only the service's newest-frame policy drops any
+    burst = h.client.declare_publisher(h.keys.camera, congestion_control=zenoh.CongestionControl.BLOCK)
     try:
         t0 = time.monotonic()
         for i in range(100):
-            h.camera.put(JPEG, attachment=pl.ATTACHMENT.pack(i, i))
+            burst.put(JPEG, attachment=pl.ATTACHMENT.pack(i, i))
             time.sleep(max(0.0, t0 + (i + 1) * 0.02 - time.monotonic()))
-        time.sleep(0.5)
-        status = h.status()
+        status = h.wait_status(lambda s: s["frames_in"] == 100 and s["frames_in"] == s["frames_dropped"] + s["plans_out"])
     finally:
         final = h.close()
     seqs = [p["seq"] for p in h.plans]
@@ -143,7 +160,7 @@ def test_can_frames_on_a_second_bus_handle_decode_to_the_plan(engine, loopback):
     try:
         h.camera.put(JPEG)
         (plan,) = h.wait(1)
-        time.sleep(0.3)
+        time.sleep(0.3)  # the sender thread sends the plan's 31 frames right after submit
     finally:
         h.close()
     msgs = []
@@ -171,13 +188,11 @@ def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_
         client = zenoh.open(peer_config(connect=port))
         plans = []
         client.declare_subscriber("linkvla/t1/plan", lambda s: plans.append(json.loads(s.payload.to_bytes())))
-        time.sleep(0.5)
-        alive = list(client.liveliness().get("linkvla/t1/alive", timeout=3.0))
-        assert len(alive) == 1 and str(alive[0].ok.key_expr) == "linkvla/t1/alive"
+        alive = []
+        assert until(lambda: alive.extend(client.liveliness().get("linkvla/t1/alive", timeout=1.0)) or alive)
+        assert str(alive[0].ok.key_expr) == "linkvla/t1/alive"
         client.put("linkvla/t1/camera", JPEG, attachment=pl.ATTACHMENT.pack(5, 5))
-        end = time.monotonic() + 10
-        while not plans and time.monotonic() < end:
-            time.sleep(0.05)
+        until(lambda: plans)
         client.close()
         assert plans and plans[0]["seq"] == 5
         time.sleep(0.6)  # past the deadline: INVALID goes out
