@@ -112,7 +112,8 @@ def test_malformed_payloads_are_counted_and_dropped_and_the_next_frame_still_pla
         # one at a time, so that none is merely replaced in the mailbox
         assert harness.wait_status(lambda s, i=i: s["malformed"] == i)["malformed"] == i
     harness.client.put(harness.keys.instruction, b"go \xff\xfe faster")
-    harness.client.put(harness.keys.speed, b"fast")
+    assert "instruction must be UTF-8" in harness.wait_status(lambda s: s["malformed"] == 5)["last_error"]
+    harness.client.put(harness.keys.speed, b"fast")  # after the instruction's, so last_error is deterministic
     status = harness.wait_status(lambda s: s["malformed"] == 6)
     assert status["malformed"] == 6 and status["frames_dropped"] == 0
     harness.camera.put(raw)
@@ -160,7 +161,7 @@ def test_can_frames_on_a_second_bus_handle_decode_to_the_plan(engine, loopback):
     try:
         h.camera.put(JPEG)
         (plan,) = h.wait(1)
-        time.sleep(0.3)  # the sender thread sends the plan's 31 frames right after submit
+        assert until(lambda: sender.last_id == 1)  # set once the sender thread has sent the plan's 31 frames
     finally:
         h.close()
     msgs = []
@@ -181,7 +182,7 @@ def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_
     port, log = free_port(), tmp_path / "can.log"
     proc = subprocess.Popen([sys.executable, "-m", "linkvla.runtime.cli", str(bundles["int8"]), "--zenoh",
                              "--vehicle-id", "t1", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
-                             "--can-log", str(log), "--deadline-ms", "400"],
+                             "--can-log", str(log), "--deadline-ms", "300"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     try:
         assert json.loads(proc.stdout.readline())["serving"] == "linkvla/t1"
@@ -195,7 +196,7 @@ def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_
         until(lambda: plans)
         client.close()
         assert plans and plans[0]["seq"] == 5
-        time.sleep(0.6)  # past the deadline: INVALID goes out
+        time.sleep(1.0)  # well past the 300 ms deadline: INVALID goes out
         proc.send_signal(stop_signal)
         out, err = proc.communicate(timeout=20)
     finally:
