@@ -1,5 +1,8 @@
-"""linkvla.bridge: zenoh in and out, CAN out to a vehicle controller (needs the `bridge` extra).
+"""linkvla.bridge: the planner as a service (needs the `bridge` extra: eclipse-zenoh, python-can, cantools, rosbags).
 
-Nothing here yet: the service arrives with the bridge issue. The package exists so the layout and the
-`bridge` extra are fixed from the start.
+    service.py    `linkvla-run --zenoh`: frames and inputs in over zenoh, plans out over zenoh and CAN
+    payloads.py   frame formats in (JPEG, PNG, raw BGR, ROS CompressedImage CDR); plan formats out
+    canbus.py     the DBC in assets/, E2E-protected frames, the sender thread (heartbeat, INVALID on deadline)
+    candump.py    `linkvla-can-dump`: check and reassemble plans from a bus or a log
+    transport.py  the zenoh and CAN flags every command shares
 """
