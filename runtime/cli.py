@@ -30,14 +30,21 @@ from .prompt import PromptError
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"}
 
 
-def default_bundle_dir() -> Path:
-    root = Path(os.environ.get("LINKVLA_CACHE", Path.home() / ".cache" / "linkvla-edge"))
-    return root / f"default-{linkvla.__version__}-int8"
+def cache_dir() -> Path:
+    return Path(os.environ.get("LINKVLA_CACHE", Path.home() / ".cache" / "linkvla-edge"))
 
 
-def ensure_default_bundle() -> Path:
-    """The embedded default model as an int8 bundle, exported into the cache on first use (needs torch once)."""
-    path = default_bundle_dir()
+def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
+    return cache_dir() / f"{model}-{linkvla.__version__}-{recipe}"
+
+
+def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
+    """A bundle exported into the cache on first use (needs the export extra once).
+
+    model "default": the embedded default model; a preset name ("internvl2-1b"): that preset with random
+    weights from seed 0, for profiling real sizes without a checkpoint.
+    """
+    path = default_bundle_dir(recipe, model)
     if (path / "bundle.json").is_file():
         return path
     try:
@@ -45,11 +52,19 @@ def ensure_default_bundle() -> Path:
         from linkvla.export.check import check_golden_into_manifest
         from linkvla.export.default import default_model, default_source
     except ImportError as e:
-        raise BundleError(f"no bundle given, and exporting the embedded default needs the export extra ({e}); "
+        raise BundleError(f"no bundle given, and exporting the {model} model needs the export extra ({e}); "
                           "pip install 'linkvla-edge[export]' once, or pass a bundle directory") from None
-    print(f"linkvla-run: exporting the embedded default model to {path} (once)", file=sys.stderr)
-    model, tokenizer = default_model()
-    write_bundle(model, tokenizer, path, recipe="int8", source=default_source())
+    print(f"linkvla: exporting the {model} model ({recipe}) to {path} (once)", file=sys.stderr)
+    if model == "default":
+        net, tokenizer = default_model()
+        source, cases = default_source(), 5
+    else:
+        from linkvla.export import LinkVLA, init_weights, preset
+        from linkvla.export.tokenizer import TINY_TOKENIZER
+
+        net, tokenizer = init_weights(LinkVLA(preset(model)), seed=0).eval(), TINY_TOKENIZER
+        source, cases = {"kind": "random", "preset": model, "seed": 0}, 1
+    write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases)
     check_golden_into_manifest(path)
     return path
 

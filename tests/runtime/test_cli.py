@@ -75,7 +75,7 @@ def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, 
     img = tmp_path / "f.png"
     cv2.imwrite(str(img), road_frame(0.0))
     assert run_main(["--image", str(img)]) == 0
-    assert "exporting the embedded default" in capsys.readouterr().err
+    assert "exporting the default model" in capsys.readouterr().err
     assert run_main(["--image", str(img)]) == 0
     out = capsys.readouterr()
     assert "exporting" not in out.err and json.loads(out.out)["tokens"]

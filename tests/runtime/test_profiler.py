@@ -1,0 +1,82 @@
+"""Shipped profiles validate; linkvla-profile measures, reports and fails by phase."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from linkvla.runtime.profiler import Profile, ProfileError, check, operations
+
+PROFILES = sorted((Path(__file__).resolve().parents[2] / "profiles").glob("*.toml"))
+
+
+def test_the_required_profiles_ship():
+    assert {"tiny-2core", "internvl2-1b-2core"} <= {p.stem for p in PROFILES}
+
+
+@pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.stem)
+def test_every_shipped_profile_validates_and_says_where_its_numbers_come_from(path):
+    profile = Profile.load(path)
+    assert profile.name == path.stem and profile.threads == 2
+    assert profile.p50_ms or profile.p99_ms
+    assert path.read_text().lstrip().startswith("#")  # the comment that sources the budgets
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('quantization = "int8"', 'quantization = "fp8"'), "quantization must be one of"),
+    (lambda t: t.replace("action = 5.0", "actoin = 5.0"), "unknown phase 'actoin'"),
+    (lambda t: t.replace("total = 20.0", "total = -1"), "positive number"),
+    (lambda t: t.replace("[deployment]", "[deploy]"), "lacks 'deployment'"),
+    (lambda t: t + "\n[[broken", "cannot read profile"),
+])
+def test_bad_profiles_name_the_field(tmp_path, edit, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edit((Path(PROFILES[0]).parent / "tiny-2core.toml").read_text()))
+    with pytest.raises(ProfileError, match=message):
+        Profile.load(bad)
+
+
+def test_check_names_each_exceeded_budget():
+    profile = Profile(name="t", threads=2, model="default", quantization="int8", tiles_per_frame=2, plan="c2f",
+                      commentary=False, p50_ms={"refine": 1.0, "total": 10.0}, p99_ms={"decode": 5.0},
+                      peak_rss_vs_bundle=1.3)
+    report = {"phases_ms": {"refine": {"p50": 2.5, "p99": 3.0}, "total": {"p50": 9.0, "p99": 12.0}},
+              "peak_rss_mb": 140.0, "bundle_mb": 100.0}
+    assert check(profile, report) == ["refine p50 2.50 ms > budget 1 ms (2.5x)",
+                                      "decode: budgeted but not measured in a c2f plan",
+                                      "peak RSS 140 MB > 1.3 x bundle (100 MB)"]
+
+
+def test_operation_counts_of_the_real_size_model():
+    manifest = {"model": {"vision": {"image_size": 448, "patch_size": 14, "hidden": 1024, "mlp": 4096, "layers": 24},
+                          "language": {"hidden": 896, "heads": 14, "kv_heads": 2, "layers": 24, "intermediate": 4864}},
+                "image": {"tiles_per_frame": 2}, "layout": {"n_action": 5656}}
+    ops = operations(manifest, prompt_tokens=560)
+    # vision: 2 tiles x 1025 tokens x 2 x 302M weights in the 24 blocks is about 1.24 TOPs, attention adds ~0.2
+    assert 1.3e12 < ops["encode_image"] < 1.6e12
+    # prefill: 560 tokens x 2 x 358M decoder weights = 0.40 TOPs, plus attention
+    assert 0.40e12 < ops["prefill"] < 0.45e12
+
+
+def test_tiny_profile_runs_and_passes_its_budget(bundles, tmp_path):
+    """What CI runs: the profile in a fresh process, as a user would."""
+    report = tmp_path / "tiny.json"
+    out = subprocess.run([sys.executable, "-m", "linkvla.runtime.profiler", str(PROFILES[-1].parent / "tiny-2core.toml"),
+                          "--bundle", str(bundles["int8"]), "--frames", "50", "--report", str(report)],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "tiny-2core: within budget" in out.stdout
+    r = json.loads(report.read_text())
+    assert r["frames"] == 50 and len(r["cores"]) == 2 and r["budget_failures"] == []
+    assert {"p50", "p90", "p99"} == set(r["phases_ms"]["total"]) and r["phases_ms"]["action"]["p50"] > 0
+    assert r["throughput_gops"]["prefill"] > 0 and report.with_suffix(".png").stat().st_size > 10_000
+
+
+def test_an_impossible_budget_fails_naming_the_phase(bundles, tmp_path):
+    strict = tmp_path / "strict.toml"
+    strict.write_text((PROFILES[-1].parent / "tiny-2core.toml").read_text().replace("prefill = 5.0", "prefill = 0.0001"))
+    out = subprocess.run([sys.executable, "-m", "linkvla.runtime.profiler", str(strict), "--bundle", str(bundles["int8"]),
+                          "--frames", "5", "--report", str(tmp_path / "s.json")],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert out.returncode == 1 and "over budget: prefill p50" in out.stderr
