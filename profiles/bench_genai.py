@@ -3,7 +3,8 @@
     # once, in a separate venv with onnxruntime-genai (it brings its own onnxruntime):
     python -m onnxruntime_genai.models.builder -i QWEN2_HF_DIR -o GENAI_DIR -p int4 -e cpu
     # then, in the project's venv, timing both with the same onnxruntime and session options:
-    .venv/bin/python profiles/bench_genai.py BUNDLE GENAI_DIR [GENAI_DIR ...]
+    .venv/bin/python profiles/bench_genai.py BUNDLE GENAI_DIR [GENAI_DIR ...] [--hf QWEN2_HF_DIR]
+With --hf, transformers' Qwen2ForCausalLM on the same weights (float32, eager, 2 threads) is timed too.
 
 Phases (the issue's): a 300-token prefill, a 30-token chunk on a 300-token cache (our refine graph),
 one decode step on a 330-token cache. Median of 7 runs after 2 warm-ups, 2 threads, 2 pinned cores.
@@ -82,10 +83,42 @@ def genai(model_dir: Path) -> dict:
             "inputs": sorted(inputs)[:4]}
 
 
+def hf_eager(hf_dir: Path) -> dict:
+    import torch
+    import transformers
+
+    torch.set_num_threads(2)
+    model = transformers.Qwen2ForCausalLM.from_pretrained(str(hf_dir), dtype=torch.float32).eval()
+    ids = torch.from_numpy(np.random.default_rng(0).integers(0, 150000, 300))[None]
+
+    def cache_after(tokens: torch.Tensor, past=None):
+        return model(input_ids=tokens, past_key_values=past, use_cache=True).past_key_values
+
+    with torch.no_grad():
+        import copy
+
+        c300 = cache_after(ids)
+        c330 = cache_after(torch.arange(30)[None] + 1000, copy.deepcopy(c300))
+        return {"prefill_300": median_ms(lambda: model(input_ids=ids, use_cache=True)),
+                "chunk_30_on_300": median_ms(lambda: model(input_ids=torch.arange(30)[None] * 100,
+                                                           past_key_values=copy.deepcopy(c300), use_cache=True)),
+                "decode_on_330": median_ms(lambda: model(input_ids=torch.tensor([[5]]),
+                                                         past_key_values=copy.deepcopy(c330), use_cache=True))}
+
+
 def main() -> None:
     os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:2])
-    bundle, peers = Path(sys.argv[1]), [Path(p) for p in sys.argv[2:]]
+    argv = sys.argv[1:]
+    hf = None
+    if "--hf" in argv:
+        i = argv.index("--hf")
+        hf, argv = Path(argv[i + 1]), argv[:i] + argv[i + 2:]
+    bundle, peers = Path(argv[0]), [Path(p) for p in argv[1:]]
     report = {"ours": ours(bundle)}
+    if hf is not None:
+        report["transformers_eager"] = hf_eager(hf)
+        report["ratio_vs_transformers"] = {k: round(report["ours"][k] / report["transformers_eager"][k], 3)
+                                           for k in report["transformers_eager"]}
     for p in peers:
         report[f"genai:{p.name}"] = genai(p)
     for p in peers:
