@@ -14,28 +14,20 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+from benchmarks import median_ms as _median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import Phases, session_options
 
-RUNS, WARMUP = 7, 2
+RUNS = 7
 
 
 def median_ms(fn) -> float:
-    for _ in range(WARMUP):
-        fn()
-    times = []
-    for _ in range(RUNS):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return round(statistics.median(times), 2)
+    return round(_median_ms(fn, runs=RUNS), 2)
 
 
 def ours(bundle_dir: Path) -> dict:
