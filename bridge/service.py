@@ -220,10 +220,8 @@ def serve(engine: Engine, args) -> int:
         import can
 
         logger = can.Logger(args.can_log)
-    if bus is None and logger is not None:
-        import can
-
-        bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=args.can_fd)  # frames go to the log only
+        if bus is None:  # no bus named: a private virtual bus, so the frames go to the log only
+            bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=args.can_fd)
     sender = None
     if bus is not None:
         sender = CanSender(bus, fd=args.can_fd, heartbeat_s=args.heartbeat_ms / 1000, deadline_s=args.deadline_ms / 1000,

@@ -30,6 +30,10 @@ PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "pref
           "decode", "decode_tokens", "action", "total")
 
 
+# What every profiled frame asks for; the throughput estimate counts the tokens of this same prompt.
+FRAME_INPUTS = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
+
+
 class ProfileError(ValueError):
     """A profile file that does not say what a profile must; the message names the field."""
 
@@ -114,8 +118,8 @@ def plan_prompt_ids(engine: Engine) -> np.ndarray:
     from .prompt import build_prompt
 
     return build_prompt(engine.tokenizer, engine.layout, engine.codebook, n_image_tokens=engine.n_image_tokens,
-                        speed=6.0, target=np.array([[30.0, -2.0]]), instruction="go faster",
-                        template=engine.template).ids
+                        speed=FRAME_INPUTS["speed"], target=np.array([FRAME_INPUTS["target"]]),
+                        instruction=FRAME_INPUTS["instruction"], template=engine.template).ids
 
 
 def _frame() -> np.ndarray:
@@ -132,8 +136,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int) -> dict:
     frame = _frame()
     samples: dict[str, list[float]] = {}
     for i in range(warmup + frames):
-        plan = engine.plan(frame, speed=6.0, target=(30.0, -2.0), instruction="go faster", plan=profile.plan,
-                           cot=profile.commentary)
+        plan = engine.plan(frame, **FRAME_INPUTS, plan=profile.plan, cot=profile.commentary)
         if i < warmup:
             continue
         t = dict(plan.timings_ms)
