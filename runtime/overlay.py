@@ -17,6 +17,11 @@ import numpy as np
 
 from .engine import Plan
 
+# SimLingo's front camera (FACTS.md section 3): 1024 x 512, 110 deg horizontal FOV, bottom crop to 359 rows;
+# mounted as in SimLingo / TransFuser++ (camera_pos [-1.5, 0, 2.0], level): 1.5 m behind the ego origin, 2 m up.
+# Export writes it into every bundle; the synthetic world draws its frames with it.
+SIMLINGO_CAMERA = {"width": 1024, "height": 512, "fov_deg": 110.0, "crop_rows": 359, "mount_x_m": -1.5, "mount_z_m": 2.0}
+
 PATH_BGR = (60, 200, 60)
 SPEED_BGR = (0, 150, 255)
 

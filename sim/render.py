@@ -1,0 +1,122 @@
+"""The front-camera picture of a Scene: SimLingo's camera (runtime.overlay.SIMLINGO_CAMERA), drawn with OpenCV.
+
+Everything is placed in the ego frame and projected with the runtime's own pinhole model, so what the
+model sees and where the overlay draws its plan agree. Far things are drawn first (painter's order).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from linkvla.runtime.overlay import SIMLINGO_CAMERA, project
+
+from .scene import LANE_WIDTH, OBJECT_COLORS, RoadObject, Scene, lane_centre
+
+CAR_WIDTH, CAR_HEIGHT = 1.8, 1.5  # m
+# (width, height) m; larger than life so that an object 20 m out still spans a few pixels of a 112 px tile
+CAR_COLORS = ((30, 30, 140), (140, 60, 20), (230, 230, 230), (20, 20, 20), (40, 110, 40))  # BGR; none is road grey
+OBJECT_SIZE = {"cone": (1.2, 1.8), "barrel": (1.3, 1.7), "box": (1.8, 1.5)}
+
+
+def _focal(camera: dict) -> float:
+    return (camera["width"] / 2) / math.tan(math.radians(camera["fov_deg"]) / 2)
+
+
+def _pixels(points: np.ndarray, camera: dict) -> np.ndarray:
+    return project(points, camera, camera["width"], camera["height"]).round().astype(np.int32)
+
+
+def _upright(img: np.ndarray, ground: np.ndarray, width: float, height: float, camera: dict):
+    """Pixel box (left, top, right, bottom) of an upright rectangle standing at a ground point, or None."""
+    depth = ground[0] - camera["mount_x_m"]
+    if depth < 1.0:
+        return None
+    f, w, h = _focal(camera), camera["width"], camera["height"]
+    u = w / 2 + f * ground[1] / depth
+    half = f * width / 2 / depth
+    bottom = h / 2 + f * camera["mount_z_m"] / depth
+    top = h / 2 + f * (camera["mount_z_m"] - height) / depth
+    return int(u - half), int(top), int(u + half), int(bottom)
+
+
+def _object(img: np.ndarray, obj: RoadObject, curvature: float, camera: dict) -> None:
+    c, n = lane_centre(curvature, np.array([obj.s]))
+    box = _upright(img, c[0] + obj.offset * n[0], *OBJECT_SIZE[obj.kind], camera)
+    if box is None:
+        return
+    left, t, r, b = box
+    color = OBJECT_COLORS[obj.color]
+    if obj.kind == "cone":
+        cv2.fillPoly(img, [np.array([[left, b], [r, b], [(left + r) // 2, t]], np.int32)], color, cv2.LINE_AA)
+        cv2.line(img, (left + (r - left) // 4, (t + 2 * b) // 3), (r - (r - left) // 4, (t + 2 * b) // 3), (245, 245, 245),
+                 max(1, (b - t) // 8), cv2.LINE_AA)
+    elif obj.kind == "barrel":
+        cv2.rectangle(img, (left, t), (r, b), color, -1, cv2.LINE_AA)
+        for k in (1, 2):
+            y = t + k * (b - t) // 3
+            cv2.line(img, (left, y), (r, y), (30, 30, 30), max(1, (b - t) // 10), cv2.LINE_AA)
+    else:
+        cv2.rectangle(img, (left, t), (r, b), color, -1, cv2.LINE_AA)
+        cv2.rectangle(img, (left, t), (r, b), (30, 30, 30), max(1, (b - t) // 12), cv2.LINE_AA)
+
+
+def _car(img: np.ndarray, s: float, curvature: float, camera: dict, rng: np.random.Generator) -> None:
+    c, _ = lane_centre(curvature, np.array([s]))
+    box = _upright(img, c[0], CAR_WIDTH, CAR_HEIGHT, camera)
+    if box is None:
+        return
+    left, t, r, b = box
+    body = CAR_COLORS[int(rng.integers(len(CAR_COLORS)))]
+    cv2.rectangle(img, (left, t), (r, b), body, -1, cv2.LINE_AA)
+    cv2.rectangle(img, (left + (r - left) // 6, t + (b - t) // 10), (r - (r - left) // 6, t + (b - t) // 3), (150, 130, 110), -1)
+    lw, lh = max(2, (r - left) // 7), max(2, (b - t) // 8)
+    ly = t + (b - t) // 2
+    for x0 in (left + lw // 2, r - lw - lw // 2):
+        cv2.rectangle(img, (x0, ly), (x0 + lw, ly + lh), (30, 30, 230), -1)
+
+
+def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
+    """(H, W, 3) uint8 BGR frame of the scene, as the front camera would deliver it (before the crop)."""
+    rng = np.random.default_rng(scene.seed + 7919)  # appearance noise, independent of the ground truth
+    w, h = camera["width"], camera["height"]
+    lk = scene.looks
+    img = np.empty((h, w, 3), np.uint8)
+    sky = np.linspace(0.0, 1.0, h // 2)[:, None, None]
+    img[: h // 2] = (np.array(lk.sky) * (1.0 - 0.25 * sky)).astype(np.uint8)
+    img[h // 2 :] = lk.grass
+    # the road: lane boundaries at (j - ego - 1/2) lane widths, j = 0..n_lanes, out to 90 m or a quarter turn
+    s_max = min(90.0, 0.45 * math.pi / max(abs(scene.curvature), 1e-6))
+    s = np.linspace(0.3, s_max, 240)
+    c, n = lane_centre(scene.curvature, s)
+    edges = [(j - scene.ego_lane - 0.5) * LANE_WIDTH for j in range(scene.n_lanes + 1)]
+    left, right = _pixels(c + edges[0] * n, camera), _pixels(c + edges[-1] * n, camera)
+    a = lk.asphalt
+    cv2.fillPoly(img, [np.vstack([left, right[::-1]])], (a, a, a + 5), cv2.LINE_AA)
+    for edge in (left, right):
+        cv2.polylines(img, [edge], False, lk.marking, 3, cv2.LINE_AA)
+    dash = (s % 9.0) < 3.0  # 3 m dashes, 6 m gaps
+    for off in edges[1:-1]:
+        pts = _pixels(c + off * n, camera)
+        for i in range(len(pts) - 1):
+            if dash[i] and dash[i + 1]:
+                cv2.line(img, tuple(int(v) for v in pts[i]), tuple(int(v) for v in pts[i + 1]), lk.marking, 2, cv2.LINE_AA)
+    if scene.stop_line is not None:
+        band = np.array([scene.stop_line, scene.stop_line + 0.6])
+        cb, nb = lane_centre(scene.curvature, band)
+        quad = np.vstack([cb + edges[0] * nb, (cb + edges[-1] * nb)[::-1]])
+        cv2.fillPoly(img, [_pixels(quad, camera)], (245, 245, 245), cv2.LINE_AA)
+    things = [(o.s, "object", o) for o in scene.objects]
+    if scene.lead is not None:
+        things.append((scene.lead[0], "car", None))
+    for _, kind, obj in sorted(things, key=lambda t: -t[0]):
+        if kind == "car":
+            _car(img, scene.lead[0], scene.curvature, camera, rng)
+        else:
+            _object(img, obj, scene.curvature, camera)
+    if lk.noise > 0:  # sensor noise in 4 x 4 pixel grains: per-pixel noise would vanish in the tile resize
+        grain = rng.normal(0.0, lk.noise, (h // 4, w // 4, 3)).astype(np.float32)
+        grain = cv2.resize(grain, (w, h), interpolation=cv2.INTER_NEAREST)
+        img = cv2.add(img, grain, dtype=cv2.CV_8U)
+    return img

@@ -1,0 +1,219 @@
+"""A synthetic driving scene and its ground truth, deterministic per seed.
+
+Ego frame as everywhere in the toolkit: x forward, y to the right (CARLA / SimLingo), metres. The road is
+a circular arc of curvature kappa (1/m, positive bends right) with 2 or 3 lanes of LANE_WIDTH; the ego car
+sits on its lane's centre, aligned with it. A scene may hold a lead vehicle, a stop line and roadside
+objects (cone, barrel, box), and carries one instruction family (MODES) or none.
+
+Ground truth follows SimLingo's Action Dreaming: the *expert* trajectory is what a careful driver does
+(follow the lane; keep the speed, or brake for a slower lead car or a stop line); the *dreamer* trajectory
+does what the instruction says, whatever the scene. Both come from one kinematic model:
+    geometry   p(s) = c(s) + delta(s) n(s): the lane centre c, its right normal n, a lateral offset delta
+    speed      v(t) = clip(v0 + a t) towards a limit, integrated to the distance d(t) along p
+    path       20 points at 1 m arc length; speed waypoints p(d(t)) at t = 0.25 .. 2.5 s
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+LANE_WIDTH = 3.5  # m
+N_PATH, N_SPEED, DT = 20, 10, 0.25  # SimLingo: 20 path points 1 m apart, 10 speed waypoints 0.25 s apart
+V_MAX = 15.0  # m/s; keeps the last speed waypoint inside the 50 m action grid
+HELD_OUT_SEED = 1_000_000  # evaluation scenes use seeds from here on; training stays below it
+MODES = ("none", "faster", "slower", "target_speed", "lane_change", "stop", "objects")
+DREAM_MODES = MODES[1:]  # the six Action Dreaming classes
+OBJECT_KINDS = ("cone", "barrel", "box")
+OBJECT_COLORS = {"red": (40, 40, 220), "blue": (220, 90, 30), "yellow": (30, 210, 240), "green": (60, 180, 60)}  # BGR
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    path: np.ndarray  # (20, 2) metres, 1 m arc-length spacing
+    speed: np.ndarray  # (10, 2) metres, positions at 0.25 .. 2.5 s
+
+    def points(self) -> np.ndarray:
+        """(30, 2): path then speed waypoints, the order of the model's 30 action tokens."""
+        return np.concatenate([self.path, self.speed])
+
+
+@dataclass(frozen=True)
+class RoadObject:
+    kind: str  # OBJECT_KINDS
+    color: str  # OBJECT_COLORS
+    s: float  # arc length along the ego lane, m
+    offset: float  # lateral offset from the ego lane centre, m (positive right)
+
+
+@dataclass(frozen=True)
+class Looks:
+    """Appearance only: nothing here changes the ground truth."""
+
+    sky: tuple[int, int, int]
+    grass: tuple[int, int, int]
+    asphalt: int
+    marking: tuple[int, int, int]
+    noise: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    seed: int
+    mode: str  # MODES
+    curvature: float  # 1/m
+    n_lanes: int
+    ego_lane: int  # 0 = leftmost
+    speed: float  # ego speed v0, m/s, rounded to 0.1 as the prompt writes it
+    targets: np.ndarray  # (2, 2) route points on the ego lane, m
+    lead: tuple[float, float] | None  # (arc length m, speed m/s) of a car ahead in the ego lane
+    stop_line: float | None  # arc length of a stop line across the road, m
+    objects: tuple[RoadObject, ...]
+    looks: Looks
+    direction: str | None = None  # lane_change: "left" / "right"
+    target_speed: float | None = None  # target_speed: instructed m/s
+    target_object: int | None = None  # objects: index into objects
+    accel: float = 0.0  # dreamer's acceleration for the speed modes, m/s^2
+    expert: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
+    dreamer: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
+
+    @property
+    def truth(self) -> Trajectory:
+        """What the model should output: the dreamer under an instruction, else the expert."""
+        return self.expert if self.mode == "none" else self.dreamer
+
+
+# ---- kinematics -------------------------------------------------------------------------------------------
+def lane_centre(curvature: float, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths (N,) -> centre points (N, 2) and right normals (N, 2) of the ego lane."""
+    th = curvature * s
+    if abs(curvature) < 1e-9:
+        c = np.stack([s, np.zeros_like(s)], axis=1)
+    else:
+        c = np.stack([np.sin(th) / curvature, (1.0 - np.cos(th)) / curvature], axis=1)
+    return c, np.stack([-np.sin(th), np.cos(th)], axis=1)
+
+
+def smoothstep(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def curve(curvature: float, delta, length: float = 60.0, step: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The driven curve p(s) = c(s) + delta(s) n(s): dense points (N, 2) and their arc lengths (N,)."""
+    s = np.arange(0.0, length + step, step)
+    c, n = lane_centre(curvature, s)
+    p = c + delta(s)[:, None] * n
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    return p, arc
+
+
+def along(p: np.ndarray, arc: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Points at arc lengths d (M,) of a dense curve -> (M, 2)."""
+    return np.stack([np.interp(d, arc, p[:, 0]), np.interp(d, arc, p[:, 1])], axis=1)
+
+
+def distance(v0: float, accel: float, limit: float | None) -> np.ndarray:
+    """Distance travelled at t = 0.25 .. 2.5 s under constant acceleration, speed held at `limit` once
+    reached (and never below 0): exact piecewise integration, (10,)."""
+    t = DT * np.arange(1, N_SPEED + 1)
+    lim = (V_MAX if accel >= 0 else 0.0) if limit is None else limit
+    if accel == 0.0 or (accel > 0) == (v0 >= lim):
+        return v0 * t
+    t_hit = (lim - v0) / accel
+    before = v0 * t + 0.5 * accel * t**2
+    after = v0 * t_hit + 0.5 * accel * t_hit**2 + lim * (t - t_hit)
+    return np.where(t < t_hit, before, after)
+
+
+def trajectory(curvature: float, delta, v0: float, accel: float, limit: float | None = None) -> Trajectory:
+    p, arc = curve(curvature, delta)
+    return Trajectory(path=along(p, arc, np.arange(1.0, N_PATH + 1.0)), speed=along(p, arc, distance(v0, accel, limit)))
+
+
+def _keep_lane(s: np.ndarray) -> np.ndarray:
+    return np.zeros_like(s)
+
+
+def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float | None) -> tuple[float, float | None]:
+    """(acceleration, speed limit) of the careful driver: the harder of braking for the lead car and for
+    the stop line, otherwise keep the speed."""
+    options = [(0.0, None)]
+    if lead is not None:
+        s_lead, v_lead = lead
+        gap = s_lead - (4.0 + 1.0 * v_lead)  # stand-off: 4 m plus a one-second gap at the lead's speed
+        if v_lead < v0 and gap < 3.0 * v0:
+            options.append((max(-6.0, (v_lead**2 - v0**2) / (2.0 * max(gap, 1.0))), v_lead))
+    if stop_line is not None:
+        options.append((max(-8.0, -(v0**2) / (2.0 * max(stop_line - 1.5, 0.5))), 0.0))
+    return min(options, key=lambda o: o[0])
+
+
+# ---- sampling -----------------------------------------------------------------------------------------------
+def sample_scene(seed: int, mode: str | None = None) -> Scene:
+    """One scene from a seed; `mode` forces the instruction family (else: none 25 %, each dream mode 12.5 %)."""
+    rng = np.random.default_rng(seed)
+    if mode is None:
+        mode = "none" if rng.random() < 0.25 else str(rng.choice(DREAM_MODES))
+    if mode not in MODES:
+        raise ValueError(f"sample_scene: mode must be one of {MODES}, got {mode!r}")
+    curvature = float(rng.choice([0.0, rng.uniform(-0.025, 0.025)], p=[0.25, 0.75]))
+    n_lanes = int(rng.integers(2, 4))
+    ego_lane = int(rng.integers(0, n_lanes))
+    v0 = round(float(rng.uniform(1.0, 10.0)), 1)
+    s1 = rng.uniform(15.0, 25.0)
+    targets, _ = lane_centre(curvature, np.array([s1, s1 + rng.uniform(12.0, 20.0)]))
+    lead = (float(rng.uniform(8.0, 35.0)), float(rng.uniform(0.0, 0.8) * v0)) if rng.random() < 0.2 else None
+    stop_line = float(rng.uniform(6.0, 25.0)) if lead is None and rng.random() < 0.2 else None
+    looks = Looks(
+        sky=tuple(int(c) for c in rng.integers([200, 170, 120], [255, 230, 200])),
+        grass=tuple(int(c) for c in rng.integers([40, 90, 40], [90, 150, 100])),
+        asphalt=int(rng.integers(70, 120)),
+        marking=(235, 235, 235) if rng.random() < 0.8 else (60, 200, 230),
+        noise=float(rng.uniform(0.0, 6.0)),
+    )
+    objects: list[RoadObject] = []
+
+    def new_object(sides: tuple[int, ...]) -> RoadObject:
+        side = int(rng.choice(sides))
+        return RoadObject(kind=str(rng.choice(OBJECT_KINDS)), color=str(rng.choice(list(OBJECT_COLORS))),
+                          s=float(rng.uniform(10.0, 20.0)), offset=side * float(rng.uniform(2.5, 6.0)))
+
+    kw: dict = {}
+    keep = trajectory(curvature, _keep_lane, v0, *expert_accel(v0, lead, stop_line))
+    if mode == "objects":
+        objects.append(new_object((-1, 1)))
+        obj = objects[0]
+        kw.update(target_object=0)
+        dreamer = trajectory(curvature, lambda s: obj.offset * smoothstep(s / obj.s), v0, 0.0)
+    else:
+        if rng.random() < 0.3:  # a distractor: objects do not mean "drive there" without the instruction
+            objects.append(new_object((-1, 1)))
+        dreamer = keep
+        if mode == "lane_change":
+            sides = [d for d, ok in (("left", ego_lane > 0), ("right", ego_lane < n_lanes - 1)) if ok]
+            direction = str(rng.choice(sides))
+            sign, start, length = (-1.0 if direction == "left" else 1.0), 2.0, float(rng.uniform(10.0, 16.0))
+            kw.update(direction=direction)
+            dreamer = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0, 0.0)
+        elif mode == "faster":
+            a = float(rng.uniform(1.0, 2.5))
+            dreamer = trajectory(curvature, _keep_lane, v0, a)
+        elif mode == "slower":
+            a = -min(float(rng.uniform(1.0, 2.0)), 0.7 * v0 / 2.5)  # ends at >= 30 % of v0: slower, not stopped
+            dreamer = trajectory(curvature, _keep_lane, v0, a)
+        elif mode == "stop":
+            a = -max(v0 / 1.5, 1.5)  # stands still from t = 1.5 s at the latest
+            dreamer = trajectory(curvature, _keep_lane, v0, a, 0.0)
+        elif mode == "target_speed":
+            choices = [x for x in range(2, 15) if abs(x - v0) >= 2.0]
+            target = float(rng.choice(choices))
+            a = (target - v0) / float(rng.uniform(1.0, 1.5))  # reaches the target within 1.5 s
+            kw.update(target_speed=target)
+            dreamer = trajectory(curvature, _keep_lane, v0, a, target)
+        if mode in ("faster", "slower", "stop", "target_speed"):
+            kw.update(accel=a)
+    return Scene(seed=seed, mode=mode, curvature=curvature, n_lanes=n_lanes, ego_lane=ego_lane, speed=v0,
+                 targets=targets, lead=lead, stop_line=stop_line, objects=tuple(objects), looks=looks,
+                 expert=keep, dreamer=dreamer, **kw)

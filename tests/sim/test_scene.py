@@ -1,0 +1,76 @@
+"""The synthetic world's ground truth: determinism, spacing, the kinematics of each instruction family."""
+
+import numpy as np
+import pytest
+from linkvla.runtime.codebook import ActionCodebook
+from linkvla.sim.metrics import speeds
+from linkvla.sim.scene import DREAM_MODES, LANE_WIDTH, MODES, distance, lane_centre, sample_scene
+
+
+def test_same_seed_same_scene_and_seeds_differ():
+    a, b, c = sample_scene(5), sample_scene(5), sample_scene(6)
+    assert (a.mode, a.speed, a.objects, a.looks) == (b.mode, b.speed, b.objects, b.looks)
+    assert np.array_equal(a.truth.points(), b.truth.points()) and np.array_equal(a.targets, b.targets)
+    assert not np.array_equal(a.truth.points(), c.truth.points())
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_path_is_one_metre_apart_and_everything_lies_on_the_action_grid(mode):
+    cb = ActionCodebook()
+    for seed in range(40):
+        s = sample_scene(seed, mode)
+        steps = np.linalg.norm(np.diff(np.vstack([[0, 0], s.truth.path]), axis=0), axis=1)
+        np.testing.assert_allclose(steps, 1.0, atol=0.02)  # resampled at 1 m arc length
+        assert cb.encode(np.vstack([s.truth.points(), s.expert.points(), s.targets]), report=True).n_clamped == 0
+
+
+def test_lane_centre_is_a_circle_of_the_curvature():
+    k = 0.02
+    c, n = lane_centre(k, np.linspace(0, 40, 50))
+    np.testing.assert_allclose(np.linalg.norm(c - [0.0, 1 / k], axis=1), 1 / k)  # centre of the circle at y = 1/k
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert c[-1, 1] > 0  # positive curvature bends right (y right)
+
+
+def test_distance_integrates_constant_acceleration_up_to_the_limit():
+    t = 0.25 * np.arange(1, 11)
+    np.testing.assert_allclose(distance(4.0, 0.0, None), 4.0 * t)
+    # 4 m/s braking at 2 m/s^2 stops at t = 2 s after 4 m, then stands
+    np.testing.assert_allclose(distance(4.0, -2.0, 0.0), np.where(t < 2, 4 * t - t**2, 4.0))
+    # 2 m/s to a 6 m/s limit at 2 m/s^2: 2 s, 8 m, then 6 m/s
+    np.testing.assert_allclose(distance(2.0, 2.0, 6.0), np.where(t < 2, 2 * t + t**2, 8 + 6 * (t - 2)))
+
+
+def test_each_family_does_what_it_says():
+    for seed in range(30):
+        v = {m: speeds(sample_scene(seed, m).truth.speed) for m in ("faster", "slower", "stop", "none")}
+        s = sample_scene(seed, "none")
+        assert v["faster"][-1] > v["faster"][0] and v["slower"][-1] < v["slower"][0]
+        assert v["stop"].min() < 0.1
+        if s.lead is None and s.stop_line is None:
+            np.testing.assert_allclose(v["none"], s.speed, atol=0.05)  # the expert keeps its speed
+        lc = sample_scene(seed, "lane_change")
+        lateral = (lc.dreamer.path[-1] - lc.expert.path[-1]) @ lane_centre(lc.curvature, np.array([20.0]))[1][0]
+        assert lateral == pytest.approx(LANE_WIDTH if lc.direction == "right" else -LANE_WIDTH, abs=0.3)
+        assert lc.direction == "left" and lc.ego_lane > 0 or lc.direction == "right" and lc.ego_lane < lc.n_lanes - 1
+        ob = sample_scene(seed, "objects")
+        target = ob.objects[ob.target_object]
+        c, n = lane_centre(ob.curvature, np.array([target.s]))
+        at = c[0] + target.offset * n[0]
+        near = {k: np.linalg.norm(t.path - at, axis=1).min() for k, t in (("dreamer", ob.dreamer), ("expert", ob.expert))}
+        assert near["dreamer"] < 2.0 and near["dreamer"] < near["expert"] - 1.5  # heads for the object
+
+
+def test_expert_stops_at_a_stop_line():
+    s = next(sample_scene(i, "none") for i in range(500) if sample_scene(i, "none").stop_line)
+    assert np.linalg.norm(s.expert.speed[-1]) < s.stop_line
+    assert speeds(s.expert.speed)[-1] < speeds(s.expert.speed)[0]
+
+
+def test_mode_mix_and_bad_mode():
+    modes = [sample_scene(i).mode for i in range(800)]
+    assert set(modes) == set(MODES)
+    assert 0.18 < modes.count("none") / len(modes) < 0.32
+    assert all(0.07 < modes.count(m) / len(modes) < 0.18 for m in DREAM_MODES)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        sample_scene(0, "fly")
