@@ -164,7 +164,9 @@ def import_internvl(directory: str | Path, action: ActionConfig | None = None, n
 
 
 # ---- the toolkit's own format -----------------------------------------------------------------------
-def save_checkpoint(model: LinkVLA, directory: str | Path, tokenizer_file: str | Path) -> Path:
+def save_checkpoint(model: LinkVLA, directory: str | Path, tokenizer_file: str | Path, training: dict | None = None) -> Path:
+    """The toolkit's format: linkvla.json (config, layout, and `training`: how the weights were made, if
+    given), model.safetensors (float32) and a copy of the tokenizer."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     save_file({k: v.detach().float().contiguous() for k, v in model.state_dict().items()}, str(directory / "model.safetensors"))
@@ -175,6 +177,8 @@ def save_checkpoint(model: LinkVLA, directory: str | Path, tokenizer_file: str |
         "config": model.cfg.to_dict(),
         "layout": model.layout.to_dict(),
     }
+    if training is not None:
+        meta["training"] = training
     (directory / "linkvla.json").write_text(json.dumps(meta, indent=2) + "\n")
     shutil.copyfile(tokenizer_file, directory / "tokenizer.json")
     return directory

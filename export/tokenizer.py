@@ -1,4 +1,5 @@
-"""The tiny preset's tokenizer: a byte-level BPE like Qwen2's, trained on driving-prompt text.
+"""The tiny preset's tokenizer: a byte-level BPE like Qwen2's, trained on driving-prompt text (the prompt
+template, and the instructions, commentary and captions of the synthetic world, linkvla.sim.language).
 
 Built with the `tokenizers` package, as Qwen2's own tokenizer.json is, so the runtime loads both through
 one code path. The chat-template special tokens are appended after the learned vocabulary, as in Qwen2
@@ -14,6 +15,7 @@ import itertools
 from pathlib import Path
 
 from linkvla.runtime.prompt import SPECIAL_TOKENS, PromptTemplate
+from linkvla.sim.language import corpus as world_corpus
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 
 TINY_TOKENIZER = Path(__file__).parent / "assets" / "tiny-tokenizer.json"
@@ -34,11 +36,12 @@ _COMMENTARY = (
 
 def _corpus() -> list[str]:
     t = PromptTemplate()
-    lines = [t.user_open, t.question, t.assistant_open, " Target waypoints:", " Predict the waypoints."]
+    lines = [t.user_open, t.question, t.assistant_open, t.target, t.trajectory, t.explain_question]
     lines += [t.speed.format(speed=v / 10) for v in range(0, 400, 7)]
     lines += [t.command.format(command=c) for c in ("turn left", "turn right", "go straight", "follow the lane")]
     lines += [t.instruction.format(instruction=i) for i in _INSTRUCTIONS]
     lines += list(_COMMENTARY)
+    lines += [t.instruction.format(instruction=i) for i in world_corpus()]  # the synthetic world's words
     lines += [" ".join(p) for p in itertools.permutations(("the", "car", "lane", "road", "speed"), 3)]
     return lines
 

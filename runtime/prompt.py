@@ -59,6 +59,8 @@ class PromptTemplate:
     command: str = " Command: {command}."
     instruction: str = " Instruction: {instruction}."
     question: str = " Predict the waypoints.<|im_end|>\n"
+    trajectory: str = " Trajectory:"  # action understanding: followed by the 30 waypoint tokens
+    explain_question: str = " Describe the driving action.<|im_end|>\n"
     assistant_open: str = "<|im_start|>assistant\n"
 
     def to_dict(self) -> dict:
@@ -96,12 +98,15 @@ def build_prompt(
     instruction: str | None = None,
     goals: bool = True,
     template: PromptTemplate = PromptTemplate(),
+    trajectory: np.ndarray | None = None,
 ) -> Prompt:
     """Token ids of one planning prompt.
 
     target: (M, 2) navigation points in metres (ego frame), tokenised with the codebook; or command: text.
     goals: append the path-goal and waypoint-goal tokens (planning); False leaves the assistant turn open
     (for commentary first, then the goals).
+    trajectory: (n_path + n_speed, 2) waypoints in metres: the action-understanding prompt [V, A, L] instead,
+    which asks the model to describe that trajectory; the assistant turn is left open for the caption.
     """
     special = SpecialIds.from_tokenizer(tokenizer)
     if not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0.0 <= speed <= 100.0):
@@ -117,24 +122,17 @@ def build_prompt(
     pieces.append([special.img_start] + [special.img_context] * n_image_tokens + [special.img_end])
     pieces.append(text(template.speed.format(speed=speed)))
     if target is not None:
-        pts = np.asarray(target, dtype=np.float64)
-        if pts.ndim == 1:
-            pts = pts.reshape(1, -1)
-        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
-            raise PromptError(f"target must be (M, 2) points in metres, got shape {np.shape(target)}")
-        enc = codebook.encode(pts, report=True)
-        if enc.n_clamped:
-            raise PromptError(
-                f"{enc.n_clamped} target point(s) lie outside the action grid x in {codebook.x_range}, "
-                f"y in {codebook.y_range} m: {pts[enc.clamped].tolist()}; pass a nearer route point"
-            )
         pieces.append(text(template.target))
-        pieces.append(layout.action_ids(enc.indices).tolist())
+        pieces.append(layout.action_ids(_points(codebook, target, "target", "route")).tolist())
     else:
         pieces.append(text(template.command.format(command=_clean_text(command, "command"))))
     if instruction:
         pieces.append(text(template.instruction.format(instruction=_clean_text(instruction, "instruction"))))
-    pieces.append(text(template.question))
+    if trajectory is not None:
+        pieces.append(text(template.trajectory))
+        pieces.append(layout.action_ids(_points(codebook, trajectory, "trajectory", "waypoint")).tolist())
+        goals = False
+    pieces.append(text(template.question if trajectory is None else template.explain_question))
     pieces.append(text(template.assistant_open))
     if goals:
         pieces.append([layout.path_goal, layout.waypoint_goal])
@@ -142,6 +140,22 @@ def build_prompt(
     positions = np.arange(image_start, image_start + n_image_tokens, dtype=np.int64)
     assert (ids[positions] == special.img_context).all(), "image block landed off its positions"
     return Prompt(ids=ids, image_positions=positions)
+
+
+def _points(codebook: ActionCodebook, points, what: str, hint: str) -> np.ndarray:
+    """(M, 2) metres -> codebook indices, or PromptError if the shape is wrong or a point is off the grid."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim == 1:
+        pts = pts.reshape(1, -1)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0 or not np.isfinite(pts).all():
+        raise PromptError(f"{what} must be finite (M, 2) points in metres, got shape {np.shape(points)}")
+    enc = codebook.encode(pts, report=True)
+    if enc.n_clamped:
+        raise PromptError(
+            f"{enc.n_clamped} {what} point(s) lie outside the action grid x in {codebook.x_range}, "
+            f"y in {codebook.y_range} m: {pts[enc.clamped].tolist()}; pass a nearer {hint} point"
+        )
+    return enc.indices
 
 
 def _clean_text(s: str | None, what: str) -> str:

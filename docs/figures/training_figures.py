@@ -1,0 +1,80 @@
+"""The training sequence's attention mask and the default model's loss curve.
+
+    .venv/bin/python docs/figures/training_figures.py [RUN_DIR]
+
+training-mask.png: sequence_mask of one generation sequence (prompt with commentary, the C2F block, the
+AR chain) of a synthetic scene, the tiny preset's tokenizer. training-loss.png: RUN_DIR/loss.jsonl
+(default: the committed default model's run is not kept, so give the run directory linkvla-train wrote).
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from linkvla.export.default import default_model  # noqa: E402
+from linkvla.runtime.prompt import load_tokenizer  # noqa: E402
+from linkvla.sim.scene import sample_scene  # noqa: E402
+from linkvla.train.sequences import AR, BLOCK, SequenceOptions, Vocabulary, collate, make_sequence, sequence_mask  # noqa: E402
+
+HERE = Path(__file__).parent
+
+
+def mask_figure() -> None:
+    model, tok_file = default_model()
+    cfg = model.cfg
+    vocab = Vocabulary(tokenizer=load_tokenizer(tok_file), layout=model.layout, codebook=model.codebook,
+                       n_path=cfg.action.n_path, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
+    seq = make_sequence(sample_scene(3, "lane_change"), vocab, np.random.default_rng(0),
+                        SequenceOptions(p_understanding=0.0, p_commentary=1.0, coarse_jitter=0.0))
+    batch = collate([seq], pad_id=0)
+    m = sequence_mask(batch.segments)[0, 0].numpy()
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.imshow(m, cmap="Greys", interpolation="nearest")
+    p, nb = int((seq.segments < BLOCK).sum()), int((seq.segments == BLOCK).sum())
+    na = int((seq.segments == AR).sum())
+    for edge in (p, p + nb):
+        ax.axhline(edge - 0.5, color="tab:red", lw=0.8)
+        ax.axvline(edge - 0.5, color="tab:red", lw=0.8)
+    img = seq.image_positions
+    ax.annotate("image block", (img.mean(), img.mean()), xytext=(p * 0.55, p * 0.25), fontsize=8,
+                arrowprops=dict(arrowstyle="->", lw=0.6))
+    ax.text(p / 2, p + nb / 2, "block sees the prompt", ha="center", va="center", fontsize=8, color="tab:blue")
+    ax.text(p + nb / 2, p + nb / 2, "and itself", ha="center", va="center", fontsize=7, color="white")
+    ax.text(p + nb + na / 2, p + nb + na * 0.2, "chain: causal,\nnever the block", ha="center", fontsize=7, color="tab:blue")
+    ax.set_title(f"Training attention mask (query rows, key columns): prompt {p} tokens incl. commentary,\n"
+                 f"C2F block {nb}, AR chain {na}; both continue the prompt at positions {p}..", fontsize=9)
+    ax.set_xlabel("key")
+    ax.set_ylabel("query")
+    fig.tight_layout()
+    fig.savefig(HERE / "training-mask.png", dpi=110)
+
+
+def loss_figure(run: Path) -> None:
+    log = [json.loads(line) for line in (run / "loss.jsonl").read_text().splitlines()]
+    steps = np.array([r["step"] for r in log])
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for term, style in (("action", "-"), ("commentary", "--"), ("understanding", ":")):
+        ax.plot(steps, [r[term] for r in log], style, label=term)
+    ax.set_yscale("log")
+    ax.set_xlabel("step (batch 32)")
+    ax.set_ylabel("loss")
+    ax.axhline(2.67, color="0.5", lw=0.6)
+    ax.text(steps[-1], 2.75, "entropy of the soft label (2.67): the action term's floor", ha="right", fontsize=7, color="0.4")
+    minutes = log[-1]["elapsed_s"] / 60
+    ax.set_title(f"linkvla-train, tiny preset, 2 CPU cores: {steps[-1]} steps in {minutes:.1f} min", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(HERE / "training-loss.png", dpi=110)
+
+
+if __name__ == "__main__":
+    mask_figure()
+    if len(sys.argv) > 1:
+        loss_figure(Path(sys.argv[1]))
+    print("wrote", *(p.name for p in HERE.glob("training-*.png")))

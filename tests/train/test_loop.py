@@ -1,0 +1,63 @@
+"""The training loop: a short run lowers the loss, a resumed run equals an uninterrupted one, the CLI
+writes a checkpoint linkvla-export reads."""
+
+import json
+
+import pytest
+import torch
+from linkvla.export.checkpoint import load_checkpoint
+from linkvla.export.tokenizer import TINY_TOKENIZER
+from linkvla.train.cli import main
+from linkvla.train.loop import TrainConfig, learning_rate, train
+
+SMALL = TrainConfig(scenes=12, steps=40, batch=4, warmup=5, log_every=1, save_every=1000)
+
+
+def _log(run):
+    return [json.loads(line) for line in (run / "loss.jsonl").read_text().splitlines()]
+
+
+def test_a_short_run_lowers_every_loss_term(tmp_path):
+    train(SMALL, tmp_path / "run", TINY_TOKENIZER)
+    log = _log(tmp_path / "run")
+    assert [r["step"] for r in log] == list(range(1, 41))
+    first, last = log[:5], log[-5:]
+    for term in ("total", "action"):
+        assert sum(r[term] for r in last) < 0.8 * sum(r[term] for r in first), term
+    meta = json.loads((tmp_path / "run" / "checkpoint" / "linkvla.json").read_text())
+    assert meta["training"]["step"] == 40 and meta["training"]["config"]["scenes"] == 12
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    cfg = TrainConfig(scenes=6, steps=5, batch=3, warmup=2, log_every=1, save_every=1000)
+    straight = train(cfg, tmp_path / "straight", TINY_TOKENIZER)
+    half = TrainConfig(**{**cfg.__dict__, "time_limit_s": 1e-9})  # stops after each first step; not part of the recipe
+    stopped = train(half, tmp_path / "resumed", TINY_TOKENIZER)
+    assert stopped.step == 1
+    with pytest.raises(ValueError, match="different configuration"):
+        train(TrainConfig(**{**half.__dict__, "lr": 1e-3}), tmp_path / "resumed", TINY_TOKENIZER, resume=True)
+    resumed = train(half, tmp_path / "resumed", TINY_TOKENIZER, resume=True)
+    assert resumed.step == 2
+    while resumed.step < cfg.steps:
+        resumed = train(half, tmp_path / "resumed", TINY_TOKENIZER, resume=True)
+    for (name, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=name)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(cfg, tmp_path / "straight", TINY_TOKENIZER)
+
+
+def test_learning_rate_warms_up_then_decays_to_a_tenth():
+    cfg = TrainConfig(steps=100, warmup=10, lr=1.0)
+    assert learning_rate(cfg, 0) == pytest.approx(0.1) and learning_rate(cfg, 9) == pytest.approx(1.0)
+    assert learning_rate(cfg, 100) == pytest.approx(0.1)
+    lrs = [learning_rate(cfg, s) for s in range(10, 101)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
+
+
+def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
+    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--batch", "2", "--no-progress", "--one-hot"]) == 0
+    assert "finished; checkpoint:" in capsys.readouterr().out
+    model = load_checkpoint(tmp_path / "r" / "checkpoint")
+    assert model.cfg.name == "tiny"
+    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--no-progress"]) == 1  # exists, no --resume
+    assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2

@@ -1,0 +1,76 @@
+"""linkvla-train: train the tiny LinkVLA on the synthetic world (2 CPU cores, at most 30 minutes).
+
+    linkvla-train -o runs/default                  # the recipe of the committed default model
+    linkvla-train -o runs/default --resume         # continue an interrupted run
+    linkvla-train -o runs/quick --steps 50 --scenes 64
+    linkvla-export runs/default/checkpoint --quantize -o bundle
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from linkvla.export.tokenizer import TINY_TOKENIZER
+
+from .loop import TrainConfig, train
+from .objectives import LossConfig
+from .sequences import SequenceOptions
+
+
+def _parser() -> argparse.ArgumentParser:
+    d, ld, sd = TrainConfig(), LossConfig(), SequenceOptions()
+    p = argparse.ArgumentParser(prog="linkvla-train", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    p.add_argument("-o", "--out", type=Path, required=True, help="run directory (state, loss log, checkpoint/)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last saved step")
+    p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
+    p.add_argument("--scenes", type=int, default=d.scenes, help=f"training scenes, seeds 0..N-1 (default {d.scenes})")
+    p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
+    p.add_argument("--seed", type=int, default=d.seed, help="initialisation and batch-order seed")
+    p.add_argument("--threads", type=int, default=d.threads, help=f"torch threads (default {d.threads})")
+    p.add_argument("--minutes", type=float, default=0.0, help="stop (resumably) after this many minutes")
+    p.add_argument("--one-hot", action="store_true", help="one-hot action targets instead of spatial soft labels")
+    p.add_argument("--lambda", dest="lam", type=float, default=ld.understanding_weight,
+                   help=f"weight of the action-understanding loss (default {ld.understanding_weight})")
+    p.add_argument("--p-understanding", type=float, default=sd.p_understanding,
+                   help=f"share of [V, A, L] understanding sequences (default {sd.p_understanding})")
+    p.add_argument("--p-commentary", type=float, default=sd.p_commentary,
+                   help=f"share of generation sequences with commentary (default {sd.p_commentary})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (the loss log is written anyway)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        cfg = TrainConfig(
+            steps=args.steps, scenes=args.scenes, batch=args.batch, lr=args.lr, seed=args.seed, threads=args.threads,
+            warmup=min(TrainConfig.warmup, max(1, args.steps // 10)), time_limit_s=args.minutes * 60.0,
+            loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam),
+            sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,
+                                          p_commentary=args.p_commentary),
+        )
+    except ValueError as e:
+        print(f"linkvla-train: {e}", file=sys.stderr)
+        return 2
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm
+    try:
+        trainer = train(cfg, args.out, TINY_TOKENIZER, resume=args.resume, bar=bar)
+    except (FileExistsError, ValueError) as e:
+        print(f"linkvla-train: {e}", file=sys.stderr)
+        return 1
+    state = "finished" if trainer.step >= cfg.steps else f"stopped at step {trainer.step} of {cfg.steps} (--resume continues)"
+    print(f"{state}; checkpoint: {args.out / 'checkpoint'} (loss log: {args.out / 'loss.jsonl'})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,49 @@
+"""The training set: scenes of the synthetic world, rendered and preprocessed once, kept in memory.
+
+Rendering costs about 7 ms a frame and a training step reads dozens, so frames are made once, with the
+runtime's own preprocessing (so training sees exactly the tiles the exported model will), stored as
+float16, and re-read every epoch; the token sequences are drawn afresh each time (instruction paraphrase,
+commentary or not, understanding or generation, coarse jitter).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from linkvla.export.bundle import IMAGENET_MEAN, IMAGENET_STD
+from linkvla.export.config import LinkVLAConfig
+from linkvla.runtime.overlay import SIMLINGO_CAMERA
+from linkvla.runtime.preprocess import ImageSpec, preprocess
+from linkvla.sim.render import render
+from linkvla.sim.scene import HELD_OUT_SEED, Scene, sample_scene
+
+
+def image_spec(cfg: LinkVLAConfig) -> ImageSpec:
+    """The ImageSpec an exported bundle of this config will carry (export.bundle writes the same numbers)."""
+    return ImageSpec(tiles=cfg.tiles_per_frame, tile_size=cfg.vision.image_size, mean=IMAGENET_MEAN, std=IMAGENET_STD,
+                     crop_fraction=SIMLINGO_CAMERA["crop_rows"] / SIMLINGO_CAMERA["height"])
+
+
+@dataclass(frozen=True)
+class ScenePool:
+    scenes: list[Scene]
+    tiles: np.ndarray  # (N, tiles, 3, S, S) float16
+
+
+def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None) -> ScenePool:
+    if seeds.stop > HELD_OUT_SEED:
+        raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
+    spec = image_spec(cfg)
+    scenes, tiles = [], np.empty((len(seeds), spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
+    for i, seed in enumerate(seeds):
+        scene = sample_scene(seed)
+        px = preprocess(render(scene), spec)
+        if px.shape[0] != spec.tiles:
+            raise ValueError(f"scene {seed}: {px.shape[0]} tiles, the config expects {spec.tiles}")
+        scenes.append(scene)
+        tiles[i] = px
+        if progress:
+            progress(1)
+    return ScenePool(scenes=scenes, tiles=tiles)

@@ -1,0 +1,187 @@
+"""The training loop: AdamW with warm-up and cosine decay over a fixed number of steps, resumable.
+
+A run directory holds
+    state.pt       model, optimiser, step: what --resume continues from
+    loss.jsonl     one line per logged step: the loss terms, learning rate, seconds since the start
+    checkpoint/    the toolkit's checkpoint (linkvla.json, model.safetensors, tokenizer.json), which
+                   linkvla-export reads; written at the end and every `save_every` steps
+Each step draws its scenes and sequences from a generator seeded by (seed, step), so a resumed run takes
+the same batches as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from linkvla.export.checkpoint import save_checkpoint
+from linkvla.export.config import LinkVLAConfig, preset
+from linkvla.export.model import LinkVLA, init_weights
+from linkvla.runtime.prompt import load_tokenizer
+
+from .data import ScenePool, build_pool
+from .objectives import LossConfig, SoftLabel, hidden_states, losses
+from .sequences import SequenceOptions, Vocabulary, collate, make_sequence
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    preset: str = "tiny"
+    scenes: int = 12000  # training scenes (seeds 0 .. scenes-1)
+    steps: int = 6000
+    batch: int = 32
+    lr: float = 2e-3
+    warmup: int = 200
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    seed: int = 0
+    init_std: float = 0.02
+    threads: int = 2
+    log_every: int = 25
+    save_every: int = 500
+    time_limit_s: float = 0.0  # > 0: stop (resumably) after this long, whatever `steps` says
+    loss: LossConfig = field(default_factory=LossConfig)
+    sequences: SequenceOptions = field(default_factory=SequenceOptions)
+
+    def __post_init__(self) -> None:
+        if self.scenes < 1 or self.steps < 1 or self.batch < 1 or self.lr <= 0:
+            raise ValueError(f"TrainConfig: scenes, steps, batch must be >= 1 and lr > 0, got {self}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def recipe(self) -> dict:
+        """The fields that decide the weights; a resumed run may change the others (time limit, logging)."""
+        return {k: v for k, v in self.to_dict().items() if k not in ("time_limit_s", "threads", "log_every", "save_every")}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        return cls(loss=LossConfig(**d.pop("loss", {})), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Linear warm-up to cfg.lr, then cosine decay to a tenth of it at cfg.steps."""
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    u = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * u)))
+
+
+@dataclass
+class Trainer:
+    cfg: TrainConfig
+    model: LinkVLA
+    vocab: Vocabulary
+    pool: ScenePool
+    tokenizer_file: Path
+    optimizer: torch.optim.Optimizer
+    step: int = 0
+    soft: SoftLabel | None = None
+    last: dict = field(default_factory=dict)  # the latest logged loss terms
+
+    @classmethod
+    def create(cls, cfg: TrainConfig, tokenizer_file: Path, model_cfg: LinkVLAConfig | None = None,
+               progress: Callable[[int], None] | None = None) -> "Trainer":
+        torch.manual_seed(cfg.seed)
+        mcfg = model_cfg or preset(cfg.preset)
+        model = init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std).train()
+        tokenizer = load_tokenizer(tokenizer_file)
+        if tokenizer.get_vocab_size(with_added_tokens=True) != mcfg.language.text_vocab:
+            raise ValueError(f"tokenizer {tokenizer_file} has {tokenizer.get_vocab_size(with_added_tokens=True)} tokens, "
+                             f"the {mcfg.name} preset expects text_vocab {mcfg.language.text_vocab}")
+        vocab = Vocabulary(tokenizer=tokenizer, layout=model.layout, codebook=model.codebook, n_path=mcfg.action.n_path,
+                           n_image_tokens=mcfg.tiles_per_frame * mcfg.tokens_per_tile)
+        decay = [p for n, p in model.named_parameters() if p.ndim >= 2 and "embed" not in n]
+        rest = [p for n, p in model.named_parameters() if not (p.ndim >= 2 and "embed" not in n)]
+        opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": rest, "weight_decay": 0.0}],
+                                lr=cfg.lr, betas=(0.9, 0.95))
+        pool = build_pool(mcfg, range(cfg.scenes), progress)
+        soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
+        return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft)
+
+    def batch(self, step: int):
+        rng = np.random.default_rng((self.cfg.seed, step))
+        idx = rng.integers(len(self.pool.scenes), size=self.cfg.batch)
+        seqs = [make_sequence(self.pool.scenes[i], self.vocab, rng, self.cfg.sequences) for i in idx]
+        pixels = torch.from_numpy(self.pool.tiles[idx].astype(np.float32)).flatten(0, 1)  # (B*N, 3, S, S)
+        return collate(seqs, pad_id=self.vocab.special.endoftext), pixels
+
+    def train_step(self) -> dict[str, float]:
+        batch, pixels = self.batch(self.step)
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(self.cfg, self.step)
+        out = losses(self.model, hidden_states(self.model, batch, pixels), batch, self.cfg.loss, self.soft)
+        self.optimizer.zero_grad(set_to_none=True)
+        out["total"].backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
+        self.optimizer.step()
+        self.step += 1
+        return {k: float(v.detach()) for k, v in out.items()} | {"lr": self.optimizer.param_groups[0]["lr"]}
+
+    # ---- run directory -----------------------------------------------------------------------------
+    def save(self, run: Path) -> Path:
+        run.mkdir(parents=True, exist_ok=True)
+        tmp = run / "state.pt.tmp"
+        torch.save({"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                    "config": self.cfg.to_dict()}, tmp)
+        tmp.replace(run / "state.pt")  # a kill mid-save leaves the previous state whole
+        training = {"summary": f"linkvla-train: {self.step} of {self.cfg.steps} steps of batch {self.cfg.batch} on "
+                               f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})",
+                    "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
+        return save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
+
+    def load(self, run: Path) -> None:
+        state = torch.load(run / "state.pt", map_location="cpu", weights_only=True)
+        saved = TrainConfig.from_dict(state["config"])
+        if saved.recipe() != self.cfg.recipe():
+            raise ValueError(f"{run}: --resume with a different configuration; saved {saved}, given {self.cfg}")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+
+
+def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = False, model_cfg: LinkVLAConfig | None = None,
+          bar: Callable[..., object] | None = None) -> Trainer:
+    """Train (or continue) a run; returns the trainer after its last step. `bar`: a tqdm-like factory."""
+    torch.set_num_threads(cfg.threads)
+    run = Path(run)
+    if (run / "state.pt").exists() and not resume:
+        raise FileExistsError(f"{run} already holds a run; pass --resume to continue it or choose another directory")
+    start = time.perf_counter()
+    pool_bar = bar(total=cfg.scenes, desc="scenes", unit="scene") if bar else None
+    trainer = Trainer.create(cfg, tokenizer_file, model_cfg, progress=pool_bar.update if pool_bar else None)
+    if pool_bar:
+        pool_bar.close()
+    if resume and (run / "state.pt").exists():
+        trainer.load(run)
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "train.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    step_bar = bar(total=cfg.steps, initial=trainer.step, desc="train", unit="step") if bar else None
+    with (run / "loss.jsonl").open("a") as log:
+        while trainer.step < cfg.steps:
+            trainer.model.train()
+            terms = trainer.train_step()
+            if trainer.step % cfg.log_every == 0 or trainer.step == cfg.steps:
+                trainer.last = {"step": trainer.step, **{k: round(v, 5) for k, v in terms.items()},
+                                "elapsed_s": round(time.perf_counter() - start, 1)}
+                log.write(json.dumps(trainer.last) + "\n")
+                log.flush()
+                if step_bar:
+                    step_bar.set_postfix(loss=f"{terms['total']:.3f}", action=f"{terms['action']:.3f}")
+            if step_bar:
+                step_bar.update(1)
+            if trainer.step % cfg.save_every == 0:
+                trainer.save(run)
+            if cfg.time_limit_s and time.perf_counter() - start > cfg.time_limit_s:
+                break
+    if step_bar:
+        step_bar.close()
+    trainer.save(run)
+    return trainer

@@ -1,0 +1,94 @@
+"""The paper's training objectives (section 3 and 4.2; FACTS.md section 1), on top of the reference model.
+
+Notation
+    B   batch      T   sequence length      A   model width      K   action tokens      V   unified vocabulary
+    Na  positions that predict an action token       Nt  positions that predict a text (or goal) token
+    J   grid neighbours within the soft-label radius (317 cells for R = 10)
+
+    action     spatial soft-label cross-entropy over the action slice of the head:
+               -sum_a q(a) log p(a), q a 2-D Gaussian (sigma 1.2 cells) over grid cells within R = 10 of
+               the true cell, renormalised over the cells that exist (the grid border cuts it); one-hot q
+               (plain cross-entropy) for the ablation
+    language   cross-entropy over the whole vocabulary V (commentary, captions)
+    total      L_gen + lambda * L_und: L_gen = action + commentary terms of the [V, L, A] sequences,
+               L_und = the caption term of the [V, A, L] sequences
+The soft label is computed sparsely (only the J neighbours carry weight), which is exactly the dense
+q of ActionCodebook.soft_label without a (Na, K) target matrix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from linkvla.export.model import LinkVLA
+from linkvla.runtime.codebook import SOFT_LABEL_RADIUS, SOFT_LABEL_SIGMA, ActionCodebook
+
+from .sequences import Batch, sequence_mask
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    soft_labels: bool = True  # False: one-hot targets (the paper's ablation)
+    sigma: float = SOFT_LABEL_SIGMA
+    radius: float = SOFT_LABEL_RADIUS
+    understanding_weight: float = 0.5  # lambda
+
+    def __post_init__(self) -> None:
+        if self.sigma <= 0 or self.radius < 0 or self.understanding_weight < 0:
+            raise ValueError(f"LossConfig: sigma must be > 0, radius and understanding_weight >= 0, got {self}")
+
+
+class SoftLabel:
+    """Neighbour offsets and weights of the soft label on one codebook grid."""
+
+    def __init__(self, codebook: ActionCodebook, sigma: float = SOFT_LABEL_SIGMA, radius: float = SOFT_LABEL_RADIUS):
+        r = int(np.floor(radius))
+        d = np.arange(-r, r + 1)
+        dx, dy = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+        keep = dx**2 + dy**2 <= radius**2
+        self.dx, self.dy = torch.from_numpy(dx[keep]), torch.from_numpy(dy[keep])  # (J,)
+        self.weight = torch.exp(-(self.dx**2 + self.dy**2).double() / (2.0 * sigma**2)).float()  # (J,)
+        self.nx, self.ny = codebook.shape
+
+    def __call__(self, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """target (Na,) indices -> neighbour indices (Na, J) and their probabilities q (Na, J) summing to 1."""
+        bx, by = target[:, None] // self.ny + self.dx, target[:, None] % self.ny + self.dy  # (Na, J)
+        inside = (bx >= 0) & (bx < self.nx) & (by >= 0) & (by < self.ny)
+        q = self.weight * inside
+        q = q / q.sum(-1, keepdim=True)
+        return (bx.clamp(0, self.nx - 1) * self.ny + by.clamp(0, self.ny - 1)), q
+
+
+def soft_label_ce(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | None) -> torch.Tensor:
+    """logits (Na, K), target (Na,) -> mean soft-label cross-entropy (one-hot when soft is None)."""
+    if soft is None:
+        return F.cross_entropy(logits, target)
+    neighbours, q = soft(target)
+    logp = logits.log_softmax(-1).gather(1, neighbours)  # (Na, J)
+    return -(q * logp).sum(-1).mean()
+
+
+def hidden_states(model: LinkVLA, batch: Batch, pixels: torch.Tensor) -> torch.Tensor:
+    """The decoder over a training batch: ids + tiles (B*N, 3, S, S) -> hidden (B, T, A)."""
+    embeds = model.embed_prompt(batch.ids, model.vision(pixels), batch.image_positions)  # (B, T, A)
+    past = model.decoder.empty_cache(batch.ids.shape[0], embeds.dtype)
+    hidden, _ = model.decoder(embeds, batch.positions, sequence_mask(batch.segments), past)
+    return hidden
+
+
+def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, soft: SoftLabel | None) -> dict[str, torch.Tensor]:
+    """{"total", "action", "commentary", "understanding"}; a term with no positions in the batch is 0."""
+    zero = hidden.new_zeros(())
+    out = {"action": zero, "commentary": zero, "understanding": zero}
+    if len(batch.action_target):
+        h = hidden[batch.action_at[:, 0], batch.action_at[:, 1]]  # (Na, A)
+        out["action"] = soft_label_ce(model.action_logits(h), batch.action_target, soft)
+    for name, rows in (("commentary", ~batch.text_understanding), ("understanding", batch.text_understanding)):
+        if rows.any():
+            at = batch.text_at[rows]
+            out[name] = F.cross_entropy(model.text_logits(hidden[at[:, 0], at[:, 1]]), batch.text_target[rows])
+    out["total"] = out["action"] + out["commentary"] + cfg.understanding_weight * out["understanding"]
+    return out

@@ -1,0 +1,218 @@
+"""Training sequences: one scene -> the token sequence, positions, attention segments and targets.
+
+Notation
+    T   sequence length       P   prompt length (ending with the two goal tokens)
+    n   n_path + n_speed = 30 waypoint tokens: path p_1..p_20, then speed s_1..s_10
+
+Generation [V, L, A] (paper, section 3.3), C2F and AR sharing one prompt in one sequence:
+
+    prompt ... [PG] [WG] | c_1 ... c_30                 | p_20 s_10 p_1 ... p_19 s_1 ... s_8
+    segment:   prefix    | block (refinement, parallel) | ar (endpoint-first chain)
+    position:  0 .. P-1  | P .. P+29                    | P .. P+28
+    targets:   PG -> p_20, WG -> s_10 | c_i -> w_i (all 30)  | s_10 -> p_1, p_k -> p_k+1, p_19 -> s_1, s_k -> s_k+1
+
+The coarse tokens c_i interpolate the ground-truth endpoints from the ego origin, as C2F decoding
+interpolates the predicted ones; `coarse_jitter` moves an endpoint by one cell now and then so that the
+refinement also learns to correct a slightly wrong endpoint. The block sees the prompt and itself; the
+chain sees the prompt and its own past, never the block: both continue the prompt exactly as the
+runtime's refine graph and decode steps do, at the same positions. With commentary (chain of thought),
+the prompt's assistant turn holds the commentary before [PG] [WG] and the language targets supervise it,
+ending with the prediction of [PG] (runtime.phases.plan_cot stops there).
+
+Understanding [V, A, L]: the prompt carries the ground-truth trajectory's 30 tokens and asks for a
+description; the caption (and <|im_end|>) are the language targets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from linkvla.runtime.codebook import ActionCodebook, coarse_trajectory
+from linkvla.runtime.prompt import Prompt, SpecialIds, build_prompt
+from linkvla.runtime.vocab import TokenLayout
+from linkvla.sim.language import caption, commentary, instruction
+from linkvla.sim.scene import Scene
+from tokenizers import Tokenizer
+
+PREFIX, BLOCK, AR, PAD = 0, 1, 2, 3  # attention segments
+
+
+@dataclass(frozen=True)
+class SequenceOptions:
+    p_understanding: float = 0.3  # share of [V, A, L] sequences; the rest are [V, L, A]
+    p_commentary: float = 0.5  # share of generation sequences with commentary before the goal tokens
+    coarse_jitter: float = 0.3  # probability, per endpoint, of a one-cell move before interpolation
+
+    def __post_init__(self) -> None:
+        for name in ("p_understanding", "p_commentary", "coarse_jitter"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"SequenceOptions: {name} must be a probability in [0, 1], got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class Sequence:
+    ids: np.ndarray  # (T,) vocabulary ids
+    positions: np.ndarray  # (T,) rotary positions
+    segments: np.ndarray  # (T,) PREFIX / BLOCK / AR
+    action_at: np.ndarray  # (Na,) sequence indices whose output predicts an action token
+    action_target: np.ndarray  # (Na,) codebook indices
+    text_at: np.ndarray  # (Nt,) sequence indices whose output predicts a text (or goal) token
+    text_target: np.ndarray  # (Nt,) vocabulary ids
+    understanding: bool
+    image_positions: np.ndarray  # (M,) where the image-context tokens sit
+
+
+@dataclass(frozen=True)
+class Vocabulary:
+    """What building a sequence needs of the model and its tokenizer."""
+
+    tokenizer: Tokenizer
+    layout: TokenLayout
+    codebook: ActionCodebook
+    n_path: int
+    n_image_tokens: int
+
+    @property
+    def special(self) -> SpecialIds:
+        return SpecialIds.from_tokenizer(self.tokenizer)
+
+    def text(self, s: str) -> list[int]:
+        return self.tokenizer.encode(s, add_special_tokens=False).ids
+
+    def prompt(self, scene: Scene, *, instruction_text: str | None, goals: bool,
+               trajectory: np.ndarray | None = None) -> Prompt:
+        return build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
+                            speed=scene.speed, target=scene.targets, instruction=instruction_text, goals=goals,
+                            trajectory=trajectory)
+
+
+def _jitter(codebook: ActionCodebook, index: int, rng: np.random.Generator) -> int:
+    """Move a token one cell along a random grid axis (staying on the grid)."""
+    nx, ny = codebook.shape
+    bx, by = divmod(int(index), ny)
+    if rng.random() < 0.5:
+        bx = int(np.clip(bx + rng.choice((-1, 1)), 0, nx - 1))
+    else:
+        by = int(np.clip(by + rng.choice((-1, 1)), 0, ny - 1))
+    return bx * ny + by
+
+
+def generation_sequence(prompt_ids: np.ndarray, truth: np.ndarray, vocab: Vocabulary, image_positions: np.ndarray,
+                        rng: np.random.Generator, options: SequenceOptions,
+                        commentary_from: int | None = None) -> Sequence:
+    """prompt_ids ending in [PG] [WG]; truth (30,) codebook indices, path then speed.
+
+    commentary_from: index of the first commentary token in prompt_ids (None: no commentary).
+    """
+    lay, cb, n_path = vocab.layout, vocab.codebook, vocab.n_path
+    n = len(truth)
+    p = len(prompt_ids)
+    assert prompt_ids[-2:].tolist() == [lay.path_goal, lay.waypoint_goal], "a generation prompt ends with [PG] [WG]"
+    end_path, end_speed = int(truth[n_path - 1]), int(truth[-1])
+    ends = [end_path, end_speed]
+    for k in range(2):
+        if rng.random() < options.coarse_jitter:
+            ends[k] = _jitter(cb, ends[k], rng)
+    e_path, e_speed = cb.decode(np.array(ends))
+    coarse = cb.encode(np.concatenate([coarse_trajectory(e_path, n_path), coarse_trajectory(e_speed, n - n_path)]))
+    chain = np.array([end_path, end_speed, *truth[: n_path - 1], *truth[n_path : n - 2]])  # (n - 1,)
+    chain_target = np.array([*truth[: n_path - 1], *truth[n_path : n - 1]])  # outputs of chain[1:], (n - 2,)
+    ids = np.concatenate([prompt_ids, lay.action_ids(coarse), lay.action_ids(chain)])
+    positions = np.concatenate([np.arange(p), p + np.arange(n), p + np.arange(len(chain))])
+    segments = np.concatenate([np.full(p, PREFIX), np.full(n, BLOCK), np.full(len(chain), AR)])
+    action_at = np.concatenate([[p - 2, p - 1], p + np.arange(n), p + n + 1 + np.arange(len(chain_target))])
+    action_target = np.concatenate([[end_path, end_speed], truth, chain_target])
+    if commentary_from is None:
+        text_at = text_target = np.zeros(0, np.int64)
+    else:  # from the assistant-turn opener to the last commentary token; the last target is [PG]
+        text_at = np.arange(commentary_from - 1, p - 2)
+        text_target = prompt_ids[commentary_from : p - 1]
+    return Sequence(ids=ids, positions=positions, segments=segments, action_at=action_at,
+                    action_target=action_target, text_at=text_at, text_target=text_target,
+                    understanding=False, image_positions=image_positions)
+
+
+def understanding_sequence(prompt_ids: np.ndarray, caption_ids: list[int], vocab: Vocabulary,
+                           image_positions: np.ndarray) -> Sequence:
+    """prompt_ids of a trajectory-description prompt (open assistant turn) + caption + <|im_end|>."""
+    answer = np.array([*caption_ids, vocab.special.im_end], np.int64)
+    ids = np.concatenate([prompt_ids, answer])
+    p = len(prompt_ids)
+    return Sequence(ids=ids, positions=np.arange(len(ids)), segments=np.full(len(ids), PREFIX),
+                    action_at=np.zeros(0, np.int64), action_target=np.zeros(0, np.int64),
+                    text_at=np.arange(p - 1, len(ids) - 1), text_target=answer, understanding=True,
+                    image_positions=image_positions)
+
+
+def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, options: SequenceOptions) -> Sequence:
+    """A random training sequence of one scene: understanding, or generation with or without commentary."""
+    truth_pts = scene.truth.points()
+    enc = vocab.codebook.encode(truth_pts, report=True)
+    if enc.n_clamped:
+        raise ValueError(f"scene {scene.seed}: {enc.n_clamped} ground-truth waypoints lie off the action grid")
+    if rng.random() < options.p_understanding:
+        prompt = vocab.prompt(scene, instruction_text=None, goals=False, trajectory=truth_pts)
+        return understanding_sequence(prompt.ids, vocab.text(caption(scene)), vocab, prompt.image_positions)
+    said = instruction(scene, rng)
+    if rng.random() < options.p_commentary:
+        prompt = vocab.prompt(scene, instruction_text=said, goals=False)
+        words = vocab.text(commentary(scene))
+        ids = np.concatenate([prompt.ids, words, [vocab.layout.path_goal, vocab.layout.waypoint_goal]]).astype(np.int64)
+        return generation_sequence(ids, enc.indices, vocab, prompt.image_positions, rng, options,
+                                   commentary_from=len(prompt.ids))
+    prompt = vocab.prompt(scene, instruction_text=said, goals=True)
+    return generation_sequence(prompt.ids, enc.indices, vocab, prompt.image_positions, rng, options)
+
+
+# ---- batches -----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Batch:
+    ids: torch.Tensor  # (B, T)
+    positions: torch.Tensor  # (B, T)
+    segments: torch.Tensor  # (B, T), PAD after each sequence's end
+    image_positions: torch.Tensor  # (M,), the same in every sequence
+    action_at: torch.Tensor  # (Na, 2) [batch row, sequence index]
+    action_target: torch.Tensor  # (Na,)
+    text_at: torch.Tensor  # (Nt, 2)
+    text_target: torch.Tensor  # (Nt,)
+    text_understanding: torch.Tensor  # (Nt,) bool: the target belongs to an understanding sequence
+
+
+def collate(seqs: list[Sequence], pad_id: int) -> Batch:
+    t = max(len(s.ids) for s in seqs)
+    b = len(seqs)
+    ids = np.full((b, t), pad_id, np.int64)
+    positions = np.zeros((b, t), np.int64)
+    segments = np.full((b, t), PAD, np.int64)
+    for i, s in enumerate(seqs):
+        ids[i, : len(s.ids)], positions[i, : len(s.ids)], segments[i, : len(s.ids)] = s.ids, s.positions, s.segments
+        if not np.array_equal(s.image_positions, seqs[0].image_positions):
+            raise ValueError("collate: every sequence of a batch must hold its image block at the same positions")
+
+    def where(field: str) -> np.ndarray:
+        return np.concatenate([np.stack([np.full(len(getattr(s, field)), i), getattr(s, field)], 1) for i, s in enumerate(seqs)])
+
+    return Batch(
+        ids=torch.from_numpy(ids), positions=torch.from_numpy(positions), segments=torch.from_numpy(segments),
+        image_positions=torch.from_numpy(seqs[0].image_positions),
+        action_at=torch.from_numpy(where("action_at").astype(np.int64)),
+        action_target=torch.from_numpy(np.concatenate([s.action_target for s in seqs]).astype(np.int64)),
+        text_at=torch.from_numpy(where("text_at").astype(np.int64)),
+        text_target=torch.from_numpy(np.concatenate([s.text_target for s in seqs]).astype(np.int64)),
+        text_understanding=torch.from_numpy(np.concatenate([np.full(len(s.text_target), s.understanding) for s in seqs])),
+    )
+
+
+def sequence_mask(segments: torch.Tensor) -> torch.Tensor:
+    """segments (B, T) -> attention mask (B, 1, T, T) bool, query x key.
+
+    prefix: causal over the prefix; block: the prefix and the whole block; ar: the prefix and the chain's
+    past; padding sees and is seen by nothing (its rows are never read).
+    """
+    t = segments.shape[1]
+    q, k = segments[:, :, None], segments[:, None, :]  # (B, T, 1), (B, 1, T)
+    causal = torch.ones(t, t, dtype=torch.bool, device=segments.device).tril()[None]  # (1, T, T)
+    m = ((k == PREFIX) & causal & (q != PAD)) | ((q == BLOCK) & (k == BLOCK)) | ((q == AR) & (k == AR) & causal)
+    return m[:, None]
