@@ -66,8 +66,9 @@ def commentary(scene: Scene) -> str:
     mode = scene.mode
     if mode == "lane_change":
         return f"Change to the {scene.direction} lane because of the instruction. Keep the current speed."
-    if mode == "objects":
-        return f"Steer towards the {_fill('{object}', scene)} because of the instruction. Keep the current speed."
+    if mode == "objects":  # the side is seen, not said: saying it trains the picture's part of the plan
+        side = "left" if scene.objects[scene.target_object].offset < 0 else "right"
+        return f"Steer {side} towards the {_fill('{object}', scene)} because of the instruction. Keep the current speed."
     speed = {
         "faster": "Accelerate because of the instruction.",
         "slower": "Decelerate because of the instruction.",
@@ -121,5 +122,6 @@ def corpus() -> list[str]:
     out += ["Follow the road and stop at the stop line.", "Follow the road and brake for the car ahead.",
             "Follow the road at a constant speed.", "Keep the current speed since the road is clear.",
             "Decelerate because of the car ahead.", "Stop at the stop line.", "because of the instruction.",
-            "Accelerate", "Decelerate", "Stop", "Change to the left lane", "Change to the right lane", "Steer towards the"]
+            "Accelerate", "Decelerate", "Stop", "Change to the left lane", "Change to the right lane",
+            "Steer left towards the", "Steer right towards the"]
     return sorted(set(out))

@@ -15,9 +15,9 @@ from linkvla.runtime.overlay import SIMLINGO_CAMERA, project
 from .scene import LANE_WIDTH, OBJECT_COLORS, RoadObject, Scene, lane_centre
 
 CAR_WIDTH, CAR_HEIGHT = 1.8, 1.5  # m
-# (width, height) m; larger than life so that an object 20 m out still spans a few pixels of a 112 px tile
 CAR_COLORS = ((30, 30, 140), (140, 60, 20), (230, 230, 230), (20, 20, 20), (40, 110, 40))  # BGR; none is road grey
-OBJECT_SIZE = {"cone": (1.2, 1.8), "barrel": (1.3, 1.7), "box": (1.8, 1.5)}
+# (width, height) m; larger than life so that an object 20 m out still spans a patch of a 112 px tile
+OBJECT_SIZE = {"cone": (1.7, 2.5), "barrel": (1.8, 2.4), "box": (2.5, 2.1)}
 
 
 def _focal(camera: dict) -> float:

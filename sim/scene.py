@@ -25,6 +25,10 @@ V_MAX = 15.0  # m/s; keeps the last speed waypoint inside the 50 m action grid
 HELD_OUT_SEED = 1_000_000  # evaluation scenes use seeds from here on; training stays below it
 MODES = ("none", "faster", "slower", "target_speed", "lane_change", "stop", "objects")
 DREAM_MODES = MODES[1:]  # the six Action Dreaming classes
+# Share of each family among sampled scenes. Objects get more: they are the one family whose instruction
+# cannot be followed from the text and the route alone (the object's side is in the picture only).
+MODE_SHARE = {"none": 0.2, "faster": 0.12, "slower": 0.12, "target_speed": 0.12, "lane_change": 0.12, "stop": 0.12,
+              "objects": 0.2}
 OBJECT_KINDS = ("cone", "barrel", "box")
 OBJECT_COLORS = {"red": (40, 40, 220), "blue": (220, 90, 30), "yellow": (30, 210, 240), "green": (60, 180, 60)}  # BGR
 
@@ -152,10 +156,10 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
 
 # ---- sampling -----------------------------------------------------------------------------------------------
 def sample_scene(seed: int, mode: str | None = None) -> Scene:
-    """One scene from a seed; `mode` forces the instruction family (else: none 25 %, each dream mode 12.5 %)."""
+    """One scene from a seed; `mode` forces the instruction family (else drawn with MODE_SHARE)."""
     rng = np.random.default_rng(seed)
     if mode is None:
-        mode = "none" if rng.random() < 0.25 else str(rng.choice(DREAM_MODES))
+        mode = str(rng.choice(MODES, p=[MODE_SHARE[m] for m in MODES]))
     if mode not in MODES:
         raise ValueError(f"sample_scene: mode must be one of {MODES}, got {mode!r}")
     curvature = float(rng.choice([0.0, rng.uniform(-0.025, 0.025)], p=[0.25, 0.75]))

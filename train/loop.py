@@ -42,6 +42,9 @@ class TrainConfig:
     grad_clip: float = 1.0
     seed: int = 0
     init_std: float = 0.02
+    # The vision tower starts from nothing and learns only from what the plans and words need of the picture
+    # (an object's side, a stop line), a small share of every batch; a larger step lets it keep up.
+    vision_lr_scale: float = 1.0
     threads: int = 2
     log_every: int = 25
     save_every: int = 500
@@ -98,10 +101,12 @@ class Trainer:
                              f"the {mcfg.name} preset expects text_vocab {mcfg.language.text_vocab}")
         vocab = Vocabulary(tokenizer=tokenizer, layout=model.layout, codebook=model.codebook, n_path=mcfg.action.n_path,
                            n_image_tokens=mcfg.tiles_per_frame * mcfg.tokens_per_tile)
-        decay = [p for n, p in model.named_parameters() if p.ndim >= 2 and "embed" not in n]
-        rest = [p for n, p in model.named_parameters() if not (p.ndim >= 2 and "embed" not in n)]
-        opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": rest, "weight_decay": 0.0}],
-                                lr=cfg.lr, betas=(0.9, 0.95))
+        groups: dict[tuple[bool, bool], list] = {}
+        for n, p in model.named_parameters():  # (decays, vision): matrices but not embeddings decay
+            groups.setdefault((p.ndim >= 2 and "embed" not in n, n.startswith("vision.")), []).append(p)
+        opt = torch.optim.AdamW([{"params": ps, "weight_decay": cfg.weight_decay if decays else 0.0,
+                                  "lr_scale": cfg.vision_lr_scale if vision else 1.0}
+                                 for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95))
         pool = build_pool(mcfg, range(cfg.scenes), progress)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft)
@@ -116,14 +121,14 @@ class Trainer:
     def train_step(self) -> dict[str, float]:
         batch, pixels = self.batch(self.step)
         for group in self.optimizer.param_groups:
-            group["lr"] = learning_rate(self.cfg, self.step)
+            group["lr"] = learning_rate(self.cfg, self.step) * group["lr_scale"]
         out = losses(self.model, hidden_states(self.model, batch, pixels), batch, self.cfg.loss, self.soft)
         self.optimizer.zero_grad(set_to_none=True)
         out["total"].backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
         self.optimizer.step()
         self.step += 1
-        return {k: float(v.detach()) for k, v in out.items()} | {"lr": self.optimizer.param_groups[0]["lr"]}
+        return {k: float(v.detach()) for k, v in out.items()} | {"lr": learning_rate(self.cfg, self.step - 1)}
 
     # ---- run directory -----------------------------------------------------------------------------
     def save(self, run: Path) -> Path:

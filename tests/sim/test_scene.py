@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from linkvla.runtime.codebook import ActionCodebook
 from linkvla.sim.metrics import speeds
-from linkvla.sim.scene import DREAM_MODES, LANE_WIDTH, MODES, distance, lane_centre, sample_scene
+from linkvla.sim.scene import LANE_WIDTH, MODE_SHARE, MODES, distance, lane_centre, sample_scene
 
 
 def test_same_seed_same_scene_and_seeds_differ():
@@ -68,9 +68,10 @@ def test_expert_stops_at_a_stop_line():
 
 
 def test_mode_mix_and_bad_mode():
-    modes = [sample_scene(i).mode for i in range(800)]
+    modes = [sample_scene(i).mode for i in range(2000)]
     assert set(modes) == set(MODES)
-    assert 0.18 < modes.count("none") / len(modes) < 0.32
-    assert all(0.07 < modes.count(m) / len(modes) < 0.18 for m in DREAM_MODES)
+    for m in MODES:
+        assert abs(modes.count(m) / len(modes) - MODE_SHARE[m]) < 0.03, m
+    assert sum(MODE_SHARE.values()) == pytest.approx(1.0) and set(MODE_SHARE) == set(MODES)
     with pytest.raises(ValueError, match="mode must be one of"):
         sample_scene(0, "fly")

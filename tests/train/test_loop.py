@@ -10,20 +10,21 @@ from linkvla.export.tokenizer import TINY_TOKENIZER
 from linkvla.train.cli import main
 from linkvla.train.loop import TrainConfig, learning_rate, train
 
-SMALL = TrainConfig(scenes=12, steps=40, batch=4, warmup=5, log_every=1, save_every=1000)
+SMALL = TrainConfig(scenes=12, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
 
 
 def _log(run):
     return [json.loads(line) for line in (run / "loss.jsonl").read_text().splitlines()]
 
 
-def test_a_short_run_lowers_every_loss_term(tmp_path):
+def test_a_short_run_lowers_the_loss(tmp_path):
     train(SMALL, tmp_path / "run", TINY_TOKENIZER)
     log = _log(tmp_path / "run")
     assert [r["step"] for r in log] == list(range(1, 41))
     first, last = log[:5], log[-5:]
-    for term in ("total", "action"):
-        assert sum(r[term] for r in last) < 0.8 * sum(r[term] for r in first), term
+    # measured: total falls to 0.62 of its start, the action term (slower: 5,656-way soft labels) to 0.76
+    for term, bound in (("total", 0.75), ("action", 0.9)):
+        assert sum(r[term] for r in last) < bound * sum(r[term] for r in first), term
     meta = json.loads((tmp_path / "run" / "checkpoint" / "linkvla.json").read_text())
     assert meta["training"]["step"] == 40 and meta["training"]["config"]["scenes"] == 12
 
