@@ -12,7 +12,7 @@ AR baseline, endpoint first (the paper's reordering w_T, w_1, ..., w_{T-1}, one 
     prefill(prompt)                   -> p_20, s_10
     prefill([p_20, s_10] | cache)     -> p_1 (the chunk makes both endpoints explicit inputs)
     decode one token at a time        -> p_2..p_19, then s_1..s_9 (27 steps)
-Training (the training issue) uses the same sequences, so both plans run on one set of weights.
+Training (train/sequences.py) lays out the same sequences, so both plans run on one set of weights.
 """
 
 from __future__ import annotations
@@ -93,18 +93,19 @@ def generate_ar(model: LinkVLA, pixels: torch.Tensor, prompt: Prompt) -> PlanTok
 
 @torch.no_grad()
 def generate_commentary(model: LinkVLA, pixels: torch.Tensor, prompt: Prompt, stop_ids: tuple[int, ...],
-                        max_tokens: int = 64) -> list[int]:
+                        max_tokens: int = 64, allow_goal: bool = True) -> list[int]:
     """Greedy commentary (chain of thought) after a prompt without goal tokens.
 
     Choices are the text tokens and the path-goal token: a model trained on [commentary, goals, actions]
     ends its commentary by predicting the path-goal token. Generation stops after a token in stop_ids
     (which should include path_goal and <|im_end|>) or after max_tokens; the stop token is returned last.
     The plan then continues as generate_c2f on prompt + commentary (without a final path_goal) + goals.
+    allow_goal=False: text tokens only, for the caption of an action-understanding prompt (Engine.explain).
     """
     layout = model.layout
     allowed = torch.zeros(layout.vocab_size, dtype=torch.bool)
     allowed[: layout.text_vocab] = True
-    allowed[layout.path_goal] = True
+    allowed[layout.path_goal] = allow_goal
     ids = torch.from_numpy(prompt.ids)[None]
     embeds = model.embed_prompt(ids, model.vision(pixels), torch.from_numpy(prompt.image_positions))
     hidden, cache = model.run(embeds, 0, model.decoder.empty_cache(1, embeds.dtype))

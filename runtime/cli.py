@@ -3,12 +3,15 @@
     linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --instruction "change to the left lane"
     linkvla-run --images frames/ --overlay out/          # no BUNDLE: the embedded default, exported once
     linkvla-run BUNDLE --video drive.mp4 --plan ar --json plans.jsonl
+    linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --explain plan.json   # caption a trajectory
     linkvla-run BUNDLE --zenoh --listen tcp/127.0.0.1:7447 --can socketcan:can0     # the service (docs/bridge.md)
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import importlib.util
 import json
 import os
 import sys
@@ -35,7 +38,22 @@ def cache_dir() -> Path:
 
 
 def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
-    return cache_dir() / f"{model}-{linkvla.__version__}-{recipe}"
+    """The cache folder of an exported default (or preset) bundle. The default's is named by its weights'
+    hash, so a retrained default never meets a stale bundle."""
+    name = f"{model}-{linkvla.__version__}-{recipe}"
+    if model == "default":
+        name += f"-{default_weights_id()}"
+    return cache_dir() / name
+
+
+def default_weights_id() -> str:
+    """export.default.default_weights_id() without importing linkvla.export (which needs torch): the
+    package's files are installed even without the export extra."""
+    spec = importlib.util.find_spec("linkvla.export")
+    weights = Path(spec.submodule_search_locations[0]) / "assets" / "default" / "model.safetensors"
+    if not weights.is_file():
+        raise BundleError(f"the embedded default model is missing ({weights}); reinstall linkvla-edge")
+    return hashlib.sha256(weights.read_bytes()).hexdigest()[:12]
 
 
 def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
@@ -57,7 +75,7 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
     print(f"linkvla: exporting the {model} model ({recipe}) to {path} (once)", file=sys.stderr)
     if model == "default":
         net, tokenizer = default_model()
-        source, cases = default_source(), 5
+        source, cases = default_source(), 6
     else:
         from linkvla.export import LinkVLA, init_weights, preset
         from linkvla.export.tokenizer import TINY_TOKENIZER
@@ -99,6 +117,20 @@ def _read(path) -> np.ndarray | Exception:
         return e
 
 
+def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(path (20, 2), speed waypoints (10, 2)) from a JSON object or the first line of a JSON-lines file."""
+    try:
+        text = Path(path).read_text().strip()
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError:  # JSON lines: the first plan
+            obj = json.loads(text.splitlines()[0])
+        return np.asarray(obj["path"], np.float64), np.asarray(obj["speed_waypoints"], np.float64)
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as e:
+        raise InputError(f"{path}: expected a JSON object with 'path' (20 x 2) and 'speed_waypoints' (10 x 2) in metres, "
+                         f"as linkvla-run --json writes ({type(e).__name__}: {e})") from None
+
+
 def _point(text: str) -> tuple[float, float]:
     try:
         x, y = (float(v) for v in text.split(","))
@@ -122,6 +154,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--instruction", help="optional driving instruction")
     p.add_argument("--plan", choices=PLANS, default="c2f", help="c2f (default) or the autoregressive baseline")
     p.add_argument("--cot", action="store_true", help="write a commentary first, then plan")
+    p.add_argument("--explain", type=Path, metavar="TRAJECTORY_JSON",
+                   help="instead of planning, caption this trajectory: a JSON object (or the first line of a JSON-lines "
+                        "file, as --json writes) with 'path' (20 x 2) and 'speed_waypoints' (10 x 2) in metres")
     p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
@@ -153,6 +188,13 @@ def main(argv: list[str] | None = None) -> int:
         from linkvla.bridge.service import serve
 
         return serve(engine, args)
+    trajectory = None
+    if args.explain:
+        try:
+            trajectory = read_trajectory(args.explain)
+        except InputError as e:
+            print(f"linkvla-run: {e}", file=sys.stderr)
+            return 2
     if args.overlay:
         args.overlay.mkdir(parents=True, exist_ok=True)
     sink = open(args.json, "w") if args.json else None
@@ -163,8 +205,13 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 if isinstance(frame, Exception):
                     raise frame
-                plan = engine.plan(frame, speed=args.speed, target=target if not args.command else None,
-                                   command=args.command, instruction=args.instruction, plan=args.plan, cot=args.cot)
+                nav = {"target": target if not args.command else None, "command": args.command}
+                if trajectory is not None:
+                    explained = engine.explain(frame, speed=args.speed, path=trajectory[0], speed_waypoints=trajectory[1], **nav)
+                    record = {"frame": i, "source": name, **explained.to_dict()}
+                    print(json.dumps(record), flush=True)
+                    continue
+                plan = engine.plan(frame, speed=args.speed, instruction=args.instruction, plan=args.plan, cot=args.cot, **nav)
                 record = {"frame": i, "source": name, **plan.to_dict()}
                 if args.overlay:
                     cv2.imwrite(str(args.overlay / f"{Path(name).stem.replace('#', '_')}.png"),

@@ -4,6 +4,7 @@
     plan = engine.plan(frame_bgr, speed=6.0, target=(30.0, -4.0), instruction="change to the left lane")
     plan.path        (20, 2) metres, ego frame (x forward, y right as in CARLA / SimLingo)
     plan.speed       (10, 2) metres: positions at 0.25 s .. 2.5 s
+    engine.explain(frame_bgr, speed=6.0, target=(30.0, -4.0), path=p, speed_waypoints=s).text   # caption a trajectory
 """
 
 from __future__ import annotations
@@ -88,6 +89,18 @@ class Plan:
         }
 
 
+@dataclass(frozen=True)
+class Explanation:
+    """A caption of a given trajectory (Engine.explain)."""
+
+    text: str
+    tokens: np.ndarray  # (C,) vocabulary ids
+    timings_ms: dict[str, float]
+
+    def to_dict(self) -> dict:
+        return {"explanation": self.text, "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()}}
+
+
 class Engine:
     def __init__(self, bundle: Bundle, threads: int = 2):
         self.bundle = bundle
@@ -125,10 +138,7 @@ class Engine:
             raise InputError(f"plan must be one of {PLANS}, got {plan!r}")
         timer = Timer()
         with timer("preprocess"):
-            pixels = preprocess(image, self.image_spec, color=color)
-        if pixels.shape[0] != self.image_spec.tiles:
-            raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
-                             f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
+            pixels = self._pixels(image, color)
         with timer("prompt"):
             prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
                                   speed=speed, target=None if target is None else np.asarray(target, float),
@@ -141,6 +151,47 @@ class Engine:
         else:
             tokens = self.phases.plan_ar(pixels, prompt.ids, prompt.image_positions, timer)
         return self._finish(tokens, timer, speed, plan, cot)
+
+    def explain(
+        self,
+        image: np.ndarray,
+        *,
+        speed: float,
+        path: np.ndarray,
+        speed_waypoints: np.ndarray,
+        target: np.ndarray | tuple | None = None,
+        command: str | None = None,
+        max_tokens: int = 32,
+        color: str = "bgr",
+    ) -> Explanation:
+        """Action understanding (paper, section 3.2): caption a given trajectory, for example another planner's.
+
+        path (n_path, 2) and speed_waypoints (n_speed, 2) in metres, ego frame, as Plan.path / Plan.speed.
+        """
+        path, speed_wps = (np.asarray(a, np.float64) for a in (path, speed_waypoints))
+        n_speed = self.bundle.plan["n_speed"]
+        if path.shape != (self.n_path, 2) or speed_wps.shape != (n_speed, 2):
+            raise InputError(f"explain: expected path ({self.n_path}, 2) and speed_waypoints ({n_speed}, 2) in metres, "
+                             f"got {path.shape} and {speed_wps.shape}")
+        timer = Timer()
+        with timer("preprocess"):
+            pixels = self._pixels(image, color)
+        with timer("prompt"):
+            prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
+                                  speed=speed, target=None if target is None else np.asarray(target, float),
+                                  command=command, trajectory=np.concatenate([path, speed_wps]), template=self.template)
+        words = self.phases.describe(pixels, prompt.ids, prompt.image_positions,
+                                     (self.special.im_end, self.special.endoftext), max_tokens, timer)
+        ms = dict(timer.ms)
+        ms["total"] = sum(ms.values())
+        return Explanation(text=self.tokenizer.decode(words), tokens=np.asarray(words, np.int64), timings_ms=ms)
+
+    def _pixels(self, image: np.ndarray, color: str) -> np.ndarray:
+        pixels = preprocess(image, self.image_spec, color=color)
+        if pixels.shape[0] != self.image_spec.tiles:
+            raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
+                             f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
+        return pixels
 
     def _finish(self, tokens: PlanTokens, timer: Timer, speed: float, plan: str, cot: bool) -> Plan:
         with timer("decode_tokens"):

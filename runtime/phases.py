@@ -155,24 +155,43 @@ class Phases:
             image = self.encode_image(pixels)
         with t("prefill"):
             _, last, cache = self.prefill(ids_open, image, image_positions, 0, self.empty_cache())
-        lay, pos, words = self.layout, len(ids_open), []
-        allowed = np.zeros(lay.vocab_size, bool)
-        allowed[: lay.text_vocab] = True
-        allowed[lay.path_goal] = True
+        lay = self.layout
         with t("commentary"):
-            while len(words) < max_tokens:
-                nxt = int(np.where(allowed, last, -np.inf).argmax())
-                if nxt in stop_ids:
-                    break
-                words.append(nxt)
-                last, cache = self.decode_step(nxt, pos, cache)
-                pos += 1
+            words, cache, pos = self._greedy_text(last, cache, len(ids_open), stop_ids, max_tokens, goal=True)
         with t("prefill_goals"):
             goal_logits, _, cache = self.prefill(np.array([lay.path_goal, lay.waypoint_goal]), *self._no_image(), pos, cache)
         after = self._c2f_after_goals if plan == "c2f" else self._ar_after_goals
         tokens = after(goal_logits, cache, pos + 2, t)
         tokens.commentary = words
         return tokens
+
+    def describe(self, pixels, ids, image_positions, stop_ids: tuple[int, ...], max_tokens: int,
+                 timer: Timer | None = None) -> list[int]:
+        """Action understanding: a prompt that holds a trajectory's tokens -> greedy caption (text tokens)."""
+        t = timer or Timer()
+        with t("encode_image"):
+            image = self.encode_image(pixels)
+        with t("prefill"):
+            _, last, cache = self.prefill(ids, image, image_positions, 0, self.empty_cache())
+        with t("caption"):
+            words, _, _ = self._greedy_text(last, cache, len(ids), stop_ids, max_tokens, goal=False)
+        return words
+
+    def _greedy_text(self, last, cache, pos, stop_ids, max_tokens, goal: bool):
+        """Greedy decoding over the text tokens (and the path-goal token if `goal`) until a stop id; the stop
+        id is not returned. -> (tokens, cache, next position)."""
+        allowed = np.zeros(self.layout.vocab_size, bool)
+        allowed[: self.layout.text_vocab] = True
+        allowed[self.layout.path_goal] = goal
+        words: list[int] = []
+        while len(words) < max_tokens:
+            nxt = int(np.where(allowed, last, -np.inf).argmax())
+            if nxt in stop_ids:
+                break
+            words.append(nxt)
+            last, cache = self.decode_step(nxt, pos, cache)
+            pos += 1
+        return words, cache, pos
 
     def _prompt(self, pixels, ids, image_positions, t: Timer):
         with t("encode_image"):

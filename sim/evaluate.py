@@ -1,0 +1,149 @@
+"""linkvla-eval: instruction following on held-out synthetic scenes, through the onnxruntime runtime.
+
+    linkvla-eval BUNDLE [BUNDLE ...]                 # every bundle x C2F and AR, 50 scenes per mode
+    linkvla-eval BUNDLE --per-mode 100 --json eval.json --explain
+
+Scenes use seeds from HELD_OUT_SEED on (training stays below it). For each Action Dreaming mode the
+instruction is a paraphrase drawn per scene; success follows sim.metrics; ADE / FDE (metres) compare the
+path and the speed waypoints with the ground truth, over the dream modes and over "none" (the expert).
+--explain also captions each held-out dreamer trajectory through the understanding path
+(Engine.explain) and counts how often the caption names the instruction's family (and, for lane
+changes, the side). Torch-free: it runs where the runtime runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from linkvla.runtime.bundle import BundleError
+from linkvla.runtime.engine import PLANS, Engine
+
+from .language import family_of, instruction, lane_side
+from .metrics import ade, fde, success
+from .render import render
+from .scene import DREAM_MODES, HELD_OUT_SEED, MODES, Scene, Trajectory, sample_scene
+
+
+def held_out(per_mode: int, modes: tuple[str, ...] = MODES) -> list[Scene]:
+    """per_mode scenes of each mode, seeds HELD_OUT_SEED + 100000 * mode index + i."""
+    return [sample_scene(HELD_OUT_SEED + 100_000 * MODES.index(m) + i, m) for m in modes for i in range(per_mode)]
+
+
+@dataclass
+class Cell:
+    """Results of one (bundle, plan) over the held-out set."""
+
+    wins: dict[str, list[bool]] = field(default_factory=dict)
+    errors: dict[str, list[tuple[float, float, float, float]]] = field(default_factory=dict)  # path ADE, FDE, speed ADE, FDE
+    ms: list[float] = field(default_factory=list)
+    invalid: int = 0
+
+    def summary(self) -> dict:
+        rates = {m: 100.0 * float(np.mean(v)) for m, v in self.wins.items()}
+        err = {m: np.mean(v, axis=0).round(3).tolist() for m, v in self.errors.items()}
+        dream = np.concatenate([np.asarray(self.errors[m]) for m in self.errors if m != "none"])
+        return {"success": rates, "mean_success": float(np.mean(list(rates.values()))),
+                "ade_fde": err, "dream_ade_fde": dream.mean(axis=0).round(3).tolist(),
+                "median_ms": float(np.median(self.ms)), "invalid": self.invalid}
+
+
+def _errors(pred: Trajectory, truth: Trajectory) -> tuple[float, float, float, float]:
+    return ade(pred.path, truth.path), fde(pred.path, truth.path), ade(pred.speed, truth.speed), fde(pred.speed, truth.speed)
+
+
+def evaluate(engine: Engine, scenes: list[Scene], frames: list[np.ndarray], plan: str) -> Cell:
+    cell = Cell()
+    for scene, frame in zip(scenes, frames, strict=True):
+        said = instruction(scene, np.random.default_rng(scene.seed))
+        p = engine.plan(frame, speed=scene.speed, target=scene.targets, instruction=said, plan=plan)
+        pred = Trajectory(path=p.path, speed=p.speed)
+        cell.ms.append(p.timings_ms["total"])
+        cell.invalid += not p.valid
+        cell.errors.setdefault(scene.mode, []).append(_errors(pred, scene.truth))
+        if scene.mode != "none":
+            cell.wins.setdefault(scene.mode, []).append(success(scene, pred))
+    return cell
+
+
+def explain_accuracy(engine: Engine, scenes: list[Scene], frames: list[np.ndarray]) -> dict:
+    """Share of held-out dreamer trajectories whose caption names the right family (lane changes: and side)."""
+    hits: dict[str, list[bool]] = {}
+    examples: dict[str, str] = {}
+    for scene, frame in zip(scenes, frames, strict=True):
+        if scene.mode == "none":
+            continue
+        text = engine.explain(frame, speed=scene.speed, target=scene.targets, path=scene.truth.path,
+                              speed_waypoints=scene.truth.speed).text
+        ok = family_of(text) == scene.mode and (scene.mode != "lane_change" or lane_side(text) == scene.direction)
+        hits.setdefault(scene.mode, []).append(ok)
+        examples.setdefault(scene.mode, text)
+    rates = {m: 100.0 * float(np.mean(v)) for m, v in hits.items()}
+    return {"accuracy": rates, "mean_accuracy": float(np.mean(list(rates.values()))), "examples": examples}
+
+
+def table(results: dict) -> str:
+    """Markdown: one row per (bundle, plan), success per mode, the mean, dream-mode ADE / FDE."""
+    head = "| bundle | plan | " + " | ".join(DREAM_MODES) + " | mean | path ADE / FDE (m) | speed ADE / FDE (m) |"
+    rows = [head, "|" + "---|" * (len(DREAM_MODES) + 5)]
+    for name, plans in results.items():
+        for plan, r in plans.items():
+            if plan == "explain":
+                continue
+            s, e = r["success"], r["dream_ade_fde"]
+            rows.append(f"| {name} | {plan} | " + " | ".join(f"{s[m]:.0f}" for m in DREAM_MODES)
+                        + f" | **{r['mean_success']:.1f}** | {e[0]:.2f} / {e[1]:.2f} | {e[2]:.2f} / {e[3]:.2f} |")
+    return "\n".join(rows)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="linkvla-eval", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    p.add_argument("bundles", nargs="+", type=Path, help="bundle directories (linkvla-export -o)")
+    p.add_argument("--per-mode", type=int, default=50, help="held-out scenes per mode (default 50)")
+    p.add_argument("--plans", nargs="+", choices=PLANS, default=list(PLANS), help="plans to run (default: c2f ar)")
+    p.add_argument("--explain", action="store_true", help="also score captions of the dreamer trajectories")
+    p.add_argument("--json", type=Path, help="write all numbers to this JSON file")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.per_mode < 1:
+        print("linkvla-eval: --per-mode must be >= 1", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    scenes = held_out(args.per_mode)
+    frames = [render(s) for s in scenes]
+    results: dict = {}
+    for path in args.bundles:
+        try:
+            engine = Engine.load(path, threads=args.threads)
+        except BundleError as e:
+            print(f"linkvla-eval: {e}", file=sys.stderr)
+            return 2
+        name = f"{path.name} ({engine.bundle.manifest['quantization']['recipe']})"
+        results[name] = {plan: evaluate(engine, scenes, frames, plan).summary() for plan in args.plans}
+        if args.explain:
+            results[name]["explain"] = explain_accuracy(engine, scenes, frames)
+        print(f"linkvla-eval: {name} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    print(table(results))
+    for name, plans in results.items():
+        if "explain" in plans:
+            ex = plans["explain"]
+            print(f"\n{name} explain: mean {ex['mean_accuracy']:.1f} % "
+                  + ", ".join(f"{m} {v:.0f}" for m, v in ex["accuracy"].items()))
+    if args.json:
+        args.json.write_text(json.dumps({"per_mode": args.per_mode, "held_out_seed": HELD_OUT_SEED,
+                                         "results": results}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

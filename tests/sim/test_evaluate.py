@@ -1,0 +1,42 @@
+"""linkvla-eval through onnxruntime on the committed default model: held-out seeds, every number present,
+and the instruction following the default model card reports (a regression guard on a small sample)."""
+
+import json
+
+import numpy as np
+from linkvla.sim.evaluate import held_out, main, table
+from linkvla.sim.scene import DREAM_MODES, HELD_OUT_SEED, MODES
+
+
+def test_held_out_seeds_and_modes():
+    scenes = held_out(3)
+    assert [s.mode for s in scenes] == [m for m in MODES for _ in range(3)]
+    assert min(s.seed for s in scenes) >= HELD_OUT_SEED
+    assert len({s.seed for s in scenes}) == len(scenes)
+
+
+def test_eval_cli_reports_every_mode_plan_and_the_explanation(bundles, tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    assert main([str(bundles["float32"]), str(bundles["int8"]), "--per-mode", "8", "--explain", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    report = json.loads(out.read_text())
+    assert report["per_mode"] == 8
+    assert text.splitlines()[0].startswith("| bundle | plan | faster")
+    assert text.count("| c2f |") == 2 and text.count("| ar |") == 2
+    for name, plans in report["results"].items():
+        for plan in ("c2f", "ar"):
+            r = plans[plan]
+            assert set(r["success"]) == set(DREAM_MODES)
+            assert np.isclose(r["mean_success"], np.mean(list(r["success"].values())))
+            assert len(r["dream_ade_fde"]) == 4 and set(r["ade_fde"]) == set(MODES)
+            # the trained default follows most instructions even on this small sample; random weights of the
+            # same preset score 35 % (C2F) and 40 % (AR) on 30 scenes per mode
+            assert r["mean_success"] > 60, (name, plan, r["success"])
+        assert plans["explain"]["mean_accuracy"] > 50
+    assert table(report["results"]).count("\n") == 5
+
+
+def test_eval_cli_errors(tmp_path, capsys):
+    assert main([str(tmp_path / "nowhere")]) == 2
+    assert "no bundle directory" in capsys.readouterr().err
+    assert main([str(tmp_path), "--per-mode", "0"]) == 2
