@@ -16,7 +16,12 @@ import numpy as np
 import onnx
 import torch
 from linkvla.runtime.bundle import BUNDLE_FORMAT, BUNDLE_VERSION, sha256
+from linkvla.runtime.overlay import SIMLINGO_CAMERA
+from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.runtime.prompt import SPECIAL_TOKENS, PromptTemplate, build_prompt, load_tokenizer
+from linkvla.sim.language import instruction
+from linkvla.sim.render import render
+from linkvla.sim.scene import HELD_OUT_SEED, sample_scene
 
 import linkvla
 
@@ -32,9 +37,6 @@ WEIGHTS_FILE = "weights.bin"
 GOLDEN_FILE = "golden.npz"
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # FACTS.md section 3
 IMAGENET_STD = (0.229, 0.224, 0.225)
-# SimLingo's front camera (FACTS.md section 3): 1024 x 512, 110 deg horizontal FOV, bottom crop to 359 rows;
-# mounted as in SimLingo / TransFuser++ (camera_pos [-1.5, 0, 2.0], level): 1.5 m behind the ego origin, 2 m up.
-CAMERA = {"width": 1024, "height": 512, "fov_deg": 110.0, "crop_rows": 359, "mount_x_m": -1.5, "mount_z_m": 2.0}
 
 RECIPE_TEXT = {
     "float32": "float32 weights; onnxruntime transformer-optimizer fusions",
@@ -44,26 +46,33 @@ RECIPE_TEXT = {
             "and action heads and the embedding, which are dynamic int8; vision graph as int8; fusions first",
 }
 
-# Golden cases: (speed m/s, target point m, instruction). Fixed so every bundle is checked on the same inputs.
-GOLDEN_CASES = ((4.0, (22.0, -1.5), None), (9.5, (35.0, 6.0), "go faster"), (1.0, (8.0, -3.0), "change to the left lane"),
-                (12.0, (45.0, 0.5), "slow down"), (0.0, (15.0, 2.0), "stop the car"))
+# Golden cases: held-out scenes of the synthetic world (seed, instruction family), so the check runs on frames
+# and prompts like the ones the model plans on; fixed so every bundle is checked on the same inputs.
+GOLDEN_SCENES = ((HELD_OUT_SEED + 900_000, "none"), (HELD_OUT_SEED + 900_001, "faster"),
+                 (HELD_OUT_SEED + 900_002, "lane_change"), (HELD_OUT_SEED + 900_003, "slower"),
+                 (HELD_OUT_SEED + 900_004, "stop"), (HELD_OUT_SEED + 900_005, "objects"))
 
 
 class ExportError(RuntimeError):
     """The export cannot proceed (existing output, bad option); the message says what to do."""
 
 
-def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, seed: int = 1234,
-                  n: int = len(GOLDEN_CASES)) -> list[dict]:
+def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, n: int = len(GOLDEN_SCENES)) -> list[dict]:
+    """Frames of GOLDEN_SCENES, drawn as wide as the model's tile count needs (the SimLingo camera for 2 tiles),
+    preprocessed as the runtime does, with their planning prompts."""
     cfg, tok = model.cfg, load_tokenizer(tokenizer_file)
-    gen = torch.Generator().manual_seed(seed)
-    side, n_img = cfg.vision.image_size, cfg.tiles_per_frame * cfg.tokens_per_tile
+    n_img = cfg.tiles_per_frame * cfg.tokens_per_tile
+    camera = dict(SIMLINGO_CAMERA, width=SIMLINGO_CAMERA["height"] * cfg.tiles_per_frame)
+    spec = ImageSpec(tiles=cfg.tiles_per_frame, tile_size=cfg.vision.image_size, mean=IMAGENET_MEAN, std=IMAGENET_STD,
+                     crop_fraction=camera["crop_rows"] / camera["height"])
     cases = []
-    for speed, target, instruction in GOLDEN_CASES[:n]:
-        prompt = build_prompt(tok, model.layout, model.codebook, n_image_tokens=n_img, speed=speed,
-                              target=np.array([target]), instruction=instruction, template=template)
-        pixels = torch.randn(cfg.tiles_per_frame, 3, side, side, generator=gen)
-        cases.append({"pixel_values": pixels.numpy(), "input_ids": prompt.ids, "image_positions": prompt.image_positions})
+    for seed, mode in GOLDEN_SCENES[:n]:
+        scene = sample_scene(seed, mode)
+        prompt = build_prompt(tok, model.layout, model.codebook, n_image_tokens=n_img, speed=scene.speed,
+                              target=scene.targets, instruction=instruction(scene), template=template)
+        pixels = preprocess(render(scene, camera), spec)
+        assert pixels.shape[0] == cfg.tiles_per_frame, f"golden frame gives {pixels.shape[0]} tiles"
+        cases.append({"pixel_values": pixels, "input_ids": prompt.ids, "image_positions": prompt.image_positions})
     return cases
 
 
@@ -112,7 +121,7 @@ def write_bundle(
     source: dict,
     overwrite: bool = False,
     template: PromptTemplate | None = None,
-    golden_cases: int = len(GOLDEN_CASES),
+    golden_cases: int = len(GOLDEN_SCENES),
     progress: Callable[[str], None] = lambda s: None,
 ) -> Path:
     """Export `model` into the bundle directory `out`; returns `out`."""
@@ -164,7 +173,7 @@ def write_bundle(
             "prompt": {"template": template.to_dict(), "tokenizer": "tokenizer.json", "special_tokens": list(SPECIAL_TOKENS)},
             "image": {"tiles_per_frame": cfg.tiles_per_frame, "tile_size": cfg.vision.image_size,
                       "tokens_per_tile": cfg.tokens_per_tile, "mean": IMAGENET_MEAN, "std": IMAGENET_STD,
-                      "camera": CAMERA},
+                      "camera": SIMLINGO_CAMERA},
             "plan": {"n_path": cfg.action.n_path, "n_speed": cfg.action.n_speed, "path_spacing_m": 1.0,
                      "speed_interval_s": 0.25},
             "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in GRAPH_NAMES},

@@ -25,13 +25,20 @@ from .config import LinkVLAConfig
 from .contract import GRAPH_NAMES, graph_table
 
 FLOAT_TOLERANCE = 1e-4
-# What a quantized bundle must keep of the float32 model on the golden cases (docs/export.md has the
+# What a quantized bundle must keep of the float32 model on the golden scenes (docs/export.md has the
 # measurements). min_logit_r: Pearson correlation of goal and last-position logits with PyTorch's.
-# c2f_mean_m: mean C2F waypoint deviation in metres; None where no waypoint bound is enforced. The
-# seeded random default has near-tied action logits (median top-2 gap 0.5 at a logit spread of 1.6), so
-# small perturbations flip tokens: int4's waypoints are close to chance on it and only its logits are
-# bounded. Tighten these once the trained default model lands.
-QUANT_BOUNDS = {"int8": {"min_logit_r": 0.98, "c2f_mean_m": 8.0}, "int4": {"min_logit_r": 0.90, "c2f_mean_m": None}}
+# c2f_mean_m: mean C2F waypoint deviation in metres; None where no waypoint bound is enforced.
+# Trained weights (the embedded default, a checkpoint) have clear margins between action logits, so the
+# waypoints are bounded. Random weights (the real-size profiling exports) leave the 5,656 action logits
+# nearly tied: a perturbation of a few percent moves the argmax to an unrelated cell, so only their
+# logits are bounded.
+QUANT_BOUNDS = {"int8": {"min_logit_r": 0.99, "c2f_mean_m": 0.5}, "int4": {"min_logit_r": 0.93, "c2f_mean_m": 1.0}}
+RANDOM_WEIGHT_BOUNDS = {"int8": {"min_logit_r": 0.98, "c2f_mean_m": None}, "int4": {"min_logit_r": 0.90, "c2f_mean_m": None}}
+
+
+def quant_bounds(recipe: str, source: dict) -> dict:
+    return (RANDOM_WEIGHT_BOUNDS if source.get("kind") == "random" else QUANT_BOUNDS)[recipe]
+
 
 _DTYPES = {onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.INT64: "int64"}
 # Ops that onnxruntime registers in the default ONNX domain although onnx does not define them; the
@@ -138,7 +145,7 @@ def check_golden(bundle: Bundle, report: CheckReport, threads: int = 2) -> None:
     if recipe == "float32":
         report.add(f"golden: {len(cases)} cases, max error {worst:.1e} (<= {FLOAT_TOLERANCE:g}), C2F and AR tokens identical")
         return
-    bounds = QUANT_BOUNDS[recipe]
+    bounds = quant_bounds(recipe, bundle.manifest["source"])
     text = "; ".join(f"{p.upper()} mean {d['mean']:.2f} m, max {d['max']:.2f} m" for p, d in report.deviation_m.items())
     report.add(f"golden: {len(cases)} cases, {recipe} against PyTorch float32: logit correlation >= {min_r:.4f}; "
                f"waypoint deviation {text}")
@@ -187,7 +194,8 @@ def check_golden_into_manifest(path: Path, threads: int = 2) -> str:
             manifest = dict(bundle.manifest)
             manifest["quantization"] = {**manifest["quantization"], "golden_deviation_m": report.deviation_m,
                                         "golden_min_logit_r": round(report.min_logit_r, 5),
-                                        "bounds": QUANT_BOUNDS.get(manifest["quantization"]["recipe"])}
+                                        "bounds": None if manifest["quantization"]["recipe"] == "float32"
+                                        else quant_bounds(manifest["quantization"]["recipe"], manifest["source"])}
             (Path(path) / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return report.lines[-1]
 

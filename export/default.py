@@ -1,25 +1,33 @@
 """The embedded default model: what `linkvla-export` exports when no checkpoint is given.
 
-Until the trained default of the training issue is committed, it is the tiny preset initialised from a
-fixed seed: the plan mechanics, the export and the runtime are real; the waypoints carry no meaning.
+It is the tiny preset trained by `linkvla-train` on the synthetic world (docs/model-card.md), committed
+in the toolkit's checkpoint format under export/assets/default/: a few MB of weights, the config and the
+tokenizer. It follows instructions in that world; it is not a driving model.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
-from .config import preset
-from .model import LinkVLA, init_weights
-from .tokenizer import TINY_TOKENIZER
+from .checkpoint import load_checkpoint
+from .model import LinkVLA
 
-DEFAULT_SEED = 0
-DEFAULT_STD = 0.2  # wider than the usual 0.02 so that random logits have clear argmaxes to compare
+DEFAULT_DIR = Path(__file__).parent / "assets" / "default"
+
+
+def default_weights_id() -> str:
+    """First 12 hex digits of the default weights' SHA-256: names the cached default bundle."""
+    return hashlib.sha256((DEFAULT_DIR / "model.safetensors").read_bytes()).hexdigest()[:12]
 
 
 def default_source() -> dict:
-    return {"kind": "default", "preset": "tiny", "seed": DEFAULT_SEED, "std": DEFAULT_STD}
+    meta = json.loads((DEFAULT_DIR / "linkvla.json").read_text())
+    return {"kind": "default", "preset": meta["config"]["name"], "weights": default_weights_id(),
+            "trained": meta.get("training", {}).get("summary", "")}
 
 
 def default_model() -> tuple[LinkVLA, Path]:
     """(model, tokenizer file) of the embedded default."""
-    return init_weights(LinkVLA(preset("tiny")), seed=DEFAULT_SEED, std=DEFAULT_STD).eval(), TINY_TOKENIZER
+    return load_checkpoint(DEFAULT_DIR), DEFAULT_DIR / "tokenizer.json"

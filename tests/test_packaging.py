@@ -28,9 +28,11 @@ def wheel(tmp_path_factory) -> Path:
 def test_wheel_maps_the_top_level_folders_onto_linkvla(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for module in ("linkvla/__init__.py", "linkvla/runtime/codebook.py", "linkvla/export/model.py",
-                   "linkvla/bridge/__init__.py", "linkvla/export/assets/tiny-tokenizer.json"):
+                   "linkvla/bridge/__init__.py", "linkvla/export/assets/tiny-tokenizer.json", "linkvla/sim/scene.py",
+                   "linkvla/train/loop.py", "linkvla/export/assets/default/model.safetensors",
+                   "linkvla/export/assets/default/linkvla.json", "linkvla/export/assets/default/tokenizer.json"):
         assert module in names
-    assert not any(n.startswith(("export/", "runtime/", "bridge/", "tests/")) for n in names)
+    assert not any(n.startswith(("export/", "runtime/", "bridge/", "sim/", "train/", "tests/")) for n in names)
     metadata = next(n for n in names if n.endswith("METADATA"))
     text = zipfile.ZipFile(wheel).read(metadata).decode()
     core = [line for line in text.splitlines() if line.startswith("Requires-Dist:") and "extra ==" not in line]
@@ -47,6 +49,10 @@ def test_runtime_imports_in_a_fresh_venv_without_torch(wheel, tmp_path):
         "import linkvla.runtime as rt\n"
         "cb = rt.ActionCodebook()\n"
         "assert len(cb) == 5656 and cb.decode(cb.encode(np.zeros((1, 2)))).tolist() == [[0.0, 0.0]]\n"
+        "import linkvla.sim as sim\n"
+        "from linkvla.runtime.cli import default_weights_id\n"
+        "s = sim.sample_scene(1, 'stop')\n"
+        "assert sim.render(s).shape == (512, 1024, 3) and len(default_weights_id()) == 12\n"
         "assert 'torch' not in sys.modules\n"
         "try:\n"
         "    import torch\n"

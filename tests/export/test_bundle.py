@@ -8,7 +8,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-from linkvla.export.check import QUANT_BOUNDS
+from linkvla.export.check import QUANT_BOUNDS, RANDOM_WEIGHT_BOUNDS, quant_bounds
 from linkvla.export.cli import main as export_main
 from linkvla.export.default import default_model
 from linkvla.export.generate import generate_ar, generate_c2f
@@ -113,14 +113,21 @@ def test_quantized_bundles_report_their_deviation_within_the_documented_bounds(b
     q = Bundle.open(bundles[recipe]).manifest["quantization"]
     assert q["recipe"] == recipe
     dev, bounds = q["golden_deviation_m"], QUANT_BOUNDS[recipe]
+    assert q["bounds"] == bounds  # the trained default gets the waypoint bounds, not the random-weight ones
     assert set(dev) == {"c2f", "ar"} and all(d["max"] >= d["mean"] >= 0 for d in dev.values())
     assert q["golden_min_logit_r"] >= bounds["min_logit_r"]
-    if bounds["c2f_mean_m"] is not None:
-        assert dev["c2f"]["mean"] <= bounds["c2f_mean_m"]
+    assert dev["c2f"]["mean"] <= bounds["c2f_mean_m"]
     ops = {k: v for g in q["graphs"].values() for k, v in g["quantized_ops"].items()}
     assert ("MatMulNBits" in ops) == (recipe == "int4") and "MatMulInteger" in ops
     fusions = {k for g in q["graphs"].values() for k in g["fusions"]}
     assert {"SkipLayerNormalization", "SkipSimplifiedLayerNormalization"} <= fusions
+
+
+def test_random_weights_bound_only_their_logits():
+    for recipe in ("int8", "int4"):
+        assert quant_bounds(recipe, {"kind": "random", "preset": "internvl2-1b"}) == RANDOM_WEIGHT_BOUNDS[recipe]
+        assert RANDOM_WEIGHT_BOUNDS[recipe]["c2f_mean_m"] is None
+        assert quant_bounds(recipe, {"kind": "checkpoint", "path": "x"}) == QUANT_BOUNDS[recipe]
 
 
 def test_float32_bundle_passes_check(bundles, capsys):
