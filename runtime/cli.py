@@ -178,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.zenoh == bool(args.image or args.images or args.video):
         parser.error("give one of --image, --images, --video, or --zenoh to run as a service")
+    if args.zenoh and args.explain:
+        parser.error("--explain captions a trajectory on frames from files; the service (--zenoh) only plans")
     target = args.target if args.target or args.command else (20.0, 0.0)
     try:
         engine = Engine.load(args.bundle or ensure_default_bundle(), threads=args.threads)
@@ -209,11 +211,10 @@ def main(argv: list[str] | None = None) -> int:
                 if trajectory is not None:
                     explained = engine.explain(frame, speed=args.speed, path=trajectory[0], speed_waypoints=trajectory[1], **nav)
                     record = {"frame": i, "source": name, **explained.to_dict()}
-                    print(json.dumps(record), flush=True)
-                    continue
-                plan = engine.plan(frame, speed=args.speed, instruction=args.instruction, plan=args.plan, cot=args.cot, **nav)
-                record = {"frame": i, "source": name, **plan.to_dict()}
-                if args.overlay:
+                else:
+                    plan = engine.plan(frame, speed=args.speed, instruction=args.instruction, plan=args.plan, cot=args.cot, **nav)
+                    record = {"frame": i, "source": name, **plan.to_dict()}
+                if args.overlay and trajectory is None:
                     cv2.imwrite(str(args.overlay / f"{Path(name).stem.replace('#', '_')}.png"),
                                 draw(frame, plan, engine.bundle.image["camera"]))
             except (InputError, PromptError) as e:

@@ -67,7 +67,7 @@ def loss_figure(run: Path) -> None:
     ax.text(steps[-1], 2.3, "entropy of the soft label (2.67): the action term's floor", ha="right", fontsize=7, color="0.4")
     minutes = log[-1]["elapsed_s"] / 60
     ax.set_title(f"linkvla-train, tiny preset, 2 CPU cores: {steps[-1]} steps in {minutes:.1f} min wall clock "
-                 "(the cores partly shared with other work)", fontsize=9)
+                 "(rendering included)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -57,9 +57,12 @@ def test_run_explain_reads_a_plan_line(bundles, tmp_path, capsys):
               "--target", f"{scene.targets[0, 0]},{scene.targets[0, 1]}"]
     assert run_main(common + ["--instruction", "stop the car", "--json", str(tmp_path / "plan.jsonl")]) == 0
     capsys.readouterr()
-    assert run_main(common + ["--explain", str(tmp_path / "plan.jsonl")]) == 0
+    assert run_main(common + ["--explain", str(tmp_path / "plan.jsonl"), "--json", str(tmp_path / "why.jsonl")]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert isinstance(rec["explanation"], str) and "caption" in rec["timings_ms"]
+    assert json.loads((tmp_path / "why.jsonl").read_text()) == rec
     (tmp_path / "bad.json").write_text('{"path": [[1, 2]]}')
     assert run_main(common + ["--explain", str(tmp_path / "bad.json")]) == 2
     assert "speed_waypoints" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        run_main([str(bundles["int8"]), "--zenoh", "--explain", str(tmp_path / "plan.jsonl")])
