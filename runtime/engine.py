@@ -137,12 +137,8 @@ class Engine:
         if plan not in PLANS:
             raise InputError(f"plan must be one of {PLANS}, got {plan!r}")
         timer = Timer()
-        with timer("preprocess"):
-            pixels = self._pixels(image, color)
-        with timer("prompt"):
-            prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
-                                  speed=speed, target=None if target is None else np.asarray(target, float),
-                                  command=command, instruction=instruction, goals=not cot, template=self.template)
+        pixels, prompt = self._inputs(timer, image, color, speed=speed, target=target, command=command,
+                                      instruction=instruction, goals=not cot)
         if cot:
             stop = (self.layout.path_goal, self.special.im_end, self.special.endoftext)
             tokens = self.phases.plan_cot(pixels, prompt.ids, prompt.image_positions, stop, max_commentary, plan, timer)
@@ -174,24 +170,25 @@ class Engine:
             raise InputError(f"explain: expected path ({self.n_path}, 2) and speed_waypoints ({n_speed}, 2) in metres, "
                              f"got {path.shape} and {speed_wps.shape}")
         timer = Timer()
+        pixels, prompt = self._inputs(timer, image, color, speed=speed, target=target, command=command,
+                                      trajectory=np.concatenate([path, speed_wps]))
+        words = self.phases.describe(pixels, prompt.ids, prompt.image_positions,
+                                     (self.special.im_end, self.special.endoftext), max_tokens, timer)
+        return Explanation(text=self.tokenizer.decode(words), tokens=np.asarray(words, np.int64),
+                           timings_ms=timer.with_total())
+
+    def _inputs(self, timer: Timer, image: np.ndarray, color: str, *, speed: float, target, **prompt_kw):
+        """The timed preprocess and prompt phases: frame -> (tiles, Prompt); prompt_kw go to build_prompt."""
         with timer("preprocess"):
-            pixels = self._pixels(image, color)
+            pixels = preprocess(image, self.image_spec, color=color)
+            if pixels.shape[0] != self.image_spec.tiles:
+                raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
+                                 f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
         with timer("prompt"):
             prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
                                   speed=speed, target=None if target is None else np.asarray(target, float),
-                                  command=command, trajectory=np.concatenate([path, speed_wps]), template=self.template)
-        words = self.phases.describe(pixels, prompt.ids, prompt.image_positions,
-                                     (self.special.im_end, self.special.endoftext), max_tokens, timer)
-        ms = dict(timer.ms)
-        ms["total"] = sum(ms.values())
-        return Explanation(text=self.tokenizer.decode(words), tokens=np.asarray(words, np.int64), timings_ms=ms)
-
-    def _pixels(self, image: np.ndarray, color: str) -> np.ndarray:
-        pixels = preprocess(image, self.image_spec, color=color)
-        if pixels.shape[0] != self.image_spec.tiles:
-            raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
-                             f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
-        return pixels
+                                  template=self.template, **prompt_kw)
+        return pixels, prompt
 
     def _finish(self, tokens: PlanTokens, timer: Timer, speed: float, plan: str, cot: bool) -> Plan:
         with timer("decode_tokens"):
@@ -200,8 +197,7 @@ class Engine:
             why = plausibility(path, speed_wps)
             ctl = controls(path, speed_wps, speed)
         commentary = self.tokenizer.decode(tokens.commentary) if cot else None
-        ms = dict(timer.ms)
-        ms["total"] = sum(ms.values())
+        ms = timer.with_total()
         return Plan(path=path, speed=speed_wps, tokens=tokens.tokens, endpoints=tokens.endpoints, commentary=commentary,
                     commentary_tokens=np.asarray(tokens.commentary, np.int64),
                     timings_ms=ms, valid=why is None, reason=why or "ok", controls=ctl, plan=plan)

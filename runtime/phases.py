@@ -60,6 +60,10 @@ class Timer:
         finally:
             self.ms[phase] = self.ms.get(phase, 0.0) + (time.perf_counter() - t0) * 1e3
 
+    def with_total(self) -> dict[str, float]:
+        """The phases' milliseconds plus their sum as "total"."""
+        return {**self.ms, "total": sum(self.ms.values())}
+
 
 @dataclass
 class PlanTokens:
@@ -139,22 +143,19 @@ class Phases:
     # ---- plans ---------------------------------------------------------------------------------------
     def plan_c2f(self, pixels, ids, image_positions, timer: Timer | None = None) -> PlanTokens:
         t = timer or Timer()
-        goal_logits, cache = self._prompt(pixels, ids, image_positions, t)
+        goal_logits, _, cache = self._prompt(pixels, ids, image_positions, t)
         return self._c2f_after_goals(goal_logits, cache, len(ids), t)
 
     def plan_ar(self, pixels, ids, image_positions, timer: Timer | None = None) -> PlanTokens:
         t = timer or Timer()
-        goal_logits, cache = self._prompt(pixels, ids, image_positions, t)
+        goal_logits, _, cache = self._prompt(pixels, ids, image_positions, t)
         return self._ar_after_goals(goal_logits, cache, len(ids), t)
 
     def plan_cot(self, pixels, ids_open, image_positions, stop_ids: tuple[int, ...], max_tokens: int,
                  plan: str = "c2f", timer: Timer | None = None) -> PlanTokens:
         """Commentary first (greedy over text tokens and the path-goal token), then the goals, then the plan."""
         t = timer or Timer()
-        with t("encode_image"):
-            image = self.encode_image(pixels)
-        with t("prefill"):
-            _, last, cache = self.prefill(ids_open, image, image_positions, 0, self.empty_cache())
+        _, last, cache = self._prompt(pixels, ids_open, image_positions, t)
         lay = self.layout
         with t("commentary"):
             words, cache, pos = self._greedy_text(last, cache, len(ids_open), stop_ids, max_tokens, goal=True)
@@ -169,10 +170,7 @@ class Phases:
                  timer: Timer | None = None) -> list[int]:
         """Action understanding: a prompt that holds a trajectory's tokens -> greedy caption (text tokens)."""
         t = timer or Timer()
-        with t("encode_image"):
-            image = self.encode_image(pixels)
-        with t("prefill"):
-            _, last, cache = self.prefill(ids, image, image_positions, 0, self.empty_cache())
+        _, last, cache = self._prompt(pixels, ids, image_positions, t)
         with t("caption"):
             words, _, _ = self._greedy_text(last, cache, len(ids), stop_ids, max_tokens, goal=False)
         return words
@@ -194,11 +192,11 @@ class Phases:
         return words, cache, pos
 
     def _prompt(self, pixels, ids, image_positions, t: Timer):
+        """The two timed phases every plan starts with -> (goal logits, last-position logits, cache)."""
         with t("encode_image"):
             image = self.encode_image(pixels)
         with t("prefill"):
-            goal_logits, _, cache = self.prefill(ids, image, image_positions, 0, self.empty_cache())
-        return goal_logits, cache
+            return self.prefill(ids, image, image_positions, 0, self.empty_cache())
 
     def _c2f_after_goals(self, goal_logits, cache, pos, t: Timer) -> PlanTokens:
         with t("interpolate"):
