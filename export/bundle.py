@@ -25,6 +25,7 @@ from linkvla.sim.scene import HELD_OUT_SEED, sample_scene
 
 import linkvla
 
+from .config import LinkVLAConfig
 from .contract import GRAPH_NAMES, graph_table
 from .generate import generate_ar, generate_c2f
 from .graphs import PrefillGraph
@@ -57,14 +58,19 @@ class ExportError(RuntimeError):
     """The export cannot proceed (existing output, bad option); the message says what to do."""
 
 
+def image_section(cfg: LinkVLAConfig) -> dict:
+    """bundle.json's "image": what the runtime's preprocessing reads (ImageSpec.from_bundle)."""
+    return {"tiles_per_frame": cfg.tiles_per_frame, "tile_size": cfg.vision.image_size,
+            "tokens_per_tile": cfg.tokens_per_tile, "mean": IMAGENET_MEAN, "std": IMAGENET_STD, "camera": SIMLINGO_CAMERA}
+
+
 def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, n: int = len(GOLDEN_SCENES)) -> list[dict]:
     """Frames of GOLDEN_SCENES, drawn as wide as the model's tile count needs (the SimLingo camera for 2 tiles),
     preprocessed as the runtime does, with their planning prompts."""
     cfg, tok = model.cfg, load_tokenizer(tokenizer_file)
     n_img = cfg.tiles_per_frame * cfg.tokens_per_tile
     camera = dict(SIMLINGO_CAMERA, width=SIMLINGO_CAMERA["height"] * cfg.tiles_per_frame)
-    spec = ImageSpec(tiles=cfg.tiles_per_frame, tile_size=cfg.vision.image_size, mean=IMAGENET_MEAN, std=IMAGENET_STD,
-                     crop_fraction=camera["crop_rows"] / camera["height"])
+    spec = ImageSpec.from_bundle(image_section(cfg))
     cases = []
     for seed, mode in GOLDEN_SCENES[:n]:
         scene = sample_scene(seed, mode)
@@ -171,9 +177,7 @@ def write_bundle(
             "codebook": model.codebook.to_dict(),
             "layout": model.layout.to_dict(),
             "prompt": {"template": template.to_dict(), "tokenizer": "tokenizer.json", "special_tokens": list(SPECIAL_TOKENS)},
-            "image": {"tiles_per_frame": cfg.tiles_per_frame, "tile_size": cfg.vision.image_size,
-                      "tokens_per_tile": cfg.tokens_per_tile, "mean": IMAGENET_MEAN, "std": IMAGENET_STD,
-                      "camera": SIMLINGO_CAMERA},
+            "image": image_section(cfg),
             "plan": {"n_path": cfg.action.n_path, "n_speed": cfg.action.n_speed, "path_spacing_m": 1.0,
                      "speed_interval_s": 0.25},
             "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in GRAPH_NAMES},

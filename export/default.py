@@ -7,19 +7,15 @@ tokenizer. It follows instructions in that world; it is not a driving model.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
+
+from linkvla.runtime.cli import default_weights_id
 
 from .checkpoint import load_checkpoint
 from .model import LinkVLA
 
 DEFAULT_DIR = Path(__file__).parent / "assets" / "default"
-
-
-def default_weights_id() -> str:
-    """First 12 hex digits of the default weights' SHA-256: names the cached default bundle."""
-    return hashlib.sha256((DEFAULT_DIR / "model.safetensors").read_bytes()).hexdigest()[:12]
 
 
 def default_source() -> dict:

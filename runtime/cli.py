@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib.util
 import json
 import os
@@ -24,7 +23,7 @@ from linkvla.bridge.transport import add_can_args, add_zenoh_args
 
 import linkvla
 
-from .bundle import BundleError
+from .bundle import BundleError, sha256
 from .engine import PLANS, Engine
 from .overlay import draw
 from .preprocess import InputError, load_image
@@ -47,13 +46,14 @@ def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
 
 
 def default_weights_id() -> str:
-    """export.default.default_weights_id() without importing linkvla.export (which needs torch): the
-    package's files are installed even without the export extra."""
+    """First 12 hex digits of the default weights' SHA-256: names the cached default bundle. Found without
+    importing linkvla.export (which needs torch): the package's files are installed even without the
+    export extra."""
     spec = importlib.util.find_spec("linkvla.export")
     weights = Path(spec.submodule_search_locations[0]) / "assets" / "default" / "model.safetensors"
     if not weights.is_file():
         raise BundleError(f"the embedded default model is missing ({weights}); reinstall linkvla-edge")
-    return hashlib.sha256(weights.read_bytes()).hexdigest()[:12]
+    return sha256(weights)[:12]
 
 
 def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:

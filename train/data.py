@@ -12,18 +12,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from linkvla.export.bundle import IMAGENET_MEAN, IMAGENET_STD
+from linkvla.export.bundle import image_section
 from linkvla.export.config import LinkVLAConfig
-from linkvla.runtime.overlay import SIMLINGO_CAMERA
 from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.sim.render import render
 from linkvla.sim.scene import HELD_OUT_SEED, Scene, sample_scene
 
 
 def image_spec(cfg: LinkVLAConfig) -> ImageSpec:
-    """The ImageSpec an exported bundle of this config will carry (export.bundle writes the same numbers)."""
-    return ImageSpec(tiles=cfg.tiles_per_frame, tile_size=cfg.vision.image_size, mean=IMAGENET_MEAN, std=IMAGENET_STD,
-                     crop_fraction=SIMLINGO_CAMERA["crop_rows"] / SIMLINGO_CAMERA["height"])
+    """The ImageSpec an exported bundle of this config carries, read as the runtime reads it."""
+    return ImageSpec.from_bundle(image_section(cfg))
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ description; the caption (and <|im_end|>) are the language targets.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -74,7 +75,7 @@ class Vocabulary:
     n_path: int
     n_image_tokens: int
 
-    @property
+    @cached_property  # read for every understanding sequence and every batch
     def special(self) -> SpecialIds:
         return SpecialIds.from_tokenizer(self.tokenizer)
 
