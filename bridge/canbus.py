@@ -2,8 +2,7 @@
 
 Protection (AUTOSAR E2E profile 2, cantools.autosar helpers): byte 0 is a CRC-8 (polynomial 0x2F) over
 bytes 1..n-1 plus a data ID; byte 1's low nibble is a rolling counter per message. The data ID is
-DATA_IDS[frame_id][counter]: profile 2 picks one of 16 per counter value, so a frame replayed with another
-counter or read as another message fails its CRC.
+DATA_IDS[frame_id][counter] (linkvla.core.can_layout, with the message ids and plan states).
 
 CanSender runs on its own thread: a heartbeat (LINKVLA_STATUS) at a fixed rate whatever the model is
 doing; each plan as soon as it is submitted; and when no fresh plan has come within the deadline, an
@@ -21,12 +20,23 @@ from pathlib import Path
 import can
 import cantools
 from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
+from linkvla.core.can_layout import (
+    DATA_IDS,
+    DEADLINE_MS,
+    FD_POINTS,
+    HEADER,
+    HEARTBEAT_MS,
+    INVALID_DEADLINE,
+    PATH_POINT,
+    PLAN_FD,
+    POINT,
+    SPEED_POINT,
+    STARTING,
+    STATUS,
+    STOPPING,
+)
 
 DBC_FILE = Path(__file__).parent / "assets" / "linkvla.dbc"
-HEADER, POINT, STATUS, PLAN_FD = 0x300, 0x301, 0x302, 0x310
-DATA_IDS = {fid: tuple((fid & 0xFF) ^ (0x11 * c) ^ (fid >> 8) for c in range(16)) for fid in (HEADER, POINT, STATUS, PLAN_FD)}
-VALID, INVALID_DEADLINE, INVALID_PLAN, STARTING, STOPPING = 0, 1, 2, 3, 4
-FD_POINTS = 13
 
 
 def load_dbc() -> cantools.database.can.Database:
@@ -91,7 +101,7 @@ class Encoder:
             out = [self._frame(HEADER, {"Status": p.status, "TrajectoryId": p.trajectory_id, "NumPoints": len(p.points),
                                         "PlanAge": age, "DesiredSpeed": speed})]
             for i, (x, y) in enumerate(p.points):
-                out.append(self._frame(POINT, {"Kind": 0 if i < p.n_path else 1, "TrajectoryId": p.trajectory_id,
+                out.append(self._frame(POINT, {"Kind": PATH_POINT if i < p.n_path else SPEED_POINT, "TrajectoryId": p.trajectory_id,
                                                "PointIndex": i, "X": self._cm(x), "Y": self._cm(y)}))
             return out
         chunks = [p.points[i : i + FD_POINTS] for i in range(0, len(p.points), FD_POINTS)]
@@ -121,7 +131,8 @@ class Encoder:
 class CanSender:
     """Owns the bus: heartbeat, plans and INVALID_DEADLINE frames from one thread, so frames never interleave."""
 
-    def __init__(self, bus: can.BusABC, *, fd: bool = False, heartbeat_s: float = 0.05, deadline_s: float = 0.25,
+    def __init__(self, bus: can.BusABC, *, fd: bool = False, heartbeat_s: float = HEARTBEAT_MS / 1000,
+                 deadline_s: float = DEADLINE_MS / 1000,
                  counters=None, logger: can.Listener | None = None):
         self.bus, self.encoder = bus, Encoder(fd=fd)
         self.heartbeat_s, self.deadline_s = heartbeat_s, deadline_s

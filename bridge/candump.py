@@ -17,14 +17,13 @@ import time
 from collections import Counter
 
 import can
+from linkvla.core.can_layout import FD_POINTS, HEADER, PLAN_FD, POINT, STATE_NAMES, STATUS
 
-from .canbus import HEADER, PLAN_FD, POINT, STATUS, load_dbc, parse_bus, verify
-
-STATUS_NAMES = {0: "VALID", 1: "INVALID_DEADLINE", 2: "INVALID_PLAN", 3: "STARTING", 4: "STOPPING"}
+from .canbus import load_dbc, parse_bus, verify
 
 
 def _status_name(v) -> str:
-    return v if isinstance(v, str) else STATUS_NAMES.get(int(v), str(v))
+    return v if isinstance(v, str) else STATE_NAMES.get(int(v), str(v))
 
 
 class Checker:
@@ -70,8 +69,8 @@ class Checker:
         if fid == POINT:
             traj["points"][sig["PointIndex"]] = (round(sig["X"], 2), round(sig["Y"], 2))
         elif fid == PLAN_FD:
-            base = sig["FrameIndex"] * 13
-            for j in range(13):
+            base = sig["FrameIndex"] * FD_POINTS
+            for j in range(FD_POINTS):
                 if base + j < traj["num_points"]:
                     traj["points"][base + j] = (round(sig[f"P{j:02d}_X"], 2), round(sig[f"P{j:02d}_Y"], 2))
         if len(traj["points"]) < traj["num_points"]:

@@ -1,4 +1,4 @@
-"""Writes bridge/assets/linkvla.dbc, the CAN layout of the plan (docs/can.md explains it).
+"""Writes bridge/assets/linkvla.dbc, the CAN layout of the plan (docs/bridge.md explains it).
 
     python -m linkvla.bridge.make_dbc      # only when the layout changes; the file is committed
 
@@ -10,8 +10,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from linkvla.core.can_layout import (
+    FD_POINTS,
+    HEADER,
+    MESSAGE_NAMES,
+    PATH_POINT,
+    PLAN_FD,
+    PLAN_STATES,
+    POINT,
+    SPEED_POINT,
+    STATE_NAMES,
+    STATUS,
+)
+from linkvla.core.schedule import N_PATH, N_SPEED, PATH_SPACING_M, SPEED_INTERVAL_S
+
 OUT = Path(__file__).parent / "assets" / "linkvla.dbc"
-FD_POINTS = 13  # per 64-byte CAN FD frame after a 72-bit header
 
 
 def _sig(name, start, length, signed=False, scale=1, offset=0, lo=0, hi=None, unit=""):
@@ -23,35 +36,44 @@ def _e2e():
     return [_sig("CRC", 0, 8), _sig("Counter", 8, 4)]
 
 
+def _message(fid: int, size: int) -> str:
+    return f"BO_ {fid} {MESSAGE_NAMES[fid]}: {size} LINKVLA"
+
+
+def _values(states) -> str:
+    return " ".join(f'{s} "{STATE_NAMES[s]}"' for s in states)
+
+
 def build() -> str:
     xy = dict(signed=True, scale=0.01, lo=-327.68, hi=327.67, unit="m")
-    header = ["BO_ 768 LINKVLA_PLAN_HEADER: 8 LINKVLA", *_e2e(), _sig("Status", 12, 4), _sig("TrajectoryId", 16, 8),
+    header = [_message(HEADER, 8), *_e2e(), _sig("Status", 12, 4), _sig("TrajectoryId", 16, 8),
               _sig("NumPoints", 24, 8), _sig("PlanAge", 32, 16, unit="ms"),
               _sig("DesiredSpeed", 48, 16, scale=0.01, hi=655.35, unit="m/s")]
-    point = ["BO_ 769 LINKVLA_PLAN_POINT: 8 LINKVLA", *_e2e(), _sig("Kind", 12, 4), _sig("TrajectoryId", 16, 8),
+    point = [_message(POINT, 8), *_e2e(), _sig("Kind", 12, 4), _sig("TrajectoryId", 16, 8),
              _sig("PointIndex", 24, 8), _sig("X", 32, 16, **xy), _sig("Y", 48, 16, **xy)]
-    status = ["BO_ 770 LINKVLA_STATUS: 8 LINKVLA", *_e2e(), _sig("State", 12, 4), _sig("LastTrajectoryId", 16, 8),
+    status = [_message(STATUS, 8), *_e2e(), _sig("State", 12, 4), _sig("LastTrajectoryId", 16, 8),
               _sig("PlanAge", 24, 16, unit="ms"), _sig("FramesDropped", 40, 16), _sig("FramesMalformed", 56, 8)]
-    fd = ["BO_ 784 LINKVLA_PLAN_FD: 64 LINKVLA", *_e2e(), _sig("Status", 12, 4), _sig("TrajectoryId", 16, 8),
+    fd = [_message(PLAN_FD, 64), *_e2e(), _sig("Status", 12, 4), _sig("TrajectoryId", 16, 8),
           _sig("FrameIndex", 24, 4), _sig("NumFrames", 28, 4), _sig("NumPoints", 32, 8), _sig("PlanAge", 40, 16, unit="ms"),
           _sig("DesiredSpeed", 56, 16, scale=0.01, hi=655.35, unit="m/s")]
     for k in range(FD_POINTS):
         fd += [_sig(f"P{k:02d}_X", 72 + 32 * k, 16, **xy), _sig(f"P{k:02d}_Y", 88 + 32 * k, 16, **xy)]
-    status_values = '0 "VALID" 1 "INVALID_DEADLINE" 2 "INVALID_PLAN"'
+    status_values = _values(PLAN_STATES)
+    n = N_PATH + N_SPEED
     lines = [
         'VERSION "linkvla-edge 1"', "", "NS_ :", "", "BS_:", "", "BU_: LINKVLA CONTROLLER", "",
         *header, "", *point, "", *status, "", *fd, "",
-        'CM_ BO_ 768 "Starts a trajectory: status, id, point count (0 when INVALID_DEADLINE), age since the camera frame, SimLingo desired speed.";',
-        'CM_ BO_ 769 "One waypoint: Kind 0 = path (1 m spacing, index 0..19), 1 = speed waypoint (0.25 s spacing, index 20..29). Ego frame, x forward, y right.";',
-        'CM_ BO_ 770 "Heartbeat at a fixed rate, sent also while the model computes; State says whether the last plan is still fresh.";',
-        f'CM_ BO_ 784 "CAN FD: {FD_POINTS} waypoints per frame, frame FrameIndex of NumFrames, points in the order of LINKVLA_PLAN_POINT.";',
+        f'CM_ BO_ {HEADER} "Starts a trajectory: status, id, point count (0 when INVALID_DEADLINE), age since the camera frame, SimLingo desired speed.";',
+        f'CM_ BO_ {POINT} "One waypoint: Kind {PATH_POINT} = path ({PATH_SPACING_M:g} m spacing, index 0..{N_PATH - 1}), {SPEED_POINT} = speed waypoint ({SPEED_INTERVAL_S:g} s spacing, index {N_PATH}..{n - 1}). Ego frame, x forward, y right.";',
+        f'CM_ BO_ {STATUS} "Heartbeat at a fixed rate, sent also while the model computes; State says whether the last plan is still fresh.";',
+        f'CM_ BO_ {PLAN_FD} "CAN FD: {FD_POINTS} waypoints per frame, frame FrameIndex of NumFrames, points in the order of {MESSAGE_NAMES[POINT]}.";',
         'BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","StandardCAN_FD","ExtendedCAN_FD";',
         'BA_DEF_DEF_ "VFrameFormat" "StandardCAN";',
-        'BA_ "VFrameFormat" BO_ 784 14;',
-        f"VAL_ 768 Status {status_values} ;",
-        f"VAL_ 784 Status {status_values} ;",
-        "VAL_ 769 Kind 0 \"PATH\" 1 \"SPEED\" ;",
-        f"VAL_ 770 State {status_values} 3 \"STARTING\" 4 \"STOPPING\" ;",
+        f'BA_ "VFrameFormat" BO_ {PLAN_FD} 14;',
+        f"VAL_ {HEADER} Status {status_values} ;",
+        f"VAL_ {PLAN_FD} Status {status_values} ;",
+        f'VAL_ {POINT} Kind {PATH_POINT} "PATH" {SPEED_POINT} "SPEED" ;',
+        f"VAL_ {STATUS} State {_values(STATE_NAMES)} ;",
         "",
     ]
     return "\n".join(lines)

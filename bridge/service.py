@@ -18,12 +18,14 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 
+from linkvla.core.can_layout import INVALID_PLAN, VALID
+from linkvla.core.prompt import PromptError
 from linkvla.runtime.engine import Engine
 from linkvla.runtime.preprocess import InputError
-from linkvla.runtime.prompt import PromptError
 
 from . import payloads
-from .canbus import INVALID_PLAN, VALID, CanSender, PlanFrameInput
+from .canbus import CanSender, PlanFrameInput
+from .config import NO_INPUTS_YET, InitialState, ServiceConfig
 
 
 @dataclass
@@ -62,15 +64,17 @@ class Keys:
 
 class PlanService:
     def __init__(self, engine: Engine, session, keys: Keys, *, sender: CanSender | None = None, plan: str = "c2f",
-                 default_target: tuple[float, float] = (20.0, 0.0)):
+                 cot: bool = False, initial: InitialState = NO_INPUTS_YET):
         self.engine, self.session, self.keys, self.sender, self.plan_kind = engine, session, keys, sender, plan
+        self.cot = cot
         self.counters = Counters()
         if sender is not None:
             sender.counters = self.counters
         self._cond = threading.Condition()
         self._mailbox: tuple | None = None
         self._stop = threading.Event()
-        self._inputs = {"speed": 0.0, "target": default_target, "command": None, "instruction": None}
+        self._inputs = {"speed": initial.speed, "target": initial.target, "command": initial.command,
+                        "instruction": initial.instruction}
         self._seq = 0
         self._trajectory_id = 0
         self._entities: list = []
@@ -178,7 +182,7 @@ class PlanService:
         try:
             plan = self.engine.plan(frame.image, speed=inputs["speed"], target=inputs["target"],
                                     command=inputs["command"] if inputs["target"] is None else None,
-                                    instruction=inputs["instruction"], plan=self.plan_kind)
+                                    instruction=inputs["instruction"], plan=self.plan_kind, cot=self.cot)
         except (InputError, PromptError) as e:
             with self._cond:
                 self.counters.plan_errors += 1
@@ -203,38 +207,39 @@ class PlanService:
                 desired_speed=plan.controls.desired_speed, frame_time=arrived))
 
 
-def serve(engine: Engine, args) -> int:
+def serve(engine: Engine, config: ServiceConfig) -> int:
     """Run until SIGINT or SIGTERM; then undeclare, close the bus, print the final counters. Returns 0."""
     import signal
 
     import zenoh
 
     from .canbus import parse_bus
-    from .transport import zenoh_config
 
-    prefix = args.prefix or f"linkvla/{args.vehicle_id}"
-    keys = Keys.under(prefix, camera=args.camera_key)
-    bus = parse_bus(args.can, fd=args.can_fd) if args.can else None
+    keys = Keys.under(config.prefix, camera=config.camera_key)
+    can_opts = config.can
+    bus = parse_bus(can_opts.bus, fd=can_opts.fd) if can_opts.bus else None
     logger = None
-    if args.can_log:
+    if can_opts.log:
         import can
 
-        logger = can.Logger(args.can_log)
+        logger = can.Logger(can_opts.log)
         if bus is None:  # no bus named: a private virtual bus, so the frames go to the log only
-            bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=args.can_fd)
+            bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=can_opts.fd)
     sender = None
     if bus is not None:
-        sender = CanSender(bus, fd=args.can_fd, heartbeat_s=args.heartbeat_ms / 1000, deadline_s=args.deadline_ms / 1000,
-                           logger=logger)
+        sender = CanSender(bus, fd=can_opts.fd, heartbeat_s=config.heartbeat_ms / 1000,
+                           deadline_s=config.deadline_ms / 1000, logger=logger)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = zenoh.open(zenoh_config(args))
-    service = PlanService(engine, session, keys, sender=sender, plan=args.plan).start()
+    session = zenoh.open(config.zenoh.config())
+    service = PlanService(engine, session, keys, sender=sender, plan=config.plan, cot=config.cot,
+                          initial=config.initial).start()
     if sender is not None:
         sender.start()
-    print(json.dumps({"serving": prefix, "keys": asdict(keys), "can": args.can, "can_log": args.can_log,
-                      "deadline_ms": args.deadline_ms}), flush=True)
+    print(json.dumps({"serving": config.prefix, "keys": asdict(keys), "can": can_opts.bus, "can_log": can_opts.log,
+                      "deadline_ms": config.deadline_ms, "initial": asdict(config.initial), "plan": config.plan,
+                      "cot": config.cot}), flush=True)
     try:
         while not stop.wait(0.2):
             pass

@@ -1,4 +1,4 @@
-"""Flags shared by every command that talks zenoh or CAN, and what they open.
+"""Flags shared by every command that talks zenoh or CAN, the typed options they give, and what those open.
 
 zenoh: --mode peer|client, --connect ENDPOINT..., --listen ENDPOINT..., --zenoh-config FILE,
        --no-multicast-scouting (tests and closed networks). CAN: --can INTERFACE:CHANNEL, --can-fd,
@@ -9,6 +9,42 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
+
+from linkvla.core.can_layout import FD_POINTS
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    mode: str = "peer"  # or "client"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None  # a zenoh JSON5 file; the fields above override it
+    multicast_scouting: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client"):
+            raise ValueError(f"zenoh mode must be 'peer' or 'client', got {self.mode!r}")
+
+    def config(self):
+        import zenoh
+
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if not self.multicast_scouting:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+        return conf
+
+
+@dataclass(frozen=True)
+class CanOptions:
+    bus: str | None = None  # INTERFACE:CHANNEL for python-can, e.g. socketcan:can0
+    fd: bool = False
+    log: str | None = None  # also log every sent frame here
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -25,19 +61,17 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
 def add_can_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("CAN")
     g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="send plans on this python-can bus, e.g. socketcan:can0")
-    g.add_argument("--can-fd", action="store_true", help="CAN FD frames (13 waypoints per frame) instead of classic CAN")
+    g.add_argument("--can-fd", action="store_true",
+                   help=f"CAN FD frames ({FD_POINTS} waypoints per frame) instead of classic CAN")
     g.add_argument("--can-log", metavar="FILE", help="also log every sent frame (.log candump, .asc or .blf)")
 
 
-def zenoh_config(args: argparse.Namespace):
-    import zenoh
+def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
+    """What add_zenoh_args parsed."""
+    return ZenohOptions(mode=args.mode, connect=tuple(args.connect), listen=tuple(args.listen),
+                        config_file=args.zenoh_config, multicast_scouting=not args.no_multicast_scouting)
 
-    conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(args.mode))
-    if args.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    if args.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(args.listen))
-    if args.no_multicast_scouting:
-        conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
+
+def can_options(args: argparse.Namespace) -> CanOptions:
+    """What add_can_args parsed."""
+    return CanOptions(bus=args.can, fd=args.can_fd, log=args.can_log)

@@ -1,7 +1,7 @@
-"""linkvla.export: the PyTorch reference LinkVLA, checkpoint import and (later) ONNX export. Needs torch."""
+"""linkvla.export: the PyTorch reference LinkVLA, checkpoint import, ONNX export and quantization. Needs torch."""
 
 from .config import ActionConfig, LanguageConfig, LinkVLAConfig, VisionConfig, preset
-from .generate import PlanTokens, generate_ar, generate_c2f
+from .generate import generate_ar, generate_c2f
 from .model import LinkVLA, init_weights
 
 __all__ = [
@@ -9,7 +9,6 @@ __all__ = [
     "LanguageConfig",
     "LinkVLA",
     "LinkVLAConfig",
-    "PlanTokens",
     "VisionConfig",
     "generate_ar",
     "generate_c2f",

@@ -15,29 +15,33 @@ from pathlib import Path
 import numpy as np
 import onnx
 import torch
-from linkvla.runtime.bundle import BUNDLE_FORMAT, BUNDLE_VERSION, sha256
-from linkvla.runtime.overlay import SIMLINGO_CAMERA
+from linkvla.core.bundle_format import (
+    BUNDLE_FORMAT,
+    BUNDLE_VERSION,
+    GOLDEN_FILE,
+    MANIFEST_FILE,
+    RECIPES,
+    TOKENIZER_FILE,
+    WEIGHTS_FILE,
+    sha256,
+)
+from linkvla.core.camera import IMAGENET_MEAN, IMAGENET_STD, SIMLINGO_CAMERA
+from linkvla.core.contract import GRAPH_NAMES, graph_table
+from linkvla.core.prompt import SPECIAL_TOKENS, Prompt, PromptTemplate, build_prompt, load_tokenizer
 from linkvla.runtime.preprocess import ImageSpec, preprocess
-from linkvla.runtime.prompt import SPECIAL_TOKENS, PromptTemplate, build_prompt, load_tokenizer
 from linkvla.sim.language import instruction
 from linkvla.sim.render import render
-from linkvla.sim.scene import HELD_OUT_SEED, sample_scene
+from linkvla.sim.seeds import golden_scenes
 
 import linkvla
 
 from .config import LinkVLAConfig
-from .contract import GRAPH_NAMES, graph_table
 from .generate import generate_ar, generate_c2f
 from .graphs import PrefillGraph
 from .model import LinkVLA
 from .onnx_export import export_graph
-from .quantize import RECIPES, apply
+from .quantize import apply
 from .weights import ALIGN, WeightStore
-
-WEIGHTS_FILE = "weights.bin"
-GOLDEN_FILE = "golden.npz"
-IMAGENET_MEAN = (0.485, 0.456, 0.406)  # FACTS.md section 3
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 RECIPE_TEXT = {
     "float32": "float32 weights; onnxruntime transformer-optimizer fusions",
@@ -47,11 +51,10 @@ RECIPE_TEXT = {
             "and action heads and the embedding, which are dynamic int8; vision graph as int8; fusions first",
 }
 
-# Golden cases: held-out scenes of the synthetic world (seed, instruction family), so the check runs on frames
-# and prompts like the ones the model plans on; fixed so every bundle is checked on the same inputs.
-GOLDEN_SCENES = ((HELD_OUT_SEED + 900_000, "none"), (HELD_OUT_SEED + 900_001, "faster"),
-                 (HELD_OUT_SEED + 900_002, "lane_change"), (HELD_OUT_SEED + 900_003, "slower"),
-                 (HELD_OUT_SEED + 900_004, "stop"), (HELD_OUT_SEED + 900_005, "objects"))
+# Golden cases: held-out scenes of the synthetic world (their instruction families; seeds from
+# linkvla.sim.seeds), so the check runs on frames and prompts like the ones the model plans on; fixed so
+# every bundle is checked on the same inputs.
+GOLDEN_MODES = ("none", "faster", "lane_change", "slower", "stop", "objects")
 
 
 class ExportError(RuntimeError):
@@ -64,16 +67,15 @@ def image_section(cfg: LinkVLAConfig) -> dict:
             "tokens_per_tile": cfg.tokens_per_tile, "mean": IMAGENET_MEAN, "std": IMAGENET_STD, "camera": SIMLINGO_CAMERA}
 
 
-def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, n: int = len(GOLDEN_SCENES)) -> list[dict]:
-    """Frames of GOLDEN_SCENES, drawn as wide as the model's tile count needs (the SimLingo camera for 2 tiles),
+def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, n: int = len(GOLDEN_MODES)) -> list[dict]:
+    """Frames of the golden scenes, drawn as wide as the model's tile count needs (the SimLingo camera for 2 tiles),
     preprocessed as the runtime does, with their planning prompts."""
     cfg, tok = model.cfg, load_tokenizer(tokenizer_file)
     n_img = cfg.tiles_per_frame * cfg.tokens_per_tile
     camera = dict(SIMLINGO_CAMERA, width=SIMLINGO_CAMERA["height"] * cfg.tiles_per_frame)
     spec = ImageSpec.from_bundle(image_section(cfg))
     cases = []
-    for seed, mode in GOLDEN_SCENES[:n]:
-        scene = sample_scene(seed, mode)
+    for scene in golden_scenes(GOLDEN_MODES[:n]):
         prompt = build_prompt(tok, model.layout, model.codebook, n_image_tokens=n_img, speed=scene.speed,
                               target=scene.targets, instruction=instruction(scene), template=template)
         pixels = preprocess(render(scene, camera), spec)
@@ -85,8 +87,6 @@ def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate
 @torch.no_grad()
 def golden_outputs(model: LinkVLA, cases: list[dict]) -> list[dict]:
     """What the PyTorch reference says for each golden case: per-graph outputs and both plans' tokens."""
-    from linkvla.runtime.prompt import Prompt
-
     prefill = PrefillGraph(model)
     lc = model.cfg.language
     empty = tuple(torch.zeros(1, lc.kv_heads, 0, lc.head_dim) for _ in range(2 * lc.layers))
@@ -127,7 +127,7 @@ def write_bundle(
     source: dict,
     overwrite: bool = False,
     template: PromptTemplate | None = None,
-    golden_cases: int = len(GOLDEN_SCENES),
+    golden_cases: int = len(GOLDEN_MODES),
     progress: Callable[[str], None] = lambda s: None,
 ) -> Path:
     """Export `model` into the bundle directory `out`; returns `out`."""
@@ -138,12 +138,12 @@ def write_bundle(
     if out.exists() and any(out.iterdir()):
         if not overwrite:
             raise ExportError(f"{out} exists and is not empty; pass --overwrite to replace it or choose another -o")
-        if not (out / "bundle.json").is_file():
-            raise ExportError(f"{out} is not a bundle directory (no bundle.json); refusing to overwrite it")
+        if not (out / MANIFEST_FILE).is_file():
+            raise ExportError(f"{out} is not a bundle directory (no {MANIFEST_FILE}); refusing to overwrite it")
         shutil.rmtree(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     cfg, lc = model.cfg, model.cfg.language
-    table = graph_table(cfg)
+    table = graph_table(cfg.graph_dims())
     head_widths = {model.layout.text_vocab, model.layout.vocab_size - model.layout.text_vocab}
     staging = Path(tempfile.mkdtemp(prefix=".linkvla-export-", dir=out.parent))
     try:
@@ -163,7 +163,7 @@ def write_bundle(
                 shutil.rmtree(staging / "work", ignore_errors=True)
             weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
                        "tensor_bytes": store.bytes_written, "alignment": ALIGN}
-        shutil.copyfile(tokenizer_file, final / "tokenizer.json")
+        shutil.copyfile(tokenizer_file, final / TOKENIZER_FILE)
         progress("golden inputs and PyTorch outputs")
         cases = golden_inputs(model, tokenizer_file, template, n=golden_cases)
         _save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
@@ -176,10 +176,9 @@ def write_bundle(
             "parameters": sum(p.numel() for p in model.parameters()),
             "codebook": model.codebook.to_dict(),
             "layout": model.layout.to_dict(),
-            "prompt": {"template": template.to_dict(), "tokenizer": "tokenizer.json", "special_tokens": list(SPECIAL_TOKENS)},
+            "prompt": {"template": template.to_dict(), "tokenizer": TOKENIZER_FILE, "special_tokens": list(SPECIAL_TOKENS)},
             "image": image_section(cfg),
-            "plan": {"n_path": cfg.action.n_path, "n_speed": cfg.action.n_speed, "path_spacing_m": 1.0,
-                     "speed_interval_s": 0.25},
+            "plan": cfg.action.schedule().to_dict(),
             "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in GRAPH_NAMES},
             "opset": opset,
             "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
@@ -190,7 +189,7 @@ def write_bundle(
         }
         files = sorted(p.name for p in final.iterdir())
         manifest["files"] = {f: {"bytes": (final / f).stat().st_size, "sha256": sha256(final / f)} for f in files}
-        (final / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
         final.rename(out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)

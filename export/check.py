@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+from linkvla.core.bundle_format import MANIFEST_FILE
+from linkvla.core.contract import GRAPH_NAMES, graph_table
 from linkvla.runtime.bundle import Bundle, BundleError
 from linkvla.runtime.phases import Phases
 
 from .config import LinkVLAConfig
-from .contract import GRAPH_NAMES, graph_table
 
 FLOAT_TOLERANCE = 1e-4
 # What a quantized bundle must keep of the float32 model on the golden scenes (docs/export.md has the
@@ -85,7 +86,7 @@ def _io_of(proto: onnx.ModelProto) -> dict:
 
 def check_contract(bundle: Bundle, report: CheckReport) -> None:
     cfg = LinkVLAConfig.from_dict(bundle.manifest["model"])
-    expected = graph_table(cfg)
+    expected = graph_table(cfg.graph_dims())
     for name in GRAPH_NAMES:
         path = bundle.graph_file(name)
         try:
@@ -196,7 +197,7 @@ def check_golden_into_manifest(path: Path, threads: int = 2) -> str:
                                         "golden_min_logit_r": round(report.min_logit_r, 5),
                                         "bounds": None if manifest["quantization"]["recipe"] == "float32"
                                         else quant_bounds(manifest["quantization"]["recipe"], manifest["source"])}
-            (Path(path) / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
+            (Path(path) / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
     return report.lines[-1]
 
 

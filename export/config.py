@@ -8,7 +8,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from linkvla.runtime.codebook import ActionCodebook
+from linkvla.core.codebook import ActionCodebook
+from linkvla.core.contract import GraphDims
+from linkvla.core.embedded import TINY_TEXT_VOCAB
+from linkvla.core.schedule import N_PATH, N_SPEED, PlanSchedule
+from linkvla.core.vocab import TokenLayout
 
 
 def _known(cls, d: dict) -> dict:
@@ -82,8 +86,8 @@ class ActionConfig:
     x_range: tuple[float, float] = ActionCodebook.x_range
     y_range: tuple[float, float] = ActionCodebook.y_range
     step: float = ActionCodebook.step
-    n_path: int = 20  # path waypoints at 1 m arc length (SimLingo)
-    n_speed: int = 10  # speed waypoints at 0.25 s (SimLingo)
+    n_path: int = N_PATH  # path waypoints (linkvla.core.schedule, SimLingo's)
+    n_speed: int = N_SPEED  # speed waypoints
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x_range", tuple(float(v) for v in self.x_range))
@@ -94,6 +98,9 @@ class ActionConfig:
 
     def codebook(self) -> ActionCodebook:
         return ActionCodebook(k=self.k, x_range=self.x_range, y_range=self.y_range, step=self.step)
+
+    def schedule(self) -> PlanSchedule:
+        return PlanSchedule(n_path=self.n_path, n_speed=self.n_speed)
 
 
 @dataclass(frozen=True)
@@ -123,6 +130,16 @@ class LinkVLAConfig:
         """Action tokens per plan: path then speed waypoints (30)."""
         return self.action.n_path + self.action.n_speed
 
+    @property
+    def layout(self) -> TokenLayout:
+        return TokenLayout(text_vocab=self.language.text_vocab, n_action=len(self.action.codebook()))
+
+    def graph_dims(self) -> GraphDims:
+        """What the ONNX contract table (linkvla.core.contract) needs of this config."""
+        lc = self.language
+        return GraphDims(tile_size=self.vision.image_size, hidden=lc.hidden, layers=lc.layers, kv_heads=lc.kv_heads,
+                         head_dim=lc.head_dim, layout=self.layout, n_actions=self.n_actions)
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -138,7 +155,7 @@ class LinkVLAConfig:
 
     @classmethod
     def from_internvl(cls, config_json: dict, name: str = "imported", action: ActionConfig | None = None) -> "LinkVLAConfig":
-        """From an InternVL `internvl_chat` config.json (the layout of ../shared/reference/internvl2-1b)."""
+        """From an InternVL `internvl_chat` config.json (InternVL2-1B's is tests/data/internvl2-1b-config.json)."""
         try:
             v, t = config_json["vision_config"], config_json["llm_config"]
             vision = VisionConfig(
@@ -162,15 +179,15 @@ class LinkVLAConfig:
                    downsample_ratio=config_json.get("downsample_ratio", 0.5))
 
 
-# Presets. internvl2-1b: OpenGVLab/InternVL2-1B config.json (../shared/reference/internvl2-1b/config.json,
-# FACTS.md section 2), with the paper's action grid (section 4.2). tiny: the same structure, small enough
-# to build, export and test in seconds on 2 cores; its text vocabulary is the shipped tiny tokenizer's.
+# Presets. internvl2-1b: OpenGVLab/InternVL2-1B's config.json (a copy: tests/data/internvl2-1b-config.json;
+# docs/facts.md, "InternVL2-1B"), with the paper's action grid (section 4.2). tiny: the same structure, small
+# enough to build, export and test in seconds on 2 cores; its text vocabulary is the shipped tiny tokenizer's.
 PRESETS: dict[str, LinkVLAConfig] = {
     "internvl2-1b": LinkVLAConfig(name="internvl2-1b"),
     "tiny": LinkVLAConfig(
         name="tiny",
         vision=VisionConfig(image_size=112, patch_size=14, hidden=64, layers=2, heads=4, mlp=128),
-        language=LanguageConfig(hidden=64, layers=2, heads=4, kv_heads=2, intermediate=128, text_vocab=512),
+        language=LanguageConfig(hidden=64, layers=2, heads=4, kv_heads=2, intermediate=128, text_vocab=TINY_TEXT_VOCAB),
     ),
 }
 

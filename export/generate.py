@@ -1,45 +1,29 @@
 """The two decoding plans in torch: the golden reference for the ONNX graphs and the runtime.
 
-The planning prompt ends with the path-goal and waypoint-goal tokens (linkvla.runtime.build_prompt).
-Their outputs are the endpoints of the path (20 points) and of the speed waypoints (10 points).
+The planning prompt ends with the path-goal and waypoint-goal tokens (linkvla.core.prompt.build_prompt).
+Their outputs are the endpoints of the path (20 points) and of the speed waypoints (10 points). Both plans
+follow linkvla.core.schedule, which runtime/phases.py and train/sequences.py read too:
 
 C2F (paper, section 3.3), three decoder passes' worth of work in two calls:
     prefill(prompt)                   -> endpoints p_20, s_10 at the two goal positions
-    interpolate from the ego origin   -> coarse p_1..p_20, s_1..s_10 (numpy codebook), tokenised
+    schedule.coarse                   -> coarse p_1..p_20, s_1..s_10, interpolated from the ego origin
     refine(30 coarse tokens | cache)  -> 30 refined tokens in one parallel pass (block mask)
 
-AR baseline, endpoint first (the paper's reordering w_T, w_1, ..., w_{T-1}, one trajectory after the other):
+AR baseline, endpoint first (the paper's reordering w_T, w_1, ..., w_{T-1}):
     prefill(prompt)                   -> p_20, s_10
     prefill([p_20, s_10] | cache)     -> p_1 (the chunk makes both endpoints explicit inputs)
     decode one token at a time        -> p_2..p_19, then s_1..s_9 (27 steps)
-Training (train/sequences.py) lays out the same sequences, so both plans run on one set of weights.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
-from linkvla.runtime.codebook import coarse_trajectory
-from linkvla.runtime.prompt import Prompt
+from linkvla.core.prompt import Prompt
+from linkvla.core.schedule import AR_CHUNK, PlanTokens
 
 from .language import KVCache
 from .model import LinkVLA
-
-
-@dataclass(frozen=True)
-class PlanTokens:
-    """Codebook indices (not vocabulary ids) of one plan; path first, then speed waypoints."""
-
-    endpoints: np.ndarray  # (2,) path end, speed end
-    coarse: np.ndarray  # (n_path + n_speed,) C2F only; empty for AR
-    tokens: np.ndarray  # (n_path + n_speed,) the plan
-
-    def waypoints(self, model: LinkVLA) -> tuple[np.ndarray, np.ndarray]:
-        """(n_path, 2) path and (n_speed, 2) speed waypoints in metres (cell centres)."""
-        pts = model.codebook.decode(self.tokens)
-        return pts[: model.cfg.action.n_path], pts[model.cfg.action.n_path :]
 
 
 @torch.no_grad()
@@ -58,37 +42,30 @@ def _argmax(model: LinkVLA, hidden: torch.Tensor) -> np.ndarray:
 
 @torch.no_grad()
 def generate_c2f(model: LinkVLA, pixels: torch.Tensor, prompt: Prompt) -> PlanTokens:
-    n_path, n_speed = model.cfg.action.n_path, model.cfg.action.n_speed
-    cb, layout = model.codebook, model.layout
+    sched, layout = model.schedule, model.layout
     hidden, cache = prefill(model, pixels, prompt)
     endpoints = _argmax(model, hidden[0, -2:])  # (2,)
-    end_path, end_speed = cb.decode(endpoints)  # (2,), (2,) metres
-    coarse_pts = np.concatenate([coarse_trajectory(end_path, n_path), coarse_trajectory(end_speed, n_speed)])
-    coarse = cb.encode(coarse_pts)  # (30,)
-    coarse_embeds = model.embed(torch.from_numpy(layout.action_ids(coarse))[None])  # (1, 30, A)
-    hidden, _ = model.run(coarse_embeds, len(prompt.ids), cache, block=True)
+    coarse = sched.coarse(model.codebook, endpoints)  # (n,)
+    coarse_embeds = model.embed(torch.from_numpy(layout.action_ids(coarse))[None])  # (1, n, A)
+    start = int(sched.block_positions(len(prompt.ids))[0])
+    hidden, _ = model.run(coarse_embeds, start, cache, block=True)
     return PlanTokens(endpoints=endpoints, coarse=coarse, tokens=_argmax(model, hidden[0]))
 
 
 @torch.no_grad()
 def generate_ar(model: LinkVLA, pixels: torch.Tensor, prompt: Prompt) -> PlanTokens:
-    n_path, n_speed = model.cfg.action.n_path, model.cfg.action.n_speed
-    layout = model.layout
+    sched, layout = model.schedule, model.layout
     hidden, cache = prefill(model, pixels, prompt)
     endpoints = _argmax(model, hidden[0, -2:])  # (2,)
-    pos = len(prompt.ids)
-    hidden, cache = model.run(model.embed(torch.from_numpy(layout.action_ids(endpoints))[None]), pos, cache)
-    pos += 2
-    # order of generation: p_1..p_19, then s_1..s_9 (each trajectory's endpoint is already known)
+    positions = sched.chain_positions(len(prompt.ids))
+    chunk = model.embed(torch.from_numpy(layout.action_ids(endpoints))[None])  # (1, AR_CHUNK, A)
+    hidden, cache = model.run(chunk, int(positions[0]), cache)
     generated = [int(_argmax(model, hidden[0, -1]))]
-    while len(generated) < n_path - 1 + n_speed - 1:
+    for pos in positions[AR_CHUNK:]:
         step = model.embed(torch.tensor([[layout.action_ids(generated[-1])]]))  # (1, 1, A)
-        hidden, cache = model.run(step, pos, cache)
-        pos += 1
+        hidden, cache = model.run(step, int(pos), cache)
         generated.append(int(_argmax(model, hidden[0, -1])))
-    path = generated[: n_path - 1] + [int(endpoints[0])]
-    speed = generated[n_path - 1 :] + [int(endpoints[1])]
-    return PlanTokens(endpoints=endpoints, coarse=np.zeros(0, np.int64), tokens=np.array(path + speed, np.int64))
+    return PlanTokens(endpoints=endpoints, coarse=np.zeros(0, np.int64), tokens=sched.assemble(endpoints, generated))
 
 
 @torch.no_grad()

@@ -1,4 +1,4 @@
-"""The four exported graphs as torch functions, one to one with the table in export/contract.py.
+"""The four exported graphs as torch functions, one to one with the table in linkvla.core.contract.
 
 Notation: T new tokens, P cached tokens, A model width, K action tokens, V unified vocabulary,
 M image tokens, n = 30 action tokens (20 path + 10 speed). Batch is 1.

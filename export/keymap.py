@@ -1,7 +1,7 @@
 """InternVL2 checkpoint key names -> this toolkit's parameter names, as literal data.
 
 Left: our module paths (export/vision.py, export/language.py, export/model.py). Right: the original
-InternVL layout (FACTS.md section 2). `{i}` is the layer index. No weight needs transposing: both sides
+InternVL layout (docs/facts.md, "InternVL2-1B"). `{i}` is the layer index. No weight needs transposing: both sides
 store nn.Linear weights as (out, in).
 """
 

@@ -5,7 +5,7 @@ Notation
     V   unified vocabulary = K_text + K_action + 2 (TokenLayout)   K   action tokens (K_action)
     N   image tiles  S   image tokens per tile
 
-The embedding has V rows in the order of linkvla.runtime.vocab.TokenLayout. The head is stored as two
+The embedding has V rows in the order of linkvla.core.vocab.TokenLayout. The head is stored as two
 matrices, head_text (K_text rows) and head_action (K + 2 rows: actions, then the two goal tokens), whose
 concatenation is the unified head. The planner multiplies by head_action only, so a plan never touches the
 151k text rows; and because it is a weight of its own, an ONNX graph stores it once instead of slicing
@@ -15,7 +15,6 @@ the full head on every call.
 from __future__ import annotations
 
 import torch
-from linkvla.runtime.vocab import TokenLayout
 from torch import nn
 
 from .config import LinkVLAConfig
@@ -27,7 +26,7 @@ class LinkVLA(nn.Module):
     def __init__(self, cfg: LinkVLAConfig):
         super().__init__()
         self.cfg = cfg
-        self.layout = TokenLayout(text_vocab=cfg.language.text_vocab, n_action=len(cfg.action.codebook()))
+        self.layout = cfg.layout
         a = cfg.language.hidden
         self.vision = ImageEmbedder(cfg)
         self.embed = nn.Embedding(self.layout.vocab_size, a)
@@ -45,6 +44,10 @@ class LinkVLA(nn.Module):
     @property
     def codebook(self):
         return self.cfg.action.codebook()
+
+    @property
+    def schedule(self):
+        return self.cfg.action.schedule()
 
     # ---- pieces the ONNX graphs are made of --------------------------------------------------------
     def embed_prompt(self, ids: torch.Tensor, image_embeds: torch.Tensor, image_positions: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""torch -> ONNX for each graph of export/graphs.py, shapes and names from export/contract.py.
+"""torch -> ONNX for each graph of export/graphs.py, shapes and names from linkvla.core.contract.
 
 Uses torch.onnx.export with the dynamo exporter (torch.export, then onnxscript's optimizer). Dynamic
 dimensions get the contract's names in the saved file, so a reader of the graph sees `past`, not `s23`.
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import onnx
 import torch
+from linkvla.core.contract import graph_table
 
-from .contract import graph_table
 from .graphs import GRAPH_MODULES
 from .model import LinkVLA
 
@@ -72,7 +72,7 @@ def _name_dims(proto: onnx.ModelProto, table: dict) -> None:
 
 def export_graph(model: LinkVLA, name: str, path: Path, opset: int = 18) -> Path:
     """Export one graph to `path` with its weights in `path.name + '.data'` beside it."""
-    table = graph_table(model.cfg)[name]
+    table = graph_table(model.cfg.graph_dims())[name]
     module = GRAPH_MODULES[name](model).eval()
     args, spec = _example(model, name)
     quiet = io.StringIO()

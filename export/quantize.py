@@ -5,7 +5,7 @@
              patch-embedding Conv and the embedding Gather: int8 weights, activations quantised per call
     int4     fusions; decoder graphs: weight-only 4-bit MatMulNBits (block 32, symmetric, accuracy level 4:
              int8 activations in the kernel) for every MatMul but the two heads, which get dynamic int8,
-             as FACTS.md warns that a 4-bit lm_head damages token choice; vision as int8
+             since a 4-bit lm_head damages token choice (docs/facts.md, "Deployment"); vision as int8
 
 Where the fusions come from: optimize_model(opt_level=0), the Python fusions only, so the graph stays
 portable; onnxruntime's own graph optimizer runs again when a session opens.
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import onnx
+from linkvla.core.bundle_format import RECIPES
 
-RECIPES = ("float32", "int8", "int4")
 OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2"}
 
 

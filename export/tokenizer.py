@@ -5,7 +5,7 @@ Built with the `tokenizers` package, as Qwen2's own tokenizer.json is, so the ru
 one code path. The chat-template special tokens are appended after the learned vocabulary, as in Qwen2
 (<|endoftext|> 151643, <|im_start|> 151644, ...), so text_vocab = 506 learned + 6 special = 512.
 
-    python -m linkvla.export.tokenizer   # rewrites export/assets/tiny-tokenizer.json
+    python -m linkvla.export.tokenizer   # rewrites core/assets/tiny-tokenizer.json
 """
 
 from __future__ import annotations
@@ -14,12 +14,10 @@ import argparse
 import itertools
 from pathlib import Path
 
-from linkvla.runtime.prompt import SPECIAL_TOKENS, PromptTemplate
+from linkvla.core.embedded import TINY_TEXT_VOCAB, TINY_TOKENIZER
+from linkvla.core.prompt import SPECIAL_TOKENS, PromptTemplate
 from linkvla.sim.language import corpus as world_corpus
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
-
-TINY_TOKENIZER = Path(__file__).parent / "assets" / "tiny-tokenizer.json"
-TINY_TEXT_VOCAB = 512
 
 _INSTRUCTIONS = (
     "go faster", "slow down", "drive slower", "accelerate", "stop the car", "stop now", "come to a stop",

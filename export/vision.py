@@ -1,4 +1,4 @@
-"""InternViT vision encoder and the mlp1 projector of InternVL2 (FACTS.md section 2).
+"""InternViT vision encoder and the mlp1 projector of InternVL2 (docs/facts.md, "InternVL2-1B").
 
 Notation
     N   tiles (images) in a batch

@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import onnx
 import onnxruntime as ort
+from linkvla.core.prompt import Prompt, build_prompt
+from linkvla.export.default import ensure_default_bundle
 from linkvla.runtime import Engine
-from linkvla.runtime.cli import ensure_default_bundle
-from linkvla.runtime.demo import road_frame
 from linkvla.runtime.phases import session_options
 from linkvla.runtime.preprocess import preprocess
-from linkvla.runtime.prompt import Prompt, build_prompt
+from linkvla.sim.render import road_frame
 from onnx import TensorProto, helper
 
 

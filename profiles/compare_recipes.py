@@ -16,8 +16,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from linkvla.core.bundle_format import RECIPES
+from linkvla.export.default import ensure_default_bundle
 from linkvla.runtime.bundle import Bundle
-from linkvla.runtime.cli import ensure_default_bundle
 
 PROFILE = Path(__file__).with_name("internvl2-1b-2core.toml")
 
@@ -28,7 +29,7 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=8)
     args = p.parse_args()
     out = {}
-    for recipe in ("float32", "int8", "int4"):
+    for recipe in RECIPES:
         bundle = ensure_default_bundle(recipe, args.model)
         with tempfile.TemporaryDirectory() as tmp:
             report = Path(tmp) / "r.json"

@@ -1,41 +1,25 @@
 """Reading a bundle: bundle.json, the graph table, file hashes. The runtime's only view of the exporter.
 
-A bundle directory (written by `linkvla-export`):
-    bundle.json      manifest: model config, codebook, token layout, prompt template, graph table, opset,
-                     quantization recipe, source, file sizes and SHA-256 hashes, toolkit version
-    vision.onnx  prefill.onnx  refine.onnx  decode.onnx   graphs; their weights live in weights.bin
-    weights.bin      every weight tensor once (shared by the graphs that use it), 4 KiB aligned
-    tokenizer.json   the `tokenizers` file for prompts
-    golden.npz       fixed inputs and the PyTorch outputs for them, for `linkvla-export --check`
+What a bundle holds: linkvla.core.bundle_format. Every section the runtime plans with is read through
+one accessor here, so a field that export writes and nothing reads shows up as dead in this file.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from linkvla.core.bundle_format import BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST_FILE, sha256
+from linkvla.core.codebook import ActionCodebook
+from linkvla.core.prompt import SPECIAL_TOKENS, PromptTemplate, load_tokenizer
+from linkvla.core.schedule import PlanSchedule
+from linkvla.core.vocab import TokenLayout
 from tokenizers import Tokenizer
-
-from .codebook import ActionCodebook
-from .prompt import PromptTemplate, load_tokenizer
-from .vocab import TokenLayout
-
-BUNDLE_FORMAT = "linkvla-bundle"
-BUNDLE_VERSION = 1  # bump when a bundle written by an older exporter can no longer be read
 
 
 class BundleError(RuntimeError):
     """A bundle is missing, corrupt, truncated or from an incompatible toolkit; the message says which."""
-
-
-def sha256(path: Path, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -49,9 +33,9 @@ class Bundle:
         path = Path(path)
         if not path.is_dir():
             raise BundleError(f"no bundle directory at {path}; write one with `linkvla-export -o {path}`")
-        manifest_file = path / "bundle.json"
+        manifest_file = path / MANIFEST_FILE
         if not manifest_file.is_file():
-            raise BundleError(f"{path} has no bundle.json; it is not a LinkVLA bundle (write one with linkvla-export)")
+            raise BundleError(f"{path} has no {MANIFEST_FILE}; it is not a LinkVLA bundle (write one with linkvla-export)")
         try:
             manifest = json.loads(manifest_file.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -79,7 +63,7 @@ class Bundle:
             elif f.stat().st_size != entry["bytes"]:
                 problems.append(f"{name}: {f.stat().st_size} bytes, expected {entry['bytes']} (truncated or replaced)")
             elif sha256(f) != entry["sha256"]:
-                problems.append(f"{name}: SHA-256 differs from bundle.json (corrupt or modified)")
+                problems.append(f"{name}: SHA-256 differs from {MANIFEST_FILE} (corrupt or modified)")
         if problems:
             raise BundleError(f"bundle {self.path} failed verification:\n  " + "\n  ".join(problems)
                               + "\nRe-export it with linkvla-export.")
@@ -98,20 +82,30 @@ class Bundle:
 
     @property
     def layout(self) -> TokenLayout:
-        lay = self.manifest["layout"]
-        return TokenLayout(text_vocab=lay["text_vocab"], n_action=lay["n_action"])
+        return self._section(TokenLayout.from_dict, "layout")
+
+    @property
+    def schedule(self) -> PlanSchedule:
+        return self._section(PlanSchedule.from_dict, "plan")
 
     @property
     def template(self) -> PromptTemplate:
         return PromptTemplate.from_dict(self.manifest["prompt"]["template"])
 
     def tokenizer(self) -> Tokenizer:
-        return load_tokenizer(self.path / self.manifest["prompt"]["tokenizer"])
+        prompt = self.manifest["prompt"]
+        if tuple(prompt["special_tokens"]) != SPECIAL_TOKENS:
+            raise BundleError(f"{self.path}: the bundle's chat-template tokens {prompt['special_tokens']} are not this "
+                              f"runtime's {list(SPECIAL_TOKENS)}; re-export it with this toolkit")
+        return load_tokenizer(self.path / prompt["tokenizer"])
 
     @property
     def image(self) -> dict:
         return self.manifest["image"]
 
-    @property
-    def plan(self) -> dict:
-        return self.manifest["plan"]
+    def _section(self, parse, key: str):
+        try:
+            return parse(self.manifest[key])
+        except (KeyError, TypeError, ValueError) as e:
+            raise BundleError(f"{self.path}: {MANIFEST_FILE} section {key!r} is not what this runtime reads ({e}); "
+                              "re-export the bundle with this toolkit's linkvla-export") from None

@@ -10,81 +10,36 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
-from linkvla.bridge.transport import add_can_args, add_zenoh_args
+from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args, service_config
+from linkvla.core.prompt import PromptError
 
-import linkvla
-
-from .bundle import BundleError, sha256
-from .engine import PLANS, Engine
+from .bundle import BundleError
+from .cache import cached_bundle
+from .engine import DEFAULT_TARGET, PLANS, Engine
 from .overlay import draw
 from .preprocess import InputError, load_image
-from .prompt import PromptError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"}
+FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; the service (--zenoh) refuses them
 
 
-def cache_dir() -> Path:
-    return Path(os.environ.get("LINKVLA_CACHE", Path.home() / ".cache" / "linkvla-edge"))
-
-
-def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
-    """The cache folder of an exported default (or preset) bundle. The default's is named by its weights'
-    hash, so a retrained default never meets a stale bundle."""
-    name = f"{model}-{linkvla.__version__}-{recipe}"
-    if model == "default":
-        name += f"-{default_weights_id()}"
-    return cache_dir() / name
-
-
-def default_weights_id() -> str:
-    """First 12 hex digits of the default weights' SHA-256: names the cached default bundle. Found without
-    importing linkvla.export (which needs torch): the package's files are installed even without the
-    export extra."""
-    spec = importlib.util.find_spec("linkvla.export")
-    weights = Path(spec.submodule_search_locations[0]) / "assets" / "default" / "model.safetensors"
-    if not weights.is_file():
-        raise BundleError(f"the embedded default model is missing ({weights}); reinstall linkvla-edge")
-    return sha256(weights)[:12]
-
-
-def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
-    """A bundle exported into the cache on first use (needs the export extra once).
-
-    model "default": the embedded default model; a preset name ("internvl2-1b"): that preset with random
-    weights from seed 0, for profiling real sizes without a checkpoint.
-    """
-    path = default_bundle_dir(recipe, model)
-    if (path / "bundle.json").is_file():
+def default_bundle(recipe: str = "int8", model: str = "default") -> Path:
+    """The cached default bundle, exported on first use (which needs the export extra once)."""
+    if (path := cached_bundle(recipe, model)) is not None:
         return path
     try:
-        from linkvla.export.bundle import write_bundle
-        from linkvla.export.check import check_golden_into_manifest
-        from linkvla.export.default import default_model, default_source
+        from linkvla.export.default import ensure_default_bundle
     except ImportError as e:
         raise BundleError(f"no bundle given, and exporting the {model} model needs the export extra ({e}); "
                           "pip install 'linkvla-edge[export]' once, or pass a bundle directory") from None
-    print(f"linkvla: exporting the {model} model ({recipe}) to {path} (once)", file=sys.stderr)
-    if model == "default":
-        net, tokenizer = default_model()
-        source, cases = default_source(), 6
-    else:
-        from linkvla.export import LinkVLA, init_weights, preset
-        from linkvla.export.tokenizer import TINY_TOKENIZER
-
-        net, tokenizer = init_weights(LinkVLA(preset(model)), seed=0).eval(), TINY_TOKENIZER
-        source, cases = {"kind": "random", "preset": model, "seed": 0}, 1
-    write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases)
-    check_golden_into_manifest(path)
-    return path
+    return ensure_default_bundle(recipe, model)
 
 
 def _frames(args) -> Iterator[tuple[str, np.ndarray | Exception]]:
@@ -160,17 +115,32 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
-    svc = p.add_argument_group("service (--zenoh)")
-    svc.add_argument("--zenoh", action="store_true", help="run as a service: frames in and plans out over zenoh")
-    svc.add_argument("--vehicle-id", default="car0", help="key prefix linkvla/<vehicle id> (default car0)")
-    svc.add_argument("--prefix", help="the whole key prefix instead of linkvla/<vehicle id>")
-    svc.add_argument("--camera-key", help="key of the camera frames (default <prefix>/camera), e.g. a ROS 2 topic's key")
-    svc.add_argument("--deadline-ms", type=float, default=250.0,
-                     help="send INVALID on CAN when no fresh plan came within this time (default 250)")
-    svc.add_argument("--heartbeat-ms", type=float, default=50.0, help="CAN status message period (default 50)")
-    add_zenoh_args(p)
-    add_can_args(p)
+    add_service_args(p)
     return p
+
+
+def _service_config(parser: argparse.ArgumentParser, args: argparse.Namespace, target) -> ServiceConfig:
+    """--zenoh: the frame-mode inputs (--speed, --target, --command, --instruction, --plan, --cot) become the
+    service's initial state and plan settings; flags that write files per frame are refused."""
+    given = [f"--{name}" for name in FILE_ONLY if getattr(args, name)]
+    if given:
+        parser.error(f"{', '.join(given)} write files per frame; the service (--zenoh) publishes its plans instead: "
+                     "drop them, or plan on --image/--images/--video")
+    try:
+        initial = InitialState(speed=args.speed, target=None if args.command else target, command=args.command,
+                               instruction=args.instruction)
+        return service_config(args, plan=args.plan, cot=args.cot, initial=initial)
+    except ValueError as e:
+        parser.error(str(e))
+
+
+def _serve(engine: Engine, config: ServiceConfig) -> int:
+    try:
+        from linkvla.bridge.service import serve
+    except ImportError as e:
+        print(f"linkvla-run: --zenoh needs the bridge extra ({e}); pip install 'linkvla-edge[bridge]'", file=sys.stderr)
+        return 2
+    return serve(engine, config)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,18 +148,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.zenoh == bool(args.image or args.images or args.video):
         parser.error("give one of --image, --images, --video, or --zenoh to run as a service")
-    if args.zenoh and args.explain:
-        parser.error("--explain captions a trajectory on frames from files; the service (--zenoh) only plans")
-    target = args.target if args.target or args.command else (20.0, 0.0)
+    target = args.target if args.target or args.command else DEFAULT_TARGET
+    service = _service_config(parser, args, target) if args.zenoh else None
     try:
-        engine = Engine.load(args.bundle or ensure_default_bundle(), threads=args.threads)
+        engine = Engine.load(args.bundle or default_bundle(), threads=args.threads)
     except BundleError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
-    if args.zenoh:
-        from linkvla.bridge.service import serve
-
-        return serve(engine, args)
+    if service is not None:
+        return _serve(engine, service)
     trajectory = None
     if args.explain:
         try:

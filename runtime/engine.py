@@ -14,32 +14,34 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from linkvla.core.prompt import SpecialIds, build_prompt
+from linkvla.core.schedule import SIMLINGO_SCHEDULE, PlanSchedule, PlanTokens
 
 from .bundle import Bundle
-from .phases import Phases, PlanTokens, Timer
+from .phases import Phases, Timer
 from .preprocess import ImageSpec, InputError, preprocess
-from .prompt import SpecialIds, build_prompt
 
 PLANS = ("c2f", "ar")
-# Plausibility of a plan (validity flag). The path is 1 m arc-length spacing and the speed waypoints are
-# 0.25 s apart; anything far off those is not a trajectory a controller should follow.
-MAX_PATH_STEP_M = 3.0
-MAX_FIRST_POINT_M = 3.0
-MAX_SPEED_STEP_M = 0.25 * 40.0  # 40 m/s
+DEFAULT_TARGET = (20.0, 0.0)  # metres: where to head when neither a target nor a command is given (linkvla-run)
+# Plausibility of a plan (validity flag), relative to the schedule's spacing (1 m along the path, 0.25 s
+# between speed waypoints): anything far off those is not a trajectory a controller should follow.
+MAX_PATH_STEP = 3.0  # path spacings
+MAX_FIRST_POINT = 3.0  # path spacings
+MAX_SPEED_MPS = 40.0
 
 
 @dataclass(frozen=True)
 class Controls:
     """What a vehicle controller derives from a plan (SimLingo's agent; docs/runtime.md has the formulas)."""
 
-    desired_speed: float  # m/s: |s_0 - s_2| / 0.5 s
+    desired_speed: float  # m/s: |s_0 - s_2| / (2 speed intervals), SimLingo's |wp[0] - wp[2]| * 2
     brake: bool  # desired_speed < 0.4, or speed / desired_speed > 1.1
     lookahead_m: float  # clip(2 + 0.5 * speed, 2, 19)
     heading: float  # rad: atan2(y, x) of the path point at lookahead_m of arc length, positive to the right
 
 
-def controls(path: np.ndarray, speed_wps: np.ndarray, speed: float) -> Controls:
-    desired = float(np.linalg.norm(speed_wps[0] - speed_wps[2]) * 2.0)
+def controls(path: np.ndarray, speed_wps: np.ndarray, speed: float, schedule: PlanSchedule = SIMLINGO_SCHEDULE) -> Controls:
+    desired = float(np.linalg.norm(speed_wps[0] - speed_wps[2]) / (2 * schedule.speed_interval_s))
     brake = desired < 0.4 or (desired > 0 and speed / desired > 1.1)
     lookahead = float(np.clip(2.0 + 0.5 * speed, 2.0, 19.0))
     pts = np.vstack([np.zeros((1, 2)), path])
@@ -48,19 +50,20 @@ def controls(path: np.ndarray, speed_wps: np.ndarray, speed: float) -> Controls:
     return Controls(desired_speed=desired, brake=bool(brake), lookahead_m=lookahead, heading=float(math.atan2(aim[1], aim[0])))
 
 
-def plausibility(path: np.ndarray, speed_wps: np.ndarray) -> str | None:
+def plausibility(path: np.ndarray, speed_wps: np.ndarray, schedule: PlanSchedule = SIMLINGO_SCHEDULE) -> str | None:
     """None when the plan looks like a trajectory, else the reason it does not."""
+    spacing, dt = schedule.path_spacing_m, schedule.speed_interval_s
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    if np.linalg.norm(path[0]) > MAX_FIRST_POINT_M:
-        return f"path starts {np.linalg.norm(path[0]):.1f} m from the vehicle (expected about 1 m)"
-    if steps.max() > MAX_PATH_STEP_M:
+    if np.linalg.norm(path[0]) > MAX_FIRST_POINT * spacing:
+        return f"path starts {np.linalg.norm(path[0]):.1f} m from the vehicle (expected about {spacing:g} m)"
+    if steps.max() > MAX_PATH_STEP * spacing:
         i = int(steps.argmax())
-        return f"path waypoints {i + 1} and {i + 2} are {steps[i]:.1f} m apart (expected about 1 m)"
+        return f"path waypoints {i + 1} and {i + 2} are {steps[i]:.1f} m apart (expected about {spacing:g} m)"
     sp = np.vstack([np.zeros((1, 2)), speed_wps])
     jumps = np.linalg.norm(np.diff(sp, axis=0), axis=1)
-    if jumps.max() > MAX_SPEED_STEP_M:
+    if jumps.max() > MAX_SPEED_MPS * dt:
         i = int(jumps.argmax())
-        return f"speed waypoint {i + 1} moves {jumps[i]:.1f} m in 0.25 s (over {MAX_SPEED_STEP_M / 0.25:.0f} m/s)"
+        return f"speed waypoint {i + 1} moves {jumps[i]:.1f} m in {dt:g} s (over {MAX_SPEED_MPS:.0f} m/s)"
     return None
 
 
@@ -109,7 +112,7 @@ class Engine:
         self.special = SpecialIds.from_tokenizer(self.tokenizer)
         self.image_spec = ImageSpec.from_bundle(bundle.image)
         self.layout, self.codebook, self.template = bundle.layout, bundle.codebook, bundle.template
-        self.n_path = bundle.plan["n_path"]
+        self.schedule = bundle.schedule
 
     @classmethod
     def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True) -> "Engine":
@@ -165,9 +168,9 @@ class Engine:
         path (n_path, 2) and speed_waypoints (n_speed, 2) in metres, ego frame, as Plan.path / Plan.speed.
         """
         path, speed_wps = (np.asarray(a, np.float64) for a in (path, speed_waypoints))
-        n_speed = self.bundle.plan["n_speed"]
-        if path.shape != (self.n_path, 2) or speed_wps.shape != (n_speed, 2):
-            raise InputError(f"explain: expected path ({self.n_path}, 2) and speed_waypoints ({n_speed}, 2) in metres, "
+        n_path, n_speed = self.schedule.n_path, self.schedule.n_speed
+        if path.shape != (n_path, 2) or speed_wps.shape != (n_speed, 2):
+            raise InputError(f"explain: expected path ({n_path}, 2) and speed_waypoints ({n_speed}, 2) in metres, "
                              f"got {path.shape} and {speed_wps.shape}")
         timer = Timer()
         pixels, prompt = self._inputs(timer, image, color, speed=speed, target=target, command=command,
@@ -192,10 +195,9 @@ class Engine:
 
     def _finish(self, tokens: PlanTokens, timer: Timer, speed: float, plan: str, cot: bool) -> Plan:
         with timer("decode_tokens"):
-            pts = self.codebook.decode(tokens.tokens)
-            path, speed_wps = pts[: self.n_path], pts[self.n_path :]
-            why = plausibility(path, speed_wps)
-            ctl = controls(path, speed_wps, speed)
+            path, speed_wps = self.schedule.waypoints(self.codebook, tokens.tokens)
+            why = plausibility(path, speed_wps, self.schedule)
+            ctl = controls(path, speed_wps, speed, self.schedule)
         commentary = self.tokenizer.decode(tokens.commentary) if cot else None
         ms = timer.with_total()
         return Plan(path=path, speed=speed_wps, tokens=tokens.tokens, endpoints=tokens.endpoints, commentary=commentary,

@@ -1,12 +1,4 @@
-"""Overlay pictures: the plan projected into the camera image, plus a bird's-eye inset.
-
-Camera model (the bundle's `image.camera`): a level pinhole camera with horizontal field of view `fov_deg`
-over the full frame width W, focal length f = (W / 2) / tan(fov / 2), principal point at the frame centre,
-mounted `mount_z_m` above the ground and `mount_x_m` along x from the ego origin. A ground point (x, y, 0)
-of the ego frame (x forward, y right) at depth d = x - mount_x projects to
-    u = W / 2 + f * y / d,      v = H / 2 + f * mount_z / d.
-The frame is the one given to the engine, before the bottom crop.
-"""
+"""Overlay pictures: the plan projected into the camera image (linkvla.core.camera), plus a bird's-eye inset."""
 
 from __future__ import annotations
 
@@ -14,26 +6,12 @@ import math
 
 import cv2
 import numpy as np
+from linkvla.core.camera import project
 
 from .engine import Plan
 
-# SimLingo's front camera (FACTS.md section 3): 1024 x 512, 110 deg horizontal FOV, bottom crop to 359 rows;
-# mounted as in SimLingo / TransFuser++ (camera_pos [-1.5, 0, 2.0], level): 1.5 m behind the ego origin, 2 m up.
-# Export writes it into every bundle; the synthetic world draws its frames with it.
-SIMLINGO_CAMERA = {"width": 1024, "height": 512, "fov_deg": 110.0, "crop_rows": 359, "mount_x_m": -1.5, "mount_z_m": 2.0}
-
 PATH_BGR = (60, 200, 60)
 SPEED_BGR = (0, 150, 255)
-
-
-def project(points: np.ndarray, camera: dict, width: int, height: int) -> np.ndarray:
-    """(N, 2) ground points in metres -> (M, 2) pixel coordinates of those in front of the camera."""
-    f = (width / 2) / math.tan(math.radians(camera["fov_deg"]) / 2)
-    d = points[:, 0] - camera["mount_x_m"]
-    ahead = d > 0.5
-    u = width / 2 + f * points[ahead, 1] / d[ahead]
-    v = height / 2 + f * camera["mount_z_m"] / d[ahead]
-    return np.stack([u, v], axis=1)
 
 
 def _bev(plan: Plan, size: int = 220, range_m: float = 30.0) -> np.ndarray:

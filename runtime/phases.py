@@ -5,6 +5,9 @@
     refine         30 coarse codebook indices | prompt cache   -> 30 refined indices, their logits
     decode_step    one vocabulary id | cache                   -> logits (V,), cache
 
+The plans (C2F, AR, commentary first) chain these phases as linkvla.core.schedule lays them out, and
+every input and output is bound by its name in the bundle's contract table (linkvla.core.contract).
+
 The KV cache lives in onnxruntime OrtValues: each call binds the previous call's present tensors as its
 past inputs (IOBinding), so the cache never round-trips through numpy. What still copies: each graph's
 Concat of past and new keys/values into a fresh present tensor (O(past) per layer per call, inherent to a
@@ -16,13 +19,14 @@ from __future__ import annotations
 
 import contextlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import onnxruntime as ort
+from linkvla.core import contract as C
+from linkvla.core.schedule import AR_CHUNK, PlanTokens
 
-from .bundle import Bundle
-from .codebook import coarse_trajectory
+from .bundle import Bundle, BundleError
 
 Cache = list[ort.OrtValue]  # past/present tensors in graph order: key.0, value.0, key.1, ...
 
@@ -65,37 +69,45 @@ class Timer:
         return {**self.ms, "total": sum(self.ms.values())}
 
 
-@dataclass
-class PlanTokens:
-    endpoints: np.ndarray  # (2,) codebook indices: path end, speed end
-    coarse: np.ndarray  # (n,) C2F only
-    tokens: np.ndarray  # (n,) path then speed
-    commentary: list[int] = field(default_factory=list)  # token ids, without the stop token
-
-
 class Phases:
     def __init__(self, bundle: Bundle, threads: int = 2):
         self.bundle = bundle
-        self.layout = bundle.layout
-        self.codebook = bundle.codebook
+        self.layout, self.codebook, self.schedule = bundle.layout, bundle.codebook, bundle.schedule
         so = session_options(threads)
         self.sessions = {
             name: ort.InferenceSession(str(bundle.graph_file(name)), so, providers=["CPUExecutionProvider"])
-            for name in ("vision", "prefill", "refine", "decode")
+            for name in C.GRAPH_NAMES
         }
-        cache = [io for io in bundle.graph_io("prefill")["inputs"] if io["name"].startswith("past_")]
-        self.past_names = [c["name"] for c in cache]
-        _, self.kv_heads, _, self.head_dim = cache[0]["shape"]
-        self.width = bundle.graph_io("prefill")["inputs"][1]["shape"][1]  # A, the rows of image_embeds
-        self.n_path, self.n_speed = bundle.plan["n_path"], bundle.plan["n_speed"]
-        self.outputs = {name: [o["name"] for o in bundle.graph_io(name)["outputs"]] for name in self.sessions}
+        table = {name: bundle.graph_io(name) for name in C.GRAPH_NAMES}
+        self._check_names(table)
+        inputs = {io["name"]: io for io in table[C.PREFILL]["inputs"]}
+        self.past_names = [name for name in inputs if name.startswith(C.PAST + "_")]
+        _, self.kv_heads, _, self.head_dim = inputs[self.past_names[0]]["shape"]
+        self.width = inputs[C.IMAGE_EMBEDS]["shape"][1]  # A, the rows of image_embeds
+        self.outputs = {name: [o["name"] for o in table[name]["outputs"]] for name in C.GRAPH_NAMES}
+
+    def _check_names(self, table: dict) -> None:
+        """Every name the phases bind must be in the bundle's table, and the table must be what the sessions
+        opened; otherwise the bundle was written by another exporter."""
+        binds = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
+                 C.PREFILL: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.POSITION_IDS], [C.GOAL_LOGITS, C.LAST_LOGITS]),
+                 C.REFINE: ([C.COARSE_TOKENS, C.POSITION_IDS], [C.REFINED_TOKENS, C.ACTION_LOGITS]),
+                 C.DECODE: ([C.INPUT_IDS, C.POSITION_IDS], [C.LOGITS])}
+        for graph, (ins, outs) in binds.items():
+            listed = {kind: [io["name"] for io in table[graph][kind]] for kind in ("inputs", "outputs")}
+            session = self.sessions[graph]
+            opened = {"inputs": [i.name for i in session.get_inputs()], "outputs": [o.name for o in session.get_outputs()]}
+            missing = [n for n in ins if n not in listed["inputs"]] + [n for n in outs if n not in listed["outputs"]]
+            if missing or sorted(listed["inputs"]) != sorted(opened["inputs"]) or sorted(listed["outputs"]) != sorted(opened["outputs"]):
+                raise BundleError(f"{graph}: the bundle's contract table {listed} does not give the names this runtime "
+                                  f"binds ({ins} -> {outs}) or differs from the graph file; re-export the bundle")
 
     def empty_cache(self) -> Cache:
         empty = np.zeros((1, self.kv_heads, 0, self.head_dim), np.float32)
         return [ort.OrtValue.ortvalue_from_numpy(empty) for _ in self.past_names]
 
-    def _run(self, graph: str, feeds: dict[str, np.ndarray], past: Cache) -> tuple[list[np.ndarray], Cache]:
-        """Bind numpy feeds and the cache, run, return (non-cache outputs as numpy, present cache)."""
+    def _run(self, graph: str, feeds: dict[str, np.ndarray], past: Cache) -> tuple[dict[str, np.ndarray], Cache]:
+        """Bind numpy feeds and the cache by name, run -> (non-cache outputs by name as numpy, present cache)."""
         session = self.sessions[graph]
         io = session.io_binding()
         for name, value in feeds.items():
@@ -105,37 +117,38 @@ class Phases:
         for name in self.outputs[graph]:
             io.bind_output(name, "cpu")
         session.run_with_iobinding(io)
-        values = io.get_outputs()
-        n_plain = sum(1 for name in self.outputs[graph] if not name.startswith("present_"))
-        return [v.numpy() for v in values[:n_plain]], list(values[n_plain:])
+        values = dict(zip(self.outputs[graph], io.get_outputs(), strict=True))
+        present = [values[name] for name in self.outputs[graph] if name.startswith(C.PRESENT + "_")]
+        return {name: v.numpy() for name, v in values.items() if not C.is_cache(name)}, present
 
     # ---- phases ------------------------------------------------------------------------------------
     def encode_image(self, pixels: np.ndarray) -> np.ndarray:
-        return self.sessions["vision"].run(None, {"pixel_values": np.ascontiguousarray(pixels, np.float32)})[0]
+        (image,) = self.sessions[C.VISION].run([C.IMAGE_EMBEDS], {C.PIXEL_VALUES: np.ascontiguousarray(pixels, np.float32)})
+        return image
 
     def prefill(self, ids: np.ndarray, image_embeds: np.ndarray, image_positions: np.ndarray, start: int, past: Cache):
         t = len(ids)
-        (goal, last), present = self._run("prefill", {
-            "input_ids": np.ascontiguousarray(ids, np.int64).reshape(1, t),
-            "image_embeds": np.ascontiguousarray(image_embeds, np.float32),
-            "image_positions": np.ascontiguousarray(image_positions, np.int64),
-            "position_ids": np.arange(start, start + t, dtype=np.int64)[None],
+        out, present = self._run(C.PREFILL, {
+            C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
+            C.IMAGE_EMBEDS: np.ascontiguousarray(image_embeds, np.float32),
+            C.IMAGE_POSITIONS: np.ascontiguousarray(image_positions, np.int64),
+            C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
         }, past)
-        return goal[0], last[0], present  # (2, K), (V,), cache
+        return out[C.GOAL_LOGITS][0], out[C.LAST_LOGITS][0], present  # (2, K), (V,), cache
 
-    def refine(self, coarse: np.ndarray, start: int, past: Cache) -> tuple[np.ndarray, np.ndarray]:
+    def refine(self, coarse: np.ndarray, positions: np.ndarray, past: Cache) -> tuple[np.ndarray, np.ndarray]:
         n = len(coarse)
-        (tokens, logits), _ = self._run("refine", {
-            "coarse_tokens": np.ascontiguousarray(coarse, np.int64).reshape(1, n),
-            "position_ids": np.arange(start, start + n, dtype=np.int64)[None],
+        out, _ = self._run(C.REFINE, {
+            C.COARSE_TOKENS: np.ascontiguousarray(coarse, np.int64).reshape(1, n),
+            C.POSITION_IDS: np.ascontiguousarray(positions, np.int64).reshape(1, n),
         }, past)
-        return tokens[0], logits[0]  # (n,), (n, K)
+        return out[C.REFINED_TOKENS][0], out[C.ACTION_LOGITS][0]  # (n,), (n, K)
 
     def decode_step(self, token_id: int, position: int, past: Cache) -> tuple[np.ndarray, Cache]:
-        (logits,), present = self._run("decode", {
-            "input_ids": np.array([[token_id]], np.int64), "position_ids": np.array([[position]], np.int64),
+        out, present = self._run(C.DECODE, {
+            C.INPUT_IDS: np.array([[token_id]], np.int64), C.POSITION_IDS: np.array([[position]], np.int64),
         }, past)
-        return logits[0], present
+        return out[C.LOGITS][0], present
 
     def _no_image(self) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((0, self.width), np.float32), np.zeros(0, np.int64)
@@ -159,12 +172,11 @@ class Phases:
         lay = self.layout
         with t("commentary"):
             words, cache, pos = self._greedy_text(last, cache, len(ids_open), stop_ids, max_tokens, goal=True)
+        goals = np.array([lay.path_goal, lay.waypoint_goal])
         with t("prefill_goals"):
-            goal_logits, _, cache = self.prefill(np.array([lay.path_goal, lay.waypoint_goal]), *self._no_image(), pos, cache)
+            goal_logits, _, cache = self.prefill(goals, *self._no_image(), pos, cache)
         after = self._c2f_after_goals if plan == "c2f" else self._ar_after_goals
-        tokens = after(goal_logits, cache, pos + 2, t)
-        tokens.commentary = words
-        return tokens
+        return replace(after(goal_logits, cache, pos + len(goals), t), commentary=words)
 
     def describe(self, pixels, ids, image_positions, stop_ids: tuple[int, ...], max_tokens: int,
                  timer: Timer | None = None) -> list[int]:
@@ -198,28 +210,24 @@ class Phases:
         with t("prefill"):
             return self.prefill(ids, image, image_positions, 0, self.empty_cache())
 
-    def _c2f_after_goals(self, goal_logits, cache, pos, t: Timer) -> PlanTokens:
+    def _c2f_after_goals(self, goal_logits, cache, p: int, t: Timer) -> PlanTokens:
+        """The schedule's C2F block after a prompt of p tokens whose cache is `cache`."""
         with t("interpolate"):
             endpoints = goal_logits.argmax(-1)
-            end_path, end_speed = self.codebook.decode(endpoints)
-            coarse = self.codebook.encode(np.concatenate([coarse_trajectory(end_path, self.n_path),
-                                                          coarse_trajectory(end_speed, self.n_speed)]))
+            coarse = self.schedule.coarse(self.codebook, endpoints)
         with t("refine"):
-            refined, _ = self.refine(coarse, pos, cache)
+            refined, _ = self.refine(coarse, self.schedule.block_positions(p), cache)
         return PlanTokens(endpoints=endpoints, coarse=coarse, tokens=refined)
 
-    def _ar_after_goals(self, goal_logits, cache, pos, t: Timer) -> PlanTokens:
-        lay = self.layout
+    def _ar_after_goals(self, goal_logits, cache, p: int, t: Timer) -> PlanTokens:
+        """The schedule's AR chain after a prompt of p tokens: the endpoints as one chunk, then one token a step."""
+        lay, s = self.layout, self.schedule
         endpoints = goal_logits.argmax(-1)
+        positions = s.chain_positions(p)
         with t("decode"):
-            # the endpoints as a 2-token chunk, then p_1..p_19 and s_1..s_9 one token at a time
-            goal_logits, _, cache = self.prefill(lay.action_ids(endpoints), *self._no_image(), pos, cache)
-            generated = [int(goal_logits[-1].argmax())]
-            pos += 2
-            while len(generated) < self.n_path - 1 + self.n_speed - 1:
-                logits, cache = self.decode_step(int(lay.action_ids(generated[-1])), pos, cache)
+            chunk_logits, _, cache = self.prefill(lay.action_ids(endpoints), *self._no_image(), int(positions[0]), cache)
+            generated = [int(chunk_logits[-1].argmax())]
+            for pos in positions[AR_CHUNK:]:
+                logits, cache = self.decode_step(int(lay.action_ids(generated[-1])), int(pos), cache)
                 generated.append(int(logits[lay.action_start : lay.action_stop].argmax()))
-                pos += 1
-        n = self.n_path - 1
-        tokens = generated[:n] + [int(endpoints[0])] + generated[n:] + [int(endpoints[1])]
-        return PlanTokens(endpoints=endpoints, coarse=np.zeros(0, np.int64), tokens=np.array(tokens, np.int64))
+        return PlanTokens(endpoints=endpoints, coarse=np.zeros(0, np.int64), tokens=s.assemble(endpoints, generated))

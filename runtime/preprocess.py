@@ -1,7 +1,6 @@
 """Camera frame -> normalised tiles for vision.onnx, with OpenCV and numpy only.
 
-    1. bottom crop (SimLingo): keep the top crop_rows / camera_height of the rows (359 of 512: the bonnet
-       and the road just in front of it carry nothing the planner needs)
+    1. bottom crop (SimLingo): keep the top crop_rows / height of the camera's rows (linkvla.core.camera)
     2. tile grid (InternVL's dynamic_preprocess, no thumbnail): among cols x rows grids with at most
        `tiles` tiles, the one whose aspect ratio is closest to the image's (ties: the larger grid when
        the image has more than half its pixels); a 1024 x 359 crop with 2 tiles gives 2 x 1
@@ -16,6 +15,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from linkvla.core.camera import SIMLINGO_CAMERA
+from linkvla.core.camera import crop_fraction as kept_rows
 
 
 class InputError(ValueError):
@@ -28,13 +29,12 @@ class ImageSpec:
     tile_size: int  # S
     mean: tuple[float, float, float]
     std: tuple[float, float, float]
-    crop_fraction: float = 359 / 512  # rows kept from the top
+    crop_fraction: float = kept_rows(SIMLINGO_CAMERA)  # rows kept from the top
 
     @classmethod
     def from_bundle(cls, image: dict) -> "ImageSpec":
-        cam = image["camera"]
         return cls(tiles=image["tiles_per_frame"], tile_size=image["tile_size"], mean=tuple(image["mean"]),
-                   std=tuple(image["std"]), crop_fraction=cam["crop_rows"] / cam["height"])
+                   std=tuple(image["std"]), crop_fraction=kept_rows(image["camera"]))
 
 
 def tile_grid(width: int, height: int, max_tiles: int, tile_size: int) -> tuple[int, int]:

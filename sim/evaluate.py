@@ -3,7 +3,7 @@
     linkvla-eval BUNDLE [BUNDLE ...]                 # every bundle x C2F and AR, 50 scenes per mode
     linkvla-eval BUNDLE --per-mode 100 --json eval.json --explain
 
-Scenes use seeds from HELD_OUT_SEED on (training stays below it). For each Action Dreaming mode the
+Scenes come from the held-out evaluation block of linkvla.sim.seeds (training stays below it). For each Action Dreaming mode the
 instruction is a paraphrase drawn per scene; success follows sim.metrics; ADE / FDE (metres) compare the
 path and the speed waypoints with the ground truth, over the dream modes and over "none" (the expert).
 --explain also captions each held-out dreamer trajectory through the understanding path
@@ -27,12 +27,8 @@ from linkvla.runtime.engine import PLANS, Engine
 from .language import family_of, instruction, lane_side
 from .metrics import ade, fde, success
 from .render import render
-from .scene import DREAM_MODES, HELD_OUT_SEED, MODES, Scene, Trajectory, sample_scene
-
-
-def held_out(per_mode: int, modes: tuple[str, ...] = MODES) -> list[Scene]:
-    """per_mode scenes of each mode, seeds HELD_OUT_SEED + 100000 * mode index + i."""
-    return [sample_scene(HELD_OUT_SEED + 100_000 * MODES.index(m) + i, m) for m in modes for i in range(per_mode)]
+from .scene import DREAM_MODES, Scene, Trajectory
+from .seeds import HELD_OUT_SEED, held_out
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Action Dreaming success criteria (SimLingo's evaluator, FACTS.md section 4; paper, appendix) and ADE / FDE.
+"""Action Dreaming success criteria (SimLingo's evaluator, docs/facts.md; paper, appendix) and ADE / FDE.
 
 Speeds come from the speed waypoints: successive distances (from the ego origin) over 0.25 s. The slope is
 a least-squares line through those speeds over time. "End speed" is the paper's "speed inferred from the

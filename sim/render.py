@@ -1,7 +1,8 @@
-"""The front-camera picture of a Scene: SimLingo's camera (runtime.overlay.SIMLINGO_CAMERA), drawn with OpenCV.
+"""The front-camera picture of a Scene: SimLingo's camera (linkvla.core.camera), drawn with OpenCV.
 
-Everything is placed in the ego frame and projected with the runtime's own pinhole model, so what the
-model sees and where the overlay draws its plan agree. Far things are drawn first (painter's order).
+Everything is placed in the ego frame and projected with the same pinhole model the overlay draws plans
+with, so what the model sees and where the overlay draws its plan agree. Far things are drawn first
+(painter's order). road_frame() is a plain road without a scene, a fixed frame for tests and benchmarks.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import math
 
 import cv2
 import numpy as np
-from linkvla.runtime.overlay import SIMLINGO_CAMERA, project
+from linkvla.core.camera import SIMLINGO_CAMERA, project, upright_box
 
 from .scene import LANE_WIDTH, OBJECT_COLORS, RoadObject, Scene, lane_centre
 
@@ -20,30 +21,13 @@ CAR_COLORS = ((30, 30, 140), (140, 60, 20), (230, 230, 230), (20, 20, 20), (40, 
 OBJECT_SIZE = {"cone": (1.7, 2.5), "barrel": (1.8, 2.4), "box": (2.5, 2.1)}
 
 
-def _focal(camera: dict) -> float:
-    return (camera["width"] / 2) / math.tan(math.radians(camera["fov_deg"]) / 2)
-
-
 def _pixels(points: np.ndarray, camera: dict) -> np.ndarray:
     return project(points, camera, camera["width"], camera["height"]).round().astype(np.int32)
 
 
-def _upright(img: np.ndarray, ground: np.ndarray, width: float, height: float, camera: dict):
-    """Pixel box (left, top, right, bottom) of an upright rectangle standing at a ground point, or None."""
-    depth = ground[0] - camera["mount_x_m"]
-    if depth < 1.0:
-        return None
-    f, w, h = _focal(camera), camera["width"], camera["height"]
-    u = w / 2 + f * ground[1] / depth
-    half = f * width / 2 / depth
-    bottom = h / 2 + f * camera["mount_z_m"] / depth
-    top = h / 2 + f * (camera["mount_z_m"] - height) / depth
-    return int(u - half), int(top), int(u + half), int(bottom)
-
-
 def _object(img: np.ndarray, obj: RoadObject, curvature: float, camera: dict) -> None:
     c, n = lane_centre(curvature, np.array([obj.s]))
-    box = _upright(img, c[0] + obj.offset * n[0], *OBJECT_SIZE[obj.kind], camera)
+    box = upright_box(c[0] + obj.offset * n[0], *OBJECT_SIZE[obj.kind], camera)
     if box is None:
         return
     left, t, r, b = box
@@ -64,7 +48,7 @@ def _object(img: np.ndarray, obj: RoadObject, curvature: float, camera: dict) ->
 
 def _car(img: np.ndarray, s: float, curvature: float, camera: dict, rng: np.random.Generator) -> None:
     c, _ = lane_centre(curvature, np.array([s]))
-    box = _upright(img, c[0], CAR_WIDTH, CAR_HEIGHT, camera)
+    box = upright_box(c[0], CAR_WIDTH, CAR_HEIGHT, camera)
     if box is None:
         return
     left, t, r, b = box
@@ -119,4 +103,26 @@ def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
         grain = rng.normal(0.0, lk.noise, (h // 4, w // 4, 3)).astype(np.float32)
         grain = cv2.resize(grain, (w, h), interpolation=cv2.INTER_NEAREST)
         img = cv2.add(img, grain, dtype=cv2.CV_8U)
+    return img
+
+
+def road_frame(curvature: float, width: int = SIMLINGO_CAMERA["width"], height: int = SIMLINGO_CAMERA["height"]) -> np.ndarray:
+    """A plain two-lane road seen from the front camera, lane centre y(x) = curvature * x^2 (y right): a
+    fixed frame for tests, benchmarks, the profiler and the bridge (the demo plans on scenes instead)."""
+    img = np.zeros((height, width, 3), np.uint8)
+    sky = np.linspace(235, 170, height // 2)[:, None]
+    img[: height // 2] = np.stack([sky + 10, sky, sky - 40], axis=-1).clip(0, 255).astype(np.uint8)
+    img[height // 2 :] = (60, 120, 70)
+    x = np.linspace(0.5, 80, 200)
+
+    def line(offset: float) -> np.ndarray:
+        return project(np.stack([x, curvature * x**2 + offset], axis=1), SIMLINGO_CAMERA, width, height)
+
+    left, right = line(-5.25), line(1.75)
+    cv2.fillPoly(img, [np.vstack([left, right[::-1]]).round().astype(np.int32)], (90, 90, 90))
+    for edge in (left, right):
+        cv2.polylines(img, [edge.round().astype(np.int32)], False, (235, 235, 235), 3, cv2.LINE_AA)
+    mid = line(-1.75).round().astype(np.int32)
+    for a, b in zip(mid[:-1:8], mid[4::8], strict=False):  # dashed lane divider
+        cv2.line(img, tuple(int(v) for v in a), tuple(int(v) for v in b), (235, 235, 235), 2, cv2.LINE_AA)
     return img

@@ -18,11 +18,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from linkvla.core.schedule import N_PATH, N_SPEED, PATH_SPACING_M
+from linkvla.core.schedule import SPEED_INTERVAL_S as DT
 
 LANE_WIDTH = 3.5  # m
-N_PATH, N_SPEED, DT = 20, 10, 0.25  # SimLingo: 20 path points 1 m apart, 10 speed waypoints 0.25 s apart
 V_MAX = 15.0  # m/s; keeps the last speed waypoint inside the 50 m action grid
-HELD_OUT_SEED = 1_000_000  # evaluation scenes use seeds from here on; training stays below it
 MODES = ("none", "faster", "slower", "target_speed", "lane_change", "stop", "objects")
 DREAM_MODES = MODES[1:]  # the six Action Dreaming classes
 # Share of each family among sampled scenes. Objects get more: they are the one family whose instruction
@@ -133,7 +133,7 @@ def distance(v0: float, accel: float, limit: float | None) -> np.ndarray:
 
 def trajectory(curvature: float, delta, v0: float, accel: float, limit: float | None = None) -> Trajectory:
     p, arc = curve(curvature, delta)
-    return Trajectory(path=along(p, arc, np.arange(1.0, N_PATH + 1.0)), speed=along(p, arc, distance(v0, accel, limit)))
+    return Trajectory(path=along(p, arc, PATH_SPACING_M * np.arange(1.0, N_PATH + 1.0)), speed=along(p, arc, distance(v0, accel, limit)))
 
 
 def _keep_lane(s: np.ndarray) -> np.ndarray:

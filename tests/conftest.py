@@ -8,7 +8,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def tiny_tokenizer():
-    from linkvla.export.tokenizer import TINY_TOKENIZER
+    from linkvla.core.embedded import TINY_TOKENIZER
     from linkvla.runtime import load_tokenizer
 
     return load_tokenizer(TINY_TOKENIZER)

@@ -27,12 +27,13 @@ def wheel(tmp_path_factory) -> Path:
 
 def test_wheel_maps_the_top_level_folders_onto_linkvla(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for module in ("linkvla/__init__.py", "linkvla/runtime/codebook.py", "linkvla/export/model.py",
-                   "linkvla/bridge/__init__.py", "linkvla/export/assets/tiny-tokenizer.json", "linkvla/sim/scene.py",
-                   "linkvla/train/loop.py", "linkvla/export/assets/default/model.safetensors",
-                   "linkvla/export/assets/default/linkvla.json", "linkvla/export/assets/default/tokenizer.json"):
+    for module in ("linkvla/__init__.py", "linkvla/core/codebook.py", "linkvla/export/model.py",
+                   "linkvla/bridge/__init__.py", "linkvla/core/assets/tiny-tokenizer.json", "linkvla/sim/scene.py",
+                   "linkvla/train/loop.py", "linkvla/core/assets/default/model.safetensors",
+                   "linkvla/core/assets/default/linkvla.json", "linkvla/core/assets/default/tokenizer.json",
+                   "linkvla/bridge/assets/linkvla.dbc"):
         assert module in names
-    assert not any(n.startswith(("export/", "runtime/", "bridge/", "sim/", "train/", "tests/")) for n in names)
+    assert not any(n.startswith(("core/", "export/", "runtime/", "bridge/", "sim/", "train/", "tests/")) for n in names)
     metadata = next(n for n in names if n.endswith("METADATA"))
     text = zipfile.ZipFile(wheel).read(metadata).decode()
     core = [line for line in text.splitlines() if line.startswith("Requires-Dist:") and "extra ==" not in line]
@@ -50,9 +51,11 @@ def test_runtime_imports_in_a_fresh_venv_without_torch(wheel, tmp_path):
         "cb = rt.ActionCodebook()\n"
         "assert len(cb) == 5656 and cb.decode(cb.encode(np.zeros((1, 2)))).tolist() == [[0.0, 0.0]]\n"
         "import linkvla.sim as sim\n"
-        "from linkvla.runtime.cli import default_weights_id\n"
+        "from linkvla.core.embedded import default_weights_id\n"
+        "from linkvla.runtime.cache import default_bundle_dir\n"
         "s = sim.sample_scene(1, 'stop')\n"
         "assert sim.render(s).shape == (512, 1024, 3) and len(default_weights_id()) == 12\n"
+        "assert default_bundle_dir().name.endswith(default_weights_id())\n"
         "assert 'torch' not in sys.modules\n"
         "try:\n"
         "    import torch\n"

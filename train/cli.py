@@ -13,7 +13,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from linkvla.export.tokenizer import TINY_TOKENIZER
+from linkvla.core.embedded import TINY_TOKENIZER
 
 from .loop import TrainConfig, train
 from .objectives import LossConfig

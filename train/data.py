@@ -16,7 +16,8 @@ from linkvla.export.bundle import image_section
 from linkvla.export.config import LinkVLAConfig
 from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.sim.render import render
-from linkvla.sim.scene import HELD_OUT_SEED, Scene, sample_scene
+from linkvla.sim.scene import Scene, sample_scene
+from linkvla.sim.seeds import HELD_OUT_SEED
 
 
 def image_spec(cfg: LinkVLAConfig) -> ImageSpec:

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
-from linkvla.runtime.prompt import load_tokenizer
 
 from .data import ScenePool, build_pool
 from .objectives import LossConfig, SoftLabel, hidden_states, losses
@@ -99,7 +99,7 @@ class Trainer:
         if tokenizer.get_vocab_size(with_added_tokens=True) != mcfg.language.text_vocab:
             raise ValueError(f"tokenizer {tokenizer_file} has {tokenizer.get_vocab_size(with_added_tokens=True)} tokens, "
                              f"the {mcfg.name} preset expects text_vocab {mcfg.language.text_vocab}")
-        vocab = Vocabulary(tokenizer=tokenizer, layout=model.layout, codebook=model.codebook, n_path=mcfg.action.n_path,
+        vocab = Vocabulary(tokenizer=tokenizer, layout=model.layout, codebook=model.codebook, schedule=model.schedule,
                            n_image_tokens=mcfg.tiles_per_frame * mcfg.tokens_per_tile)
         groups: dict[tuple[bool, bool], list] = {}
         for n, p in model.named_parameters():  # (decays, vision): matrices but not embeddings decay

@@ -1,4 +1,4 @@
-"""The paper's training objectives (section 3 and 4.2; FACTS.md section 1), on top of the reference model.
+"""The paper's training objectives (sections 3 and 4.2; docs/facts.md, "The model"), on top of the reference model.
 
 Notation
     B   batch      T   sequence length      A   model width      K   action tokens      V   unified vocabulary
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
+from linkvla.core.codebook import SOFT_LABEL_RADIUS, SOFT_LABEL_SIGMA, ActionCodebook
 from linkvla.export.model import LinkVLA
-from linkvla.runtime.codebook import SOFT_LABEL_RADIUS, SOFT_LABEL_SIGMA, ActionCodebook
 
 from .sequences import Batch, sequence_mask
 

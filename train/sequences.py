@@ -4,7 +4,8 @@ Notation
     T   sequence length       P   prompt length (ending with the two goal tokens)
     n   n_path + n_speed = 30 waypoint tokens: path p_1..p_20, then speed s_1..s_10
 
-Generation [V, L, A] (paper, section 3.3), C2F and AR sharing one prompt in one sequence:
+Generation [V, L, A] (paper, section 3.3), C2F and AR sharing one prompt in one sequence, laid out by
+linkvla.core.schedule (the segments, positions and targets below are its C2F block and AR chain):
 
     prompt ... [PG] [WG] | c_1 ... c_30                 | p_20 s_10 p_1 ... p_19 s_1 ... s_8
     segment:   prefix    | block (refinement, parallel) | ar (endpoint-first chain)
@@ -30,14 +31,13 @@ from functools import cached_property
 
 import numpy as np
 import torch
-from linkvla.runtime.codebook import ActionCodebook, coarse_trajectory
-from linkvla.runtime.prompt import Prompt, SpecialIds, build_prompt
-from linkvla.runtime.vocab import TokenLayout
+from linkvla.core.codebook import ActionCodebook
+from linkvla.core.prompt import Prompt, SpecialIds, build_prompt
+from linkvla.core.schedule import AR, ATTENDS, BLOCK, PAD, PREFIX, PlanSchedule
+from linkvla.core.vocab import TokenLayout
 from linkvla.sim.language import caption, commentary, instruction
 from linkvla.sim.scene import Scene
 from tokenizers import Tokenizer
-
-PREFIX, BLOCK, AR, PAD = 0, 1, 2, 3  # attention segments
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ class Vocabulary:
     tokenizer: Tokenizer
     layout: TokenLayout
     codebook: ActionCodebook
-    n_path: int
+    schedule: PlanSchedule
     n_image_tokens: int
 
     @cached_property  # read for every understanding sequence and every batch
@@ -107,24 +107,23 @@ def generation_sequence(prompt_ids: np.ndarray, truth: np.ndarray, vocab: Vocabu
 
     commentary_from: index of the first commentary token in prompt_ids (None: no commentary).
     """
-    lay, cb, n_path = vocab.layout, vocab.codebook, vocab.n_path
-    n = len(truth)
-    p = len(prompt_ids)
+    lay, cb, sched = vocab.layout, vocab.codebook, vocab.schedule
+    n, p = sched.n, len(prompt_ids)
+    assert len(truth) == n, f"expected {n} ground-truth tokens, got {len(truth)}"
     assert prompt_ids[-2:].tolist() == [lay.path_goal, lay.waypoint_goal], "a generation prompt ends with [PG] [WG]"
-    end_path, end_speed = int(truth[n_path - 1]), int(truth[-1])
-    ends = [end_path, end_speed]
+    goals = truth[list(sched.goal_waypoints)]  # (2,) what the outputs at [PG] and [WG] predict
+    ends = [int(g) for g in goals]
     for k in range(2):
         if rng.random() < options.coarse_jitter:
             ends[k] = _jitter(cb, ends[k], rng)
-    e_path, e_speed = cb.decode(np.array(ends))
-    coarse = cb.encode(np.concatenate([coarse_trajectory(e_path, n_path), coarse_trajectory(e_speed, n - n_path)]))
-    chain = np.array([end_path, end_speed, *truth[: n_path - 1], *truth[n_path : n - 2]])  # (n - 1,)
-    chain_target = np.array([*truth[: n_path - 1], *truth[n_path : n - 1]])  # outputs of chain[1:], (n - 2,)
+    coarse = sched.coarse(cb, np.array(ends))  # (n,)
+    chain = truth[list(sched.ar_inputs)]  # (n - 1,)
+    chain_target = truth[list(sched.ar_targets)]  # outputs of chain[1:], (n - 2,)
     ids = np.concatenate([prompt_ids, lay.action_ids(coarse), lay.action_ids(chain)])
-    positions = np.concatenate([np.arange(p), p + np.arange(n), p + np.arange(len(chain))])
+    positions = np.concatenate([np.arange(p), sched.block_positions(p), sched.chain_positions(p)])
     segments = np.concatenate([np.full(p, PREFIX), np.full(n, BLOCK), np.full(len(chain), AR)])
     action_at = np.concatenate([[p - 2, p - 1], p + np.arange(n), p + n + 1 + np.arange(len(chain_target))])
-    action_target = np.concatenate([[end_path, end_speed], truth, chain_target])
+    action_target = np.concatenate([goals, truth, chain_target])
     if commentary_from is None:
         text_at = text_target = np.zeros(0, np.int64)
     else:  # from the assistant-turn opener to the last commentary token; the last target is [PG]
@@ -207,7 +206,7 @@ def collate(seqs: list[Sequence], pad_id: int) -> Batch:
 
 
 def sequence_mask(segments: torch.Tensor) -> torch.Tensor:
-    """segments (B, T) -> attention mask (B, 1, T, T) bool, query x key.
+    """segments (B, T) -> attention mask (B, 1, T, T) bool, query x key, by the schedule's ATTENDS.
 
     prefix: causal over the prefix; block: the prefix and the whole block; ar: the prefix and the chain's
     past; padding sees and is seen by nothing (its rows are never read).
@@ -215,5 +214,8 @@ def sequence_mask(segments: torch.Tensor) -> torch.Tensor:
     t = segments.shape[1]
     q, k = segments[:, :, None], segments[:, None, :]  # (B, T, 1), (B, 1, T)
     causal = torch.ones(t, t, dtype=torch.bool, device=segments.device).tril()[None]  # (1, T, T)
-    m = ((k == PREFIX) & causal & (q != PAD)) | ((q == BLOCK) & (k == BLOCK)) | ((q == AR) & (k == AR) & causal)
+    m = torch.zeros(segments.shape[0], t, t, dtype=torch.bool, device=segments.device)  # (B, T, T)
+    for q_seg, rules in ATTENDS.items():
+        for k_seg, kind in rules:
+            m |= (q == q_seg) & (k == k_seg) & (causal if kind == "causal" else True)
     return m[:, None]

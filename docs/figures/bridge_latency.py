@@ -26,8 +26,8 @@ from linkvla.bridge import payloads as pl  # noqa: E402
 from linkvla.bridge.canbus import HEADER, POINT, STATUS, CanSender  # noqa: E402
 from linkvla.bridge.service import Keys, PlanService  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
-from linkvla.runtime.cli import ensure_default_bundle  # noqa: E402
-from linkvla.runtime.demo import road_frame  # noqa: E402
+from linkvla.runtime.cli import default_bundle  # noqa: E402
+from linkvla.sim.render import road_frame  # noqa: E402
 
 OUT = Path(__file__).with_name("can-timing.png")
 
@@ -42,7 +42,7 @@ def conf(**endpoints):
 
 
 def main() -> None:
-    bundle = Path(sys.argv[1]) if len(sys.argv) > 1 else ensure_default_bundle()
+    bundle = Path(sys.argv[1]) if len(sys.argv) > 1 else default_bundle()
     engine = Engine.load(bundle)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

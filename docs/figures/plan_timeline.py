@@ -14,8 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
-from linkvla.runtime.cli import ensure_default_bundle  # noqa: E402
-from linkvla.runtime.demo import road_frame  # noqa: E402
+from linkvla.runtime.cli import default_bundle  # noqa: E402
+from linkvla.sim.render import road_frame  # noqa: E402
 
 OUT = Path(__file__).with_name("plan-timeline.png")
 ORDER = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
@@ -35,7 +35,7 @@ def measure(engine: Engine, plan: str, runs: int = 30, warmup: int = 5) -> dict[
 
 
 def main() -> None:
-    bundle = Path(sys.argv[1]) if len(sys.argv) > 1 else ensure_default_bundle()
+    bundle = Path(sys.argv[1]) if len(sys.argv) > 1 else default_bundle()
     engine = Engine.load(bundle, threads=2)
     fig, ax = plt.subplots(figsize=(11, 2.8))
     for row, plan in enumerate(("c2f", "ar")):

@@ -16,8 +16,8 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from linkvla.core.prompt import load_tokenizer  # noqa: E402
 from linkvla.export.default import default_model  # noqa: E402
-from linkvla.runtime.prompt import load_tokenizer  # noqa: E402
 from linkvla.sim.scene import sample_scene  # noqa: E402
 from linkvla.train.sequences import AR, BLOCK, SequenceOptions, Vocabulary, collate, make_sequence, sequence_mask  # noqa: E402
 

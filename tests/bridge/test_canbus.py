@@ -9,11 +9,12 @@ import pytest
 from linkvla.bridge import canbus
 from linkvla.bridge.candump import Checker
 from linkvla.bridge.candump import main as dump_main
+from linkvla.core import can_layout as layout
 
 POINTS = [(1.0 + i * 1.01, -0.333 * i) for i in range(20)] + [(0.25 * i, 0.07 * i) for i in range(1, 11)]
 
 
-def _plan(tid=9, status=canbus.VALID):
+def _plan(tid=9, status=layout.VALID):
     return canbus.PlanFrameInput(trajectory_id=tid, status=status, points=POINTS, n_path=20, desired_speed=4.321,
                                  frame_time=time.monotonic() - 0.030)
 
@@ -42,7 +43,7 @@ def test_plan_frames_decode_with_cantools_to_the_waypoints(fd):
 def test_counter_rolls_over_and_a_gap_is_reported():
     enc = canbus.Encoder()
     msgs = [m for _ in range(3) for m in enc.plan(_plan(), time.monotonic())]  # 93 frames: 3 x 31
-    counters = [m.data[1] & 0x0F for m in msgs if m.arbitration_id == canbus.POINT]
+    counters = [m.data[1] & 0x0F for m in msgs if m.arbitration_id == layout.POINT]
     assert counters[:18] == list(range(16)) + [0, 1]
     checker = Checker()
     for i, m in enumerate(msgs):
@@ -61,7 +62,7 @@ def test_a_flipped_bit_fails_the_crc():
     checker.feed(can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False))
     assert checker.errors and "CRC mismatch" in checker.errors[0]
     # the same bytes read as another message id fail too: the data id differs
-    assert not canbus.verify(canbus.HEADER, bytes(msg.data))
+    assert not canbus.verify(layout.HEADER, bytes(msg.data))
 
 
 def test_invalid_is_sent_after_a_missed_deadline_and_the_heartbeat_keeps_its_rate():
@@ -81,7 +82,7 @@ def test_invalid_is_sent_after_a_missed_deadline_and_the_heartbeat_keeps_its_rat
     assert checker.errors == []
     assert [t["status"] for t in trajs][:2] == ["VALID", "INVALID_DEADLINE"]
     assert all(t["points"] == [] for t in trajs[1:]) and sender.deadline_misses >= 2
-    beats = [m.timestamp for m in msgs if m.arbitration_id == canbus.STATUS]
+    beats = [m.timestamp for m in msgs if m.arbitration_id == layout.STATUS]
     assert len(beats) >= 0.5 * 0.6 / 0.02  # nominal 30 in 0.6 s; a stalled thread would send a handful
     assert checker.last_status["state"] == "STOPPING"
 
@@ -124,3 +125,15 @@ def test_generated_c_source_compiles(tmp_path):
         cc = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-c", str(src), "-o",
                              str(src.with_suffix(".o"))], capture_output=True, text=True, cwd=tmp_path)
         assert cc.returncode == 0, cc.stderr
+
+
+def test_the_committed_dbc_is_what_make_dbc_writes_from_the_layout_constants():
+    from linkvla.bridge.make_dbc import build
+
+    assert canbus.DBC_FILE.read_text() == build()
+    db = canbus.load_dbc()
+    assert {m.frame_id: m.name for m in db.messages} == layout.MESSAGE_NAMES
+    choices = db.get_message_by_frame_id(layout.STATUS).get_signal_by_name("State").choices
+    assert {int(k): str(v) for k, v in choices.items()} == layout.STATE_NAMES
+    fd = db.get_message_by_frame_id(layout.PLAN_FD)
+    assert sum(s.name.endswith("_X") for s in fd.signals) == layout.FD_POINTS

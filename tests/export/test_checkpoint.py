@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.checkpoint import (
     CheckpointError,
@@ -16,7 +17,6 @@ from linkvla.export.checkpoint import (
     save_checkpoint,
     to_internvl_state,
 )
-from linkvla.export.tokenizer import TINY_TOKENIZER
 from safetensors.torch import save_file
 
 DATA = Path(__file__).resolve().parents[1] / "data"

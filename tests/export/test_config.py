@@ -35,7 +35,8 @@ def test_tiny_preset_matches_its_tokenizer(tiny_tokenizer):
 
 
 def test_tiny_tokenizer_file_is_what_the_builder_makes():
-    from linkvla.export.tokenizer import TINY_TOKENIZER, build_tiny_tokenizer
+    from linkvla.core.embedded import TINY_TOKENIZER
+    from linkvla.export.tokenizer import build_tiny_tokenizer
 
     rebuilt = build_tiny_tokenizer()
     shipped = TINY_TOKENIZER.read_text()

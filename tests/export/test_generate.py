@@ -60,7 +60,7 @@ def test_c2f_equals_one_uncached_pass_with_the_block_mask(tiny_model, tiny_token
     embeds = torch.cat([prefix, m.embed(torch.from_numpy(m.layout.action_ids(coarse))[None])], dim=1)
     refined = _full_pass(m, embeds, mask[None, None])[t:].argmax(-1).numpy()
     np.testing.assert_array_equal(plan.tokens, refined)
-    path, speed = plan.waypoints(m)
+    path, speed = m.schedule.waypoints(m.codebook, plan.tokens)
     assert path.shape == (20, 2) and speed.shape == (10, 2)
 
 

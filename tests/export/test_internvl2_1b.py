@@ -7,10 +7,10 @@ import torch
 from linkvla.export import LinkVLA, LinkVLAConfig, preset
 from linkvla.export.keymap import internvl_key_map
 
-# OpenGVLab/InternVL2-1B config.json, copied from ../shared/reference/internvl2-1b/ so a clean clone has it
+# OpenGVLab/InternVL2-1B config.json, copied into tests/data so a clean clone has it
 REFERENCE_CONFIG = Path(__file__).resolve().parents[1] / "data" / "internvl2-1b-config.json"
 
-# By hand from FACTS.md section 2 (weights + biases):
+# By hand from docs/facts.md, "InternVL2-1B" (weights + biases):
 #   vision: embeddings 1,024 + 1,025*1,024 + 3*14*14*1,024 + 1,024 = 1,653,760
 #           per layer qkv 3,148,800 + proj 1,049,600 + fc1 4,198,400 + fc2 4,195,328 + norms 4,096 + ls 2,048
 #           = 12,598,272, x 24 = 302,358,528                         -> 304,012,288

@@ -12,10 +12,10 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.bundle import write_bundle
 from linkvla.export.check import check_golden_into_manifest
-from linkvla.export.tokenizer import TINY_TOKENIZER
 from linkvla.runtime.bundle import Bundle
 
 pytestmark = pytest.mark.realsize

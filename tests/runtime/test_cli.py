@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 from linkvla.runtime.cli import main as run_main
-from linkvla.runtime.demo import road_frame
+from linkvla.sim.render import road_frame
 
 
 def _lines(capsys):

@@ -9,13 +9,13 @@ import sys
 import numpy as np
 import pytest
 import torch
+from linkvla.core.prompt import Prompt
 from linkvla.export.default import default_model
 from linkvla.export.generate import generate_ar, generate_c2f, generate_commentary
 from linkvla.runtime import BundleError, Engine, InputError, PromptError, build_prompt, controls
-from linkvla.runtime.demo import road_frame
 from linkvla.runtime.engine import plausibility
 from linkvla.runtime.preprocess import preprocess
-from linkvla.runtime.prompt import Prompt
+from linkvla.sim.render import road_frame
 
 CASES = [  # frame, speed, target, instruction
     (lambda: road_frame(0.0), 5.0, (30.0, 0.0), None),
@@ -50,7 +50,7 @@ def test_engine_tokens_equal_pytorch(engine, model, case, plan):
     pixels, prompt = _torch_inputs(engine, frame, speed, target, instruction)
     want = (generate_c2f if plan == "c2f" else generate_ar)(model, pixels, prompt)
     np.testing.assert_array_equal(got.tokens, want.tokens)
-    path, speed_wps = want.waypoints(model)
+    path, speed_wps = model.schedule.waypoints(model.codebook, want.tokens)
     np.testing.assert_allclose(got.path, path)
     np.testing.assert_allclose(got.speed, speed_wps)
     assert got.path.shape == (20, 2) and got.speed.shape == (10, 2)

@@ -14,7 +14,8 @@ from linkvla.runtime.cli import main as run_main
 from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.language import family_of
 from linkvla.sim.render import render
-from linkvla.sim.scene import HELD_OUT_SEED, sample_scene
+from linkvla.sim.scene import sample_scene
+from linkvla.sim.seeds import HELD_OUT_SEED
 
 
 @pytest.fixture(scope="module")

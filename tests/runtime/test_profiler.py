@@ -6,7 +6,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from linkvla.runtime.profiler import Profile, ProfileError, check, operations
+from linkvla.runtime.profile_budget import check
+from linkvla.runtime.profile_run import operations
+from linkvla.runtime.profile_spec import Profile, ProfileError
 
 PROFILES = sorted((Path(__file__).resolve().parents[2] / "profiles").glob("*.toml"))
 

@@ -4,8 +4,9 @@ and the instruction following the default model card reports (a regression guard
 import json
 
 import numpy as np
-from linkvla.sim.evaluate import held_out, main, table
-from linkvla.sim.scene import DREAM_MODES, HELD_OUT_SEED, MODES
+from linkvla.sim.evaluate import main, table
+from linkvla.sim.scene import DREAM_MODES, MODES
+from linkvla.sim.seeds import HELD_OUT_SEED, held_out
 
 
 def test_held_out_seeds_and_modes():

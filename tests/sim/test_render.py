@@ -7,7 +7,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from linkvla.runtime.overlay import SIMLINGO_CAMERA, project
+from linkvla.core.camera import SIMLINGO_CAMERA, project
 from linkvla.sim.language import instruction
 from linkvla.sim.render import CAR_HEIGHT, OBJECT_SIZE, render
 from linkvla.sim.scene import MODES, lane_centre, sample_scene

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from linkvla.runtime.codebook import ActionCodebook
+from linkvla.core.codebook import ActionCodebook
 from linkvla.sim.metrics import speeds
 from linkvla.sim.scene import LANE_WIDTH, MODE_SHARE, MODES, distance, lane_centre, sample_scene
 

@@ -5,8 +5,8 @@ import json
 
 import pytest
 import torch
+from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export.checkpoint import load_checkpoint
-from linkvla.export.tokenizer import TINY_TOKENIZER
 from linkvla.train.cli import main
 from linkvla.train.loop import TrainConfig, learning_rate, train
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-from linkvla.runtime.codebook import ActionCodebook
+from linkvla.core.codebook import ActionCodebook
 from linkvla.train.objectives import LossConfig, SoftLabel, losses, soft_label_ce
 from linkvla.train.sequences import Batch
 

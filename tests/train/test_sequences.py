@@ -4,7 +4,7 @@ forward pass computes exactly what C2F and AR decoding compute at inference."""
 import numpy as np
 import pytest
 import torch
-from linkvla.runtime.codebook import coarse_trajectory
+from linkvla.core.codebook import coarse_trajectory
 from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.render import render
 from linkvla.sim.scene import sample_scene
@@ -31,7 +31,7 @@ NO_JITTER = SequenceOptions(coarse_jitter=0.0)
 def vocab(tiny_model, tiny_tokenizer):
     cfg = tiny_model.cfg
     return Vocabulary(tokenizer=tiny_tokenizer, layout=tiny_model.layout, codebook=tiny_model.codebook,
-                      n_path=cfg.action.n_path, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
+                      schedule=tiny_model.schedule, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
 
 
 def test_mask_by_hand():

@@ -1,7 +1,7 @@
 """Prompt building: one code path for every preset, from a `tokenizers` file and a PromptTemplate.
 
 The prompt follows SimLingo on the InternVL chat template with the system prompt stripped
-(FACTS.md section 3): a user turn with the image block, the ego speed, the navigation target (action
+(docs/facts.md, "SimLingo conventions"): a user turn with the image block, the ego speed, the navigation target (action
 tokens of the codebook, or a text command), an optional instruction and the question; then the
 assistant turn. For planning, the path-goal and waypoint-goal tokens close the prompt: the model's
 outputs at those two positions are the two trajectory endpoints (paper, section 3.3).

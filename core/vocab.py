@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+N_GOAL_TOKENS = 2  # the path-goal and waypoint-goal tokens after the action tokens
+
 
 @dataclass(frozen=True)
 class TokenLayout:
@@ -45,7 +47,7 @@ class TokenLayout:
 
     @property
     def vocab_size(self) -> int:
-        return self.action_stop + 2
+        return self.action_stop + N_GOAL_TOKENS
 
     def action_ids(self, indices: np.ndarray) -> np.ndarray:
         """Codebook indices -> vocabulary ids."""
@@ -72,3 +74,11 @@ class TokenLayout:
             "waypoint_goal": self.waypoint_goal,
             "vocab_size": self.vocab_size,
         }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TokenLayout":
+        """The bundle's "layout" section; the derived ids it records must be this layout's."""
+        layout = cls(text_vocab=d["text_vocab"], n_action=d["n_action"])
+        if layout.to_dict() != d:
+            raise ValueError(f"layout section {d} is not self-consistent (expected {layout.to_dict()}); re-export the bundle")
+        return layout

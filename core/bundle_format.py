@@ -1,0 +1,32 @@
+"""What a bundle is on disk: its format name and version, its files, and the quantization recipes it may carry.
+
+A bundle directory (written by `linkvla-export`, read by linkvla.runtime.bundle):
+    bundle.json      manifest: model config, codebook, token layout, prompt template, plan schedule, graph
+                     table, opset, quantization recipe, source, file sizes and SHA-256 hashes, toolkit version
+    vision.onnx  prefill.onnx  refine.onnx  decode.onnx   graphs; their weights live in weights.bin
+    weights.bin      every weight tensor once (shared by the graphs that use it), 4 KiB aligned
+    tokenizer.json   the `tokenizers` file for prompts
+    golden.npz       fixed inputs and the PyTorch outputs for them, for `linkvla-export --check`
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+BUNDLE_FORMAT = "linkvla-bundle"
+BUNDLE_VERSION = 1  # bump when a bundle written by an older exporter can no longer be read
+MANIFEST_FILE = "bundle.json"
+WEIGHTS_FILE = "weights.bin"
+TOKENIZER_FILE = "tokenizer.json"
+GOLDEN_FILE = "golden.npz"
+
+RECIPES = ("float32", "int8", "int4")  # docs/export.md, "Quantization", says what each does
+
+
+def sha256(path: Path, chunk: int = 1 << 22) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,112 @@
+"""The ONNX contract: every graph's inputs and outputs, their dtypes and dynamic axes, in one table.
+
+Export writes this table into bundle.json; the runtime reads it from there and binds every input and
+output by the names defined here; tests/export/test_bundle.py checks every exported file against it.
+Each graph is one torch function in export/graphs.py whose arguments and results are these, in this order.
+
+Dimensions are ints (fixed) or names (dynamic):
+    tiles         image tiles in the call               image_tokens  tiles * tokens_per_tile, or 0
+    seq           new tokens in a prefill chunk (>= 2)  past          cached tokens (may be 0)
+    total         past + seq (past + 30, past + 1)
+Batch is 1: a vehicle plans one frame at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .vocab import TokenLayout
+
+# graph names
+VISION, PREFILL, REFINE, DECODE = "vision", "prefill", "refine", "decode"
+GRAPH_NAMES = (VISION, PREFILL, REFINE, DECODE)
+
+# input and output names
+PIXEL_VALUES = "pixel_values"
+IMAGE_EMBEDS = "image_embeds"
+INPUT_IDS = "input_ids"
+IMAGE_POSITIONS = "image_positions"
+POSITION_IDS = "position_ids"
+COARSE_TOKENS = "coarse_tokens"
+GOAL_LOGITS = "goal_logits"
+LAST_LOGITS = "last_logits"
+REFINED_TOKENS = "refined_tokens"
+ACTION_LOGITS = "action_logits"
+LOGITS = "logits"
+PAST, PRESENT = "past", "present"  # cache name prefixes: past_key.0, present_value.3, ...
+
+
+@dataclass(frozen=True)
+class GraphDims:
+    """The model dimensions the table depends on (export derives them from its LinkVLAConfig)."""
+
+    tile_size: int  # S, pixels per tile side
+    hidden: int  # A, decoder width (also the width of the projected image rows)
+    layers: int  # decoder layers
+    kv_heads: int  # Hkv
+    head_dim: int  # hd
+    layout: TokenLayout  # V = layout.vocab_size, K = layout.n_action
+    n_actions: int  # n = n_path + n_speed
+
+
+def _io(name: str, dtype: str, shape: list) -> dict:
+    return {"name": name, "dtype": dtype, "shape": shape}
+
+
+def kv_names(layers: int, kind: str) -> list[str]:
+    """past / present cache names in graph order: key.0, value.0, key.1, value.1, ..."""
+    return [f"{kind}_{kv}.{i}" for i in range(layers) for kv in ("key", "value")]
+
+
+def is_cache(name: str) -> bool:
+    return name.startswith((PAST + "_", PRESENT + "_"))
+
+
+def graph_table(d: GraphDims) -> dict[str, dict[str, list[dict]]]:
+    k_action, vocab, n = d.layout.n_action, d.layout.vocab_size, d.n_actions
+
+    def cache(kind: str, length: str) -> list[dict]:
+        return [_io(name, "float32", [1, d.kv_heads, length, d.head_dim]) for name in kv_names(d.layers, kind)]
+
+    return {
+        VISION: {
+            "inputs": [_io(PIXEL_VALUES, "float32", ["tiles", 3, d.tile_size, d.tile_size])],
+            "outputs": [_io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden])],
+        },
+        PREFILL: {
+            "inputs": [
+                _io(INPUT_IDS, "int64", [1, "seq"]),
+                _io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden]),
+                _io(IMAGE_POSITIONS, "int64", ["image_tokens"]),
+                _io(POSITION_IDS, "int64", [1, "seq"]),
+                *cache(PAST, "past"),
+            ],
+            "outputs": [
+                _io(GOAL_LOGITS, "float32", [1, 2, k_action]),  # action logits at the last two positions
+                _io(LAST_LOGITS, "float32", [1, vocab]),  # unified logits at the last position
+                *cache(PRESENT, "total"),
+            ],
+        },
+        REFINE: {
+            "inputs": [
+                _io(COARSE_TOKENS, "int64", [1, n]),  # codebook indices, path then speed
+                _io(POSITION_IDS, "int64", [1, n]),
+                *cache(PAST, "past"),
+            ],
+            "outputs": [
+                _io(REFINED_TOKENS, "int64", [1, n]),  # codebook indices (argmax inside the graph)
+                _io(ACTION_LOGITS, "float32", [1, n, k_action]),
+            ],
+        },
+        DECODE: {
+            "inputs": [
+                _io(INPUT_IDS, "int64", [1, 1]),
+                _io(POSITION_IDS, "int64", [1, 1]),
+                *cache(PAST, "past"),
+            ],
+            "outputs": [
+                _io(LOGITS, "float32", [1, vocab]),
+                *cache(PRESENT, "total"),
+            ],
+        },
+    }

@@ -1,0 +1,38 @@
+"""Where exported bundles are cached: ~/.cache/linkvla-edge (or $LINKVLA_CACHE), one folder per model and recipe.
+
+Torch-free: it only names folders. Filling one (exporting the embedded default or a preset) needs the
+export extra and lives in linkvla.export.default.ensure_default_bundle.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from linkvla.core.embedded import MissingAssetError, default_weights_id
+
+import linkvla
+
+from .bundle import BundleError
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("LINKVLA_CACHE", Path.home() / ".cache" / "linkvla-edge"))
+
+
+def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
+    """The cache folder of an exported default (or preset) bundle. The default's is named by its weights'
+    hash, so a retrained default never meets a stale bundle."""
+    name = f"{model}-{linkvla.__version__}-{recipe}"
+    if model == "default":
+        try:
+            name += f"-{default_weights_id()}"
+        except MissingAssetError as e:
+            raise BundleError(str(e)) from None
+    return cache_dir() / name
+
+
+def cached_bundle(recipe: str = "int8", model: str = "default") -> Path | None:
+    """The cached bundle's folder if it has been exported, else None."""
+    path = default_bundle_dir(recipe, model)
+    return path if (path / "bundle.json").is_file() else None

@@ -1,0 +1,80 @@
+"""Running a profile: pin the cores, plan the frames, take percentiles, peak memory and achieved throughput."""
+
+from __future__ import annotations
+
+import os
+import resource
+from pathlib import Path
+
+import numpy as np
+from linkvla.core.prompt import build_prompt
+from linkvla.core.vocab import N_GOAL_TOKENS
+
+from .engine import Engine
+from .profile_spec import Profile, ProfileError
+
+# What every profiled frame asks for; the throughput estimate counts the tokens of this same prompt.
+FRAME_INPUTS = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
+
+
+def restrict_cores(n: int) -> list[int]:
+    """Pin this process to n of the cores it may use; returns them."""
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < n:
+        raise ProfileError(f"the profile wants {n} cores, this process may use {len(allowed)}")
+    os.sched_setaffinity(0, allowed[:n])
+    return allowed[:n]
+
+
+def operations(manifest: dict, prompt_tokens: int) -> dict[str, float]:
+    """Multiply-accumulate operations x 2 of the compute-heavy phases, from the model's dimensions."""
+    m = manifest["model"]
+    v, lang = m["vision"], m["language"]
+    tiles = manifest["image"]["tiles_per_frame"]
+    t_vis = 1 + (v["image_size"] // v["patch_size"]) ** 2
+    d, f = v["hidden"], v["mlp"]
+    vision = tiles * v["layers"] * (2 * t_vis * (4 * d * d + 2 * d * f) + 4 * t_vis * t_vis * d)
+    a, kv = lang["hidden"], lang["hidden"] // lang["heads"] * lang["kv_heads"]
+    per_token = lang["layers"] * 2 * (a * a * 2 + 2 * a * kv + 3 * a * lang["intermediate"])
+    k = manifest["layout"]["n_action"] + N_GOAL_TOKENS  # head_action's rows
+    prefill = prompt_tokens * per_token + 2 * 2 * a * k + lang["layers"] * 4 * prompt_tokens**2 * a / 2
+    refine = 30 * per_token + 30 * 2 * a * k + lang["layers"] * 4 * 30 * (prompt_tokens + 30) * a
+    return {"encode_image": float(vision), "prefill": float(prefill), "refine": float(refine)}
+
+
+def plan_prompt_ids(engine: Engine) -> np.ndarray:
+    """The prompt the profile plans with, for counting its tokens."""
+    return build_prompt(engine.tokenizer, engine.layout, engine.codebook, n_image_tokens=engine.n_image_tokens,
+                        speed=FRAME_INPUTS["speed"], target=np.array([FRAME_INPUTS["target"]]),
+                        instruction=FRAME_INPUTS["instruction"], template=engine.template).ids
+
+
+def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.ndarray) -> dict:
+    """Plan `frame` warmup + frames times under the profile -> the report (JSON-ready)."""
+    cores = restrict_cores(profile.threads)
+    engine = Engine.load(bundle_dir, threads=profile.threads)
+    if engine.image_spec.tiles != profile.tiles_per_frame:
+        raise ProfileError(f"{profile.name}: wants {profile.tiles_per_frame} tiles, the bundle has {engine.image_spec.tiles}")
+    samples: dict[str, list[float]] = {}
+    for i in range(warmup + frames):
+        plan = engine.plan(frame, **FRAME_INPUTS, plan=profile.plan, cot=profile.commentary)
+        if i < warmup:
+            continue
+        t = dict(plan.timings_ms)
+        if profile.plan == "c2f":
+            t["action"] = t["interpolate"] + t["refine"] + t["decode_tokens"]
+        for k, v in t.items():
+            samples.setdefault(k, []).append(v)
+    stats = {k: {q: round(float(np.percentile(v, p)), 3) for q, p in (("p50", 50), ("p90", 90), ("p99", 99))}
+             for k, v in samples.items()}
+    manifest = engine.bundle.manifest
+    prompt_tokens = len(plan_prompt_ids(engine))
+    ops = operations(manifest, prompt_tokens)
+    throughput = {k: round(ops[k] / (stats[k]["p50"] / 1e3) / 1e9, 2) for k in ops if k in stats}
+    bundle_mb = sum(e["bytes"] for e in manifest["files"].values()) / 1e6
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
+            "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
+            "threads": profile.threads, "frames": frames, "warmup": warmup, "phases_ms": stats,
+            "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
+            "throughput_gops": throughput, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}

@@ -1,0 +1,73 @@
+"""A deployment profile (profiles/*.toml): what it deploys and the latency and memory budgets it sets.
+
+    name = "tiny-2core"
+    [deployment]  threads, model ("default" or a preset), quantization, tiles_per_frame, plan, commentary, bundle
+    [budget.p50_ms] / [budget.p99_ms]  per phase (PHASES), ms      [budget.memory]  peak_rss_mb, peak_rss_vs_bundle
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from linkvla.core.bundle_format import RECIPES
+
+from .engine import PLANS
+
+PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
+          "decode", "decode_tokens", "action", "total")
+
+
+class ProfileError(ValueError):
+    """A profile file that does not say what a profile must; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    threads: int
+    model: str
+    quantization: str
+    tiles_per_frame: int
+    plan: str
+    commentary: bool
+    bundle: str | None = None
+    p50_ms: dict[str, float] = field(default_factory=dict)
+    p99_ms: dict[str, float] = field(default_factory=dict)
+    peak_rss_mb: float | None = None
+    peak_rss_vs_bundle: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise ProfileError(f"{self.name}: deployment.threads must be >= 1, got {self.threads}")
+        if self.quantization not in RECIPES:
+            raise ProfileError(f"{self.name}: deployment.quantization must be one of {RECIPES}, got {self.quantization!r}")
+        if self.plan not in PLANS:
+            raise ProfileError(f"{self.name}: deployment.plan must be one of {PLANS}, got {self.plan!r}")
+        if self.tiles_per_frame < 1:
+            raise ProfileError(f"{self.name}: deployment.tiles_per_frame must be >= 1")
+        for table in (self.p50_ms, self.p99_ms):
+            for phase, ms in table.items():
+                if phase not in PHASES:
+                    raise ProfileError(f"{self.name}: budget for unknown phase {phase!r}; phases are {PHASES}")
+                if not (isinstance(ms, (int, float)) and ms > 0):
+                    raise ProfileError(f"{self.name}: budget {phase} must be a positive number of ms, got {ms!r}")
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Profile":
+        path = Path(path)
+        try:
+            d = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ProfileError(f"cannot read profile {path}: {e}") from None
+        try:
+            dep, budget = d["deployment"], d.get("budget", {})
+            memory = budget.get("memory", {})
+            return cls(name=d["name"], threads=int(dep["threads"]), model=dep.get("model", "default"),
+                       quantization=dep["quantization"], tiles_per_frame=int(dep["tiles_per_frame"]), plan=dep["plan"],
+                       commentary=bool(dep["commentary"]), bundle=dep.get("bundle"),
+                       p50_ms=dict(budget.get("p50_ms", {})), p99_ms=dict(budget.get("p99_ms", {})),
+                       peak_rss_mb=memory.get("peak_rss_mb"), peak_rss_vs_bundle=memory.get("peak_rss_vs_bundle"))
+        except KeyError as e:
+            raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None

@@ -1,0 +1,37 @@
+"""Which seeds serve what. Training draws scenes from seeds below HELD_OUT_SEED; every held-out use has its
+own block above it, so the evaluation set, the bundles' golden cases and the demo never share a scene.
+
+    0 .. HELD_OUT_SEED - 1                                   training (linkvla-train asserts it stays below)
+    HELD_OUT_SEED + EVAL_BLOCK * mode index + i              linkvla-eval, i < EVAL_BLOCK per mode
+    HELD_OUT_SEED + GOLDEN_OFFSET + i                        golden cases of every exported bundle
+    HELD_OUT_SEED + DEMO_OFFSET + i                          linkvla-demo
+"""
+
+from __future__ import annotations
+
+from .scene import MODES, Scene, sample_scene
+
+HELD_OUT_SEED = 1_000_000
+EVAL_BLOCK = 100_000  # seeds per mode of the evaluation set: 7 modes fill 0 .. 699,999 above HELD_OUT_SEED
+GOLDEN_OFFSET = 900_000
+DEMO_OFFSET = 950_000
+
+
+def eval_seed(mode: str, i: int) -> int:
+    if not 0 <= i < EVAL_BLOCK:
+        raise ValueError(f"eval_seed: index {i} outside the mode's block of {EVAL_BLOCK} seeds")
+    return HELD_OUT_SEED + EVAL_BLOCK * MODES.index(mode) + i
+
+
+def held_out(per_mode: int, modes: tuple[str, ...] = MODES) -> list[Scene]:
+    """per_mode evaluation scenes of each mode."""
+    return [sample_scene(eval_seed(m, i), m) for m in modes for i in range(per_mode)]
+
+
+def golden_scenes(modes: tuple[str, ...]) -> list[Scene]:
+    """Scene i of a bundle's golden cases has modes[i] as its instruction family."""
+    return [sample_scene(HELD_OUT_SEED + GOLDEN_OFFSET + i, m) for i, m in enumerate(modes)]
+
+
+def demo_scenes(modes: tuple[str, ...]) -> list[Scene]:
+    return [sample_scene(HELD_OUT_SEED + DEMO_OFFSET + i, m) for i, m in enumerate(modes)]
