@@ -14,9 +14,10 @@ import pytest
 from linkvla.bridge import payloads as pl
 from linkvla.bridge.canbus import CanSender
 from linkvla.bridge.candump import Checker
+from linkvla.bridge.config import InitialState
 from linkvla.bridge.service import Keys, PlanService
 from linkvla.runtime import Engine
-from linkvla.runtime.demo import road_frame
+from linkvla.sim.render import road_frame
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -31,12 +32,12 @@ def until(condition, timeout=15.0):
 
 
 class Harness:
-    def __init__(self, engine, loopback, sender=None):
+    def __init__(self, engine, loopback, sender=None, **service_kw):
         free_port, peer_config = loopback
         port = free_port()
         self.keys = Keys.under("linkvla/test")
         self.service_session = zenoh.open(peer_config(listen=port))
-        self.service = PlanService(engine, self.service_session, self.keys, sender=sender).start()
+        self.service = PlanService(engine, self.service_session, self.keys, sender=sender, **service_kw).start()
         self.client = zenoh.open(peer_config(connect=port))
         self.plans, self.ros, self.bins = [], [], []
         self.client.declare_subscriber(self.keys.plan, lambda s: self.plans.append(json.loads(s.payload.to_bytes())))
@@ -90,6 +91,18 @@ def test_a_frame_gives_a_plan_on_every_output_key(harness):
     np.testing.assert_allclose(pl.decode_ros_path(harness.ros[0])[:, 1], [-p[1] for p in plan["path"]], atol=1e-6)
     status = harness.status()
     assert status["plans_out"] == 1 and status["frames_in"] == 1 and status["health"] == "ok"
+
+
+def test_the_service_plans_with_its_initial_state_until_inputs_arrive(engine, loopback):
+    initial = InitialState(speed=3.0, target=None, command="turn left", instruction="slow down")
+    h = Harness(engine, loopback, initial=initial, plan="ar")
+    try:
+        h.camera.put(JPEG)
+        (plan,) = h.wait(1)
+    finally:
+        h.close()
+    want = engine.plan(pl.decode_frame(JPEG).image, speed=3.0, command="turn left", instruction="slow down", plan="ar")
+    assert plan["plan"] == "ar" and plan["tokens"] == want.tokens.tolist()
 
 
 def test_ros_compressed_image_and_inputs_on_their_keys(harness):

@@ -1,0 +1,78 @@
+"""ServiceConfig and `linkvla-run --zenoh`: the frame-mode flags become the service's initial state, or are refused."""
+
+import argparse
+
+import pytest
+from linkvla.bridge import service as service_module
+from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args, service_config
+from linkvla.bridge.transport import CanOptions, ZenohOptions
+from linkvla.runtime.cli import main as run_main
+from linkvla.runtime.engine import DEFAULT_TARGET
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser()
+    add_service_args(p)
+    return p.parse_args(argv)
+
+
+def test_the_service_flags_give_a_typed_config():
+    args = _parse(["--zenoh", "--vehicle-id", "v7", "--deadline-ms", "900", "--connect", "tcp/127.0.0.1:1",
+                   "--connect", "tcp/127.0.0.1:2", "--no-multicast-scouting", "--can", "virtual:x", "--can-fd"])
+    cfg = service_config(args, plan="ar", cot=True, initial=InitialState(speed=4.0))
+    assert cfg == ServiceConfig(prefix="linkvla/v7", deadline_ms=900.0, plan="ar", cot=True, initial=InitialState(speed=4.0),
+                                zenoh=ZenohOptions(connect=("tcp/127.0.0.1:1", "tcp/127.0.0.1:2"), multicast_scouting=False),
+                                can=CanOptions(bus="virtual:x", fd=True))
+    assert service_config(_parse(["--prefix", "fleet/a/"]), plan="c2f", cot=False, initial=InitialState()).prefix == "fleet/a/"
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: ServiceConfig(deadline_ms=0), "must be > 0"),
+    (lambda: ServiceConfig(plan="beam"), "plan must be one of"),
+    (lambda: ServiceConfig(prefix="/"), "prefix must not be empty"),
+    (lambda: InitialState(target=None), "exactly one navigation input"),
+    (lambda: InitialState(command="turn left"), "exactly one navigation input"),
+    (lambda: ZenohOptions(mode="router"), "'peer' or 'client'"),
+])
+def test_bad_service_settings_say_what_is_wrong(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+@pytest.fixture()
+def served(monkeypatch):
+    """linkvla-run --zenoh with serve() replaced: what the service would have been started with."""
+    got = {}
+
+    def fake_serve(engine, config):
+        got["config"] = config
+        return 0
+
+    monkeypatch.setattr(service_module, "serve", fake_serve)
+    return got
+
+
+def test_linkvla_run_forwards_the_frame_mode_inputs_as_the_initial_state(bundles, served):
+    assert run_main([str(bundles["int8"]), "--zenoh", "--speed", "5.5", "--command", "turn left", "--instruction",
+                     "slow down", "--plan", "ar", "--cot", "--heartbeat-ms", "20"]) == 0
+    cfg = served["config"]
+    assert cfg.initial == InitialState(speed=5.5, target=None, command="turn left", instruction="slow down")
+    assert (cfg.plan, cfg.cot, cfg.heartbeat_ms, cfg.prefix) == ("ar", True, 20.0, "linkvla/car0")
+    assert run_main([str(bundles["int8"]), "--zenoh", "--target", "30,-4"]) == 0
+    assert served["config"].initial == InitialState(speed=0.0, target=(30.0, -4.0))
+    assert run_main([str(bundles["int8"]), "--zenoh"]) == 0
+    assert served["config"].initial.target == DEFAULT_TARGET
+
+
+@pytest.mark.parametrize("flag", [["--json", "plans.jsonl"], ["--overlay", "out"], ["--explain", "plan.json"]])
+def test_linkvla_run_refuses_per_frame_file_outputs_with_the_service(bundles, served, flag, capsys):
+    with pytest.raises(SystemExit):
+        run_main([str(bundles["int8"]), "--zenoh", *flag])
+    assert "the service (--zenoh) publishes its plans instead" in capsys.readouterr().err
+    assert "config" not in served
+
+
+def test_linkvla_run_refuses_a_bad_service_setting_before_loading_the_model(served, capsys, tmp_path):
+    with pytest.raises(SystemExit):
+        run_main([str(tmp_path / "no-bundle"), "--zenoh", "--deadline-ms", "-5"])
+    assert "must be > 0" in capsys.readouterr().err
