@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from linkvla.core.can_layout import DEADLINE_MS, HEARTBEAT_MS
 from linkvla.runtime.engine import DEFAULT_TARGET, PLANS
+from linkvla.runtime.profile_spec import Profile
 
 from .transport import CanOptions, ZenohOptions, add_can_args, add_zenoh_args, can_options, zenoh_options
 
@@ -61,8 +63,12 @@ def add_service_args(parser: argparse.ArgumentParser) -> None:
     svc.add_argument("--vehicle-id", default="car0", help="key prefix linkvla/<vehicle id> (default car0)")
     svc.add_argument("--prefix", help="the whole key prefix instead of linkvla/<vehicle id>")
     svc.add_argument("--camera-key", help="key of the camera frames (default <prefix>/camera), e.g. a ROS 2 topic's key")
-    svc.add_argument("--deadline-ms", type=float, default=ServiceConfig.deadline_ms,
-                     help=f"send INVALID on CAN when no fresh plan came within this time (default {ServiceConfig.deadline_ms:g})")
+    svc.add_argument("--deadline-ms", type=float,
+                     help="send INVALID on CAN when no fresh plan came within this time (default: the --profile's, "
+                          f"else {ServiceConfig.deadline_ms:g})")
+    svc.add_argument("--profile", type=Path, metavar="PROFILE_TOML",
+                     help="take the deadline from this deployment profile (profiles/*.toml): its [service] deadline_ms, "
+                          "else its p99 end-to-end budget")
     svc.add_argument("--heartbeat-ms", type=float, default=ServiceConfig.heartbeat_ms,
                      help=f"CAN status message period (default {ServiceConfig.heartbeat_ms:g})")
     add_zenoh_args(parser)
@@ -70,7 +76,16 @@ def add_service_args(parser: argparse.ArgumentParser) -> None:
 
 
 def service_config(args: argparse.Namespace, *, plan: str, cot: bool, initial: InitialState) -> ServiceConfig:
-    """What add_service_args parsed, with the plan and initial state the caller's own flags give."""
+    """What add_service_args parsed, with the plan and initial state the caller's own flags give.
+
+    The deadline: --deadline-ms if given, else the --profile's, else DEADLINE_MS. A profile's ProfileError
+    (a ValueError) names the field it lacks."""
+    if args.deadline_ms is not None:
+        deadline = args.deadline_ms
+    elif args.profile is not None:
+        deadline = Profile.load(args.profile).deadline_ms
+    else:
+        deadline = DEADLINE_MS
     return ServiceConfig(prefix=args.prefix or f"linkvla/{args.vehicle_id}", camera_key=args.camera_key,
-                         deadline_ms=args.deadline_ms, heartbeat_ms=args.heartbeat_ms, plan=plan, cot=cot,
+                         deadline_ms=deadline, heartbeat_ms=args.heartbeat_ms, plan=plan, cot=cot,
                          initial=initial, zenoh=zenoh_options(args), can=can_options(args))

@@ -3,7 +3,7 @@
 A bundle directory (written by `linkvla-export`, read by linkvla.runtime.bundle):
     bundle.json      manifest: model config, codebook, token layout, prompt template, plan schedule, graph
                      table, opset, quantization recipe, source, file sizes and SHA-256 hashes, toolkit version
-    vision.onnx  prefill.onnx  refine.onnx  decode.onnx   graphs; their weights live in weights.bin
+    vision.onnx  decoder.onnx  prefill.onnx  refine.onnx  decode.onnx   graphs; their weights live in weights.bin
     weights.bin      every weight tensor once (shared by the graphs that use it), 4 KiB aligned
     tokenizer.json   the `tokenizers` file for prompts
     golden.npz       fixed inputs and the PyTorch outputs for them, for `linkvla-export --check`
@@ -15,7 +15,9 @@ import hashlib
 from pathlib import Path
 
 BUNDLE_FORMAT = "linkvla-bundle"
-BUNDLE_VERSION = 1  # bump when a bundle written by an older exporter can no longer be read
+# Bump when a bundle written by an older exporter can no longer be read. 2: the decoder graph, which the
+# runtime runs for prefill, refinement and decode steps in one session.
+BUNDLE_VERSION = 2
 MANIFEST_FILE = "bundle.json"
 WEIGHTS_FILE = "weights.bin"
 TOKENIZER_FILE = "tokenizer.json"

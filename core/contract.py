@@ -6,8 +6,9 @@ Each graph is one torch function in export/graphs.py whose arguments and results
 
 Dimensions are ints (fixed) or names (dynamic):
     tiles         image tiles in the call               image_tokens  tiles * tokens_per_tile, or 0
-    seq           new tokens in a prefill chunk (>= 2)  past          cached tokens (may be 0)
-    total         past + seq (past + 30, past + 1)
+    seq           new tokens in a chunk (prefill >= 2,  past          cached tokens (may be 0)
+                  decoder >= 1)
+    total         past + seq (past + 30, past + 1)      action_rows / text_rows   rows the decoder returns logits for
 Batch is 1: a vehicle plans one frame at a time.
 """
 
@@ -18,8 +19,11 @@ from dataclasses import dataclass
 from .vocab import TokenLayout
 
 # graph names
-VISION, PREFILL, REFINE, DECODE = "vision", "prefill", "refine", "decode"
-GRAPH_NAMES = (VISION, PREFILL, REFINE, DECODE)
+VISION, PREFILL, REFINE, DECODE, DECODER = "vision", "prefill", "refine", "decode", "decoder"
+GRAPH_NAMES = (VISION, PREFILL, REFINE, DECODE, DECODER)  # each exported from its torch function
+# vision_w8: the vision graph of a quantized bundle again, with its int8 weights dequantized in the graph and
+# float activations (export/quantize.py, weight_only_int8): the form OpenVINO runs. Same weights, same contract.
+VISION_W8 = "vision_w8"
 
 # input and output names
 PIXEL_VALUES = "pixel_values"
@@ -33,6 +37,10 @@ LAST_LOGITS = "last_logits"
 REFINED_TOKENS = "refined_tokens"
 ACTION_LOGITS = "action_logits"
 LOGITS = "logits"
+BLOCK = "block"
+ACTION_ROWS = "action_rows"
+TEXT_ROWS = "text_rows"
+TEXT_LOGITS = "text_logits"
 PAST, PRESENT = "past", "present"  # cache name prefixes: past_key.0, present_value.3, ...
 
 
@@ -68,11 +76,13 @@ def graph_table(d: GraphDims) -> dict[str, dict[str, list[dict]]]:
     def cache(kind: str, length: str) -> list[dict]:
         return [_io(name, "float32", [1, d.kv_heads, length, d.head_dim]) for name in kv_names(d.layers, kind)]
 
+    vision = {
+        "inputs": [_io(PIXEL_VALUES, "float32", ["tiles", 3, d.tile_size, d.tile_size])],
+        "outputs": [_io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden])],
+    }
     return {
-        VISION: {
-            "inputs": [_io(PIXEL_VALUES, "float32", ["tiles", 3, d.tile_size, d.tile_size])],
-            "outputs": [_io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden])],
-        },
+        VISION: vision,
+        VISION_W8: vision,
         PREFILL: {
             "inputs": [
                 _io(INPUT_IDS, "int64", [1, "seq"]),
@@ -106,6 +116,23 @@ def graph_table(d: GraphDims) -> dict[str, dict[str, list[dict]]]:
             ],
             "outputs": [
                 _io(LOGITS, "float32", [1, vocab]),
+                *cache(PRESENT, "total"),
+            ],
+        },
+        DECODER: {
+            "inputs": [
+                _io(INPUT_IDS, "int64", [1, "seq"]),
+                _io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden]),
+                _io(IMAGE_POSITIONS, "int64", ["image_tokens"]),
+                _io(POSITION_IDS, "int64", [1, "seq"]),
+                _io(BLOCK, "int64", [1]),  # 0: causal; 1: the new tokens see each other and the cache (C2F refinement)
+                _io(ACTION_ROWS, "int64", ["action_rows"]),  # rows of the chunk to return action logits for
+                _io(TEXT_ROWS, "int64", ["text_rows"]),  # rows of the chunk to return unified logits for
+                *cache(PAST, "past"),
+            ],
+            "outputs": [
+                _io(ACTION_LOGITS, "float32", [1, "action_rows", k_action]),
+                _io(TEXT_LOGITS, "float32", [1, "text_rows", vocab]),
                 *cache(PRESENT, "total"),
             ],
         },

@@ -26,7 +26,7 @@ from linkvla.core.bundle_format import (
     sha256,
 )
 from linkvla.core.camera import IMAGENET_MEAN, IMAGENET_STD, SIMLINGO_CAMERA
-from linkvla.core.contract import GRAPH_NAMES, graph_table
+from linkvla.core.contract import GRAPH_NAMES, VISION, VISION_W8, graph_table
 from linkvla.core.prompt import SPECIAL_TOKENS, Prompt, PromptTemplate, build_prompt, load_tokenizer
 from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.sim.language import instruction
@@ -40,7 +40,7 @@ from .generate import generate_ar, generate_c2f
 from .graphs import PrefillGraph
 from .model import LinkVLA
 from .onnx_export import export_graph
-from .quantize import apply
+from .quantize import apply, weight_only_int8
 from .weights import ALIGN, WeightStore
 
 RECIPE_TEXT = {
@@ -149,7 +149,7 @@ def write_bundle(
     try:
         final = staging / "bundle"
         final.mkdir()
-        reports = {}
+        reports, written = {}, []
         with WeightStore(final / WEIGHTS_FILE) as store:
             for name in GRAPH_NAMES:
                 progress(f"{name}: export")
@@ -159,6 +159,12 @@ def write_bundle(
                 done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths)
                 reports[name] = report.to_dict()
                 onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
+                if name == VISION and recipe != "float32":  # the form OpenVINO runs; its int8 weights are the same
+                    progress(f"{VISION_W8}: weight-only int8")
+                    w8 = weight_only_int8(raw.with_name(f"{name}.fused.onnx"), staging / "work" / f"{VISION_W8}.onnx")
+                    onnx.save(store.externalize(w8), str(final / f"{VISION_W8}.onnx"))
+                    written.append(VISION_W8)
+                written.append(name)
                 shutil.rmtree(staging / "raw")  # GBs at real size: keep one graph's intermediates at a time
                 shutil.rmtree(staging / "work", ignore_errors=True)
             weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
@@ -179,7 +185,7 @@ def write_bundle(
             "prompt": {"template": template.to_dict(), "tokenizer": TOKENIZER_FILE, "special_tokens": list(SPECIAL_TOKENS)},
             "image": image_section(cfg),
             "plan": cfg.action.schedule().to_dict(),
-            "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in GRAPH_NAMES},
+            "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in written},
             "opset": opset,
             "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
             "weights": weights,

@@ -21,7 +21,7 @@ import onnx
 from linkvla.core.bundle_format import MANIFEST_FILE
 from linkvla.core.contract import GRAPH_NAMES, graph_table
 from linkvla.runtime.bundle import Bundle, BundleError
-from linkvla.runtime.phases import Phases
+from linkvla.runtime.phases import DECODER_MODES, Phases
 
 from .config import LinkVLAConfig
 
@@ -71,6 +71,7 @@ class CheckReport:
     lines: list[str] = field(default_factory=list)
     deviation_m: dict[str, dict[str, float]] = field(default_factory=dict)
     min_logit_r: float = 1.0
+    backend_deviation_m: dict[str, dict] = field(default_factory=dict)  # another backend's golden deviations
 
     def add(self, line: str) -> None:
         self.lines.append(line)
@@ -87,7 +88,12 @@ def _io_of(proto: onnx.ModelProto) -> dict:
 def check_contract(bundle: Bundle, report: CheckReport) -> None:
     cfg = LinkVLAConfig.from_dict(bundle.manifest["model"])
     expected = graph_table(cfg.graph_dims())
-    for name in GRAPH_NAMES:
+    graphs = list(bundle.manifest["graphs"])
+    missing = [g for g in GRAPH_NAMES if g not in graphs]
+    unknown = [g for g in graphs if g not in expected]
+    if missing or unknown:
+        raise CheckError(f"bundle.json lists the graphs {graphs}: missing {missing}, not in the contract {unknown}")
+    for name in graphs:
         path = bundle.graph_file(name)
         try:
             onnx_check(path)
@@ -102,7 +108,7 @@ def check_contract(bundle: Bundle, report: CheckReport) -> None:
             if len(got["inputs"]) != len(expected[name]["inputs"]) or len(got["outputs"]) != len(expected[name]["outputs"]):
                 diff.append("different number of inputs or outputs")
             raise CheckError(f"{path.name} does not match the contract: " + "; ".join(diff[:5]))
-    report.add(f"contract: {len(GRAPH_NAMES)} graphs pass onnx.checker and match the table")
+    report.add(f"contract: {len(graphs)} graphs pass onnx.checker and match the table")
 
 
 def waypoint_deviation(codebook, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -110,15 +116,12 @@ def waypoint_deviation(codebook, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(codebook.decode(a) - codebook.decode(b), axis=-1)
 
 
-def check_golden(bundle: Bundle, report: CheckReport, threads: int = 2) -> None:
-    from .bundle import load_golden
-
-    recipe = bundle.manifest["quantization"]["recipe"]
-    phases = Phases(bundle, threads=threads)
-    cb = bundle.codebook
+def _golden_pass(phases: Phases, cases: list[dict], exact: bool) -> tuple[dict, float, float]:
+    """The golden cases through one way of running the graphs -> (waypoint deviations per plan, worst float
+    error, min logit correlation); exact (float32 on onnxruntime): PyTorch within FLOAT_TOLERANCE, tokens equal."""
+    cb, where = phases.codebook, f"{phases.mode} graphs, vision on {phases.backends['vision']}"
     dev: dict[str, list[np.ndarray]] = {"c2f": [], "ar": []}
     worst, min_r = 0.0, 1.0
-    cases = load_golden(bundle.path / bundle.manifest["golden"])
     for i, case in enumerate(cases):
         embeds = phases.encode_image(case["pixel_values"])
         goal, last, _ = phases.prefill(case["input_ids"], embeds, case["image_positions"], 0, phases.empty_cache())
@@ -128,33 +131,72 @@ def check_golden(bundle: Bundle, report: CheckReport, threads: int = 2) -> None:
         dev["ar"].append(waypoint_deviation(cb, ar.tokens, case["ar_tokens"]))
         min_r = min([min_r, np.corrcoef(last, case["last_logits"])[0, 1]]
                     + [np.corrcoef(goal[k], case["goal_logits"][k])[0, 1] for k in range(2)])
-        if recipe != "float32":
+        if not exact:
             continue
         for what, got, want in (("image_embeds", embeds, case["image_embeds"]), ("goal_logits", goal, case["goal_logits"]),
                                 ("last_logits", last, case["last_logits"])):
             err = float(np.abs(got - want).max())
             worst = max(worst, err)
             if err > FLOAT_TOLERANCE:
-                raise CheckError(f"golden case {i}: {what} differs from PyTorch by {err:.2e} (> {FLOAT_TOLERANCE})")
+                raise CheckError(f"golden case {i} ({where}): {what} differs from PyTorch by {err:.2e} (> {FLOAT_TOLERANCE})")
         for what, got, want in (("C2F", c2f.tokens, case["c2f_tokens"]), ("AR", ar.tokens, case["ar_tokens"])):
             if not np.array_equal(got, want):
-                raise CheckError(f"golden case {i}: {what} tokens differ from PyTorch at {np.flatnonzero(got != want).tolist()}")
-    for plan, values in dev.items():
-        v = np.concatenate(values)
-        report.deviation_m[plan] = {"mean": round(float(v.mean()), 3), "max": round(float(v.max()), 3)}
-    report.min_logit_r = float(min_r)
-    if recipe == "float32":
-        report.add(f"golden: {len(cases)} cases, max error {worst:.1e} (<= {FLOAT_TOLERANCE:g}), C2F and AR tokens identical")
-        return
-    bounds = quant_bounds(recipe, bundle.manifest["source"])
-    text = "; ".join(f"{p.upper()} mean {d['mean']:.2f} m, max {d['max']:.2f} m" for p, d in report.deviation_m.items())
-    report.add(f"golden: {len(cases)} cases, {recipe} against PyTorch float32: logit correlation >= {min_r:.4f}; "
-               f"waypoint deviation {text}")
+                raise CheckError(f"golden case {i} ({where}): {what} tokens differ from PyTorch at "
+                                 f"{np.flatnonzero(got != want).tolist()}")
+    summary = {plan: {"mean": round(float(np.concatenate(v).mean()), 3), "max": round(float(np.concatenate(v).max()), 3)}
+               for plan, v in dev.items()}
+    return summary, worst, float(min_r)
+
+
+def _within_bounds(recipe: str, bounds: dict, deviation: dict, min_r: float, where: str) -> None:
     if min_r < bounds["min_logit_r"]:
-        raise CheckError(f"{recipe} logits correlate {min_r:.4f} with float32, bound {bounds['min_logit_r']}")
-    if bounds["c2f_mean_m"] is not None and report.deviation_m["c2f"]["mean"] > bounds["c2f_mean_m"]:
-        raise CheckError(f"{recipe} C2F waypoints deviate {report.deviation_m['c2f']['mean']:.2f} m on average from "
+        raise CheckError(f"{recipe} logits ({where}) correlate {min_r:.4f} with float32, bound {bounds['min_logit_r']}")
+    if bounds["c2f_mean_m"] is not None and deviation["c2f"]["mean"] > bounds["c2f_mean_m"]:
+        raise CheckError(f"{recipe} C2F waypoints ({where}) deviate {deviation['c2f']['mean']:.2f} m on average from "
                          f"float32, bound {bounds['c2f_mean_m']} m")
+
+
+def check_golden(bundle: Bundle, report: CheckReport, threads: int = 2) -> None:
+    """The golden cases through the decoder graph (what the runtime runs) and through the split prefill /
+    refine / decode graphs; the unified run's numbers go into the report."""
+    from .bundle import load_golden
+
+    recipe = bundle.manifest["quantization"]["recipe"]
+    cases = load_golden(bundle.path / bundle.manifest["golden"])
+    exact = recipe == "float32"
+    runs = {mode: _golden_pass(Phases(bundle, threads=threads, decoder=mode), cases, exact) for mode in DECODER_MODES}
+    (deviation, worst, min_r), split = runs["unified"], runs["split"]
+    report.deviation_m, report.min_logit_r = deviation, min_r
+    if exact:
+        report.add(f"golden: {len(cases)} cases, max error {max(worst, split[1]):.1e} (<= {FLOAT_TOLERANCE:g}), C2F and AR "
+                   "tokens identical, through the decoder graph and through the split prefill/refine/decode graphs")
+    else:
+        bounds = quant_bounds(recipe, bundle.manifest["source"])
+        text = "; ".join(f"{p.upper()} mean {d['mean']:.2f} m, max {d['max']:.2f} m" for p, d in deviation.items())
+        report.add(f"golden: {len(cases)} cases, {recipe} against PyTorch float32: logit correlation >= {min_r:.4f}; "
+                   f"waypoint deviation {text} (the split graphs: r >= {split[2]:.4f}, C2F mean {split[0]['c2f']['mean']:.2f} m)")
+        for mode, (dev, _, r) in runs.items():
+            _within_bounds(recipe, bounds, dev, r, f"{mode} graphs")
+    check_openvino(bundle, cases, report, threads)
+
+
+def check_openvino(bundle: Bundle, cases: list[dict], report: CheckReport, threads: int = 2) -> None:
+    """The golden cases with the vision graph on OpenVINO (bf16 where the CPU has it): held to the int8 bounds
+    (int4's for an int4 bundle), the fidelity a fast recipe must keep. Said, not skipped silently, without it."""
+    try:
+        import openvino  # noqa: F401
+    except ImportError:
+        report.add("openvino: not installed, its vision backend was not checked (pip install 'linkvla-edge[openvino]')")
+        return
+    recipe = bundle.manifest["quantization"]["recipe"]
+    phases = Phases(bundle, threads=threads, vision="openvino")
+    dev, _, r = _golden_pass(phases, cases, exact=False)
+    bounds = quant_bounds("int4" if recipe == "int4" else "int8", bundle.manifest["source"])
+    _within_bounds(recipe, bounds, dev, r, f"vision on {phases.backends['vision']}")
+    report.backend_deviation_m[phases.backends["vision"]] = dev
+    report.add(f"golden, vision on {phases.backends['vision']}: logit correlation >= {r:.4f}; C2F mean "
+               f"{dev['c2f']['mean']:.2f} m, AR mean {dev['ar']['mean']:.2f} m (bounds r >= {bounds['min_logit_r']}, "
+               f"C2F mean <= {bounds['c2f_mean_m']} m)")
 
 
 def check_source(bundle: Bundle, report: CheckReport) -> None:
@@ -196,9 +238,10 @@ def check_golden_into_manifest(path: Path, threads: int = 2) -> str:
             manifest["quantization"] = {**manifest["quantization"], "golden_deviation_m": report.deviation_m,
                                         "golden_min_logit_r": round(report.min_logit_r, 5),
                                         "bounds": None if manifest["quantization"]["recipe"] == "float32"
-                                        else quant_bounds(manifest["quantization"]["recipe"], manifest["source"])}
+                                        else quant_bounds(manifest["quantization"]["recipe"], manifest["source"]),
+                                        "golden_deviation_m_by_vision_backend": report.backend_deviation_m}
             (Path(path) / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
-    return report.lines[-1]
+    return "\n  ".join(report.lines)
 
 
 def check_bundle(path: str | Path, threads: int = 2) -> CheckReport:

@@ -1,7 +1,14 @@
-"""The four exported graphs as torch functions, one to one with the table in linkvla.core.contract.
+"""The exported graphs as torch functions, one to one with the table in linkvla.core.contract.
 
 Notation: T new tokens, P cached tokens, A model width, K action tokens, V unified vocabulary,
-M image tokens, n = 30 action tokens (20 path + 10 speed). Batch is 1.
+M image tokens, n = 30 action tokens (20 path + 10 speed), R / S rows asked for. Batch is 1.
+
+decoder is the one the runtime runs: a chunk of T >= 1 tokens after P cached ones, causal or as a
+block, with logits only at the rows asked for. It serves prefill (causal, action rows at the two goal
+positions, text row at the last), the C2F refinement (block, action rows at all n) and one-token decode
+steps, so one session holds one prepacked copy of the decoder weights. prefill, refine and decode are
+the same function with those choices fixed in the graph (refine at a fixed n, for accelerators that need
+static shapes); `linkvla-export --check` holds them and decoder to the same golden outputs.
 
 Where the image splice happens: inside prefill. The graph takes token ids plus the image embeddings and
 their positions, and scatters the image rows over the embedding lookup. The embedding table (V x A:
@@ -88,4 +95,24 @@ class DecodeGraph(nn.Module):
         return (m.text_logits(hidden)[:, 0], *_flat(present))  # (1, V)
 
 
-GRAPH_MODULES = {"vision": VisionGraph, "prefill": PrefillGraph, "refine": RefineGraph, "decode": DecodeGraph}
+class DecoderGraph(nn.Module):
+    """T >= 1 new tokens after P cached ones -> action logits at action_rows, unified logits at text_rows."""
+
+    def __init__(self, model: LinkVLA):
+        super().__init__()
+        self.model = model
+
+    def forward(self, input_ids, image_embeds, image_positions, position_ids, block, action_rows, text_rows, *past):
+        m = self.model
+        embeds = m.embed(input_ids)  # (1, T, A)
+        embeds = embeds.index_copy(1, image_positions, image_embeds[None])  # (1, T, A), image rows spliced
+        t, p = input_ids.shape[1], past[0].shape[2]
+        mask = causal_mask(t, p, embeds.device) | (block > 0)  # (1, 1, T, P+T); block: every key, as refine sees them
+        hidden, present = m.decoder(embeds, position_ids, mask, _cache(m, past))
+        action_logits = m.action_logits(hidden.index_select(1, action_rows))  # (1, R, K)
+        text_logits = m.text_logits(hidden.index_select(1, text_rows))  # (1, S, V)
+        return (action_logits, text_logits, *_flat(present))
+
+
+GRAPH_MODULES = {"vision": VisionGraph, "prefill": PrefillGraph, "refine": RefineGraph, "decode": DecodeGraph,
+                 "decoder": DecoderGraph}

@@ -29,7 +29,9 @@ def _example(model: LinkVLA, name: str) -> tuple[tuple, tuple]:
     cfg, lc = model.cfg, model.cfg.language
     dims = {
         "tiles": torch.export.Dim("tiles", min=1, max=64),
-        "seq": torch.export.Dim("seq", min=2, max=32768),
+        "seq": torch.export.Dim("seq", min=2, max=32768),  # exported at >= 2; the decoder graph also runs at 1
+        "action_rows": torch.export.Dim("action_rows", min=0, max=32768),
+        "text_rows": torch.export.Dim("text_rows", min=0, max=32768),
         "past": torch.export.Dim("past", min=0, max=32768),
         "image_tokens": torch.export.Dim("image_tokens", min=0, max=32768),
     }
@@ -50,6 +52,14 @@ def _example(model: LinkVLA, name: str) -> tuple[tuple, tuple]:
         args = (torch.randint(0, model.layout.n_action, (1, n), generator=gen),
                 torch.arange(EXAMPLE_PAST, EXAMPLE_PAST + n)[None], *past)
         return args, (None, None, past_spec)
+    if name == "decoder":
+        t, m = EXAMPLE_SEQ, EXAMPLE_IMAGE_TOKENS
+        args = (torch.randint(0, lc.text_vocab, (1, t), generator=gen), torch.randn(m, lc.hidden, generator=gen),
+                torch.arange(1, 1 + m), torch.arange(EXAMPLE_PAST, EXAMPLE_PAST + t)[None], torch.tensor([0]),
+                torch.tensor([t - 3, t - 2, t - 1]), torch.tensor([t - 2, t - 1]), *past)
+        spec = ({1: dims["seq"]}, {0: dims["image_tokens"]}, {0: dims["image_tokens"]}, {1: dims["seq"]}, None,
+                {0: dims["action_rows"]}, {0: dims["text_rows"]}, past_spec)
+        return args, spec
     if name == "decode":
         args = (torch.randint(0, model.layout.vocab_size, (1, 1), generator=gen), torch.tensor([[EXAMPLE_PAST]]), *past)
         return args, (None, None, past_spec)

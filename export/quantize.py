@@ -20,10 +20,11 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import onnx
 from linkvla.core.bundle_format import RECIPES
 
-OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2"}
+OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2", "decoder": "gpt2"}
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,47 @@ def int4_decoder(src: Path, dst: Path, head_widths: set[int]) -> None:
         q.process()
         q.model.save_model_to_file(str(mid), use_external_data_format=True)
     int8(mid, dst, nodes=heads + gathers)  # the heads and the embedding at 8 bit
+
+
+def weight_only_int8(src: Path, dst: Path) -> Path:
+    """The weight-only int8 form of a fused float graph: every MatMul and Conv weight becomes int8 + scale,
+    dequantized in the graph (DequantizeLinear), activations stay float.
+
+    This is the form OpenVINO runs fast on this CPU class: it keeps the weights compressed and computes in
+    bf16 on AMX, where the dynamic-int8 form (DynamicQuantizeLinear, MatMulInteger) is 3x slower there. The
+    weights are quantized as quantize_dynamic quantizes them (per tensor, symmetric int8, the same
+    quantize_data call), so their bytes equal the int8 graph's and the bundle stores them once.
+    """
+    from onnx import numpy_helper
+    from onnxruntime.quantization.quant_utils import quantize_data
+
+    model = onnx.load(str(src))  # with its weights: the vision tower, 1.2 GB at real size
+    weights = {t.name: t for t in model.graph.initializer}
+    done: dict[str, str] = {}
+    new_nodes = []
+    for node in model.graph.node:
+        if node.op_type in ("MatMul", "Conv") and node.input[1] in weights and len(weights[node.input[1]].dims) >= 2:
+            name = node.input[1]
+            if name not in done:
+                w = numpy_helper.to_array(weights[name])
+                zero_point, scale, q = quantize_data(w.flatten(), onnx.TensorProto.INT8, True, reduce_range=False)
+                model.graph.initializer.extend([
+                    numpy_helper.from_array(np.asarray(q, np.int8).reshape(w.shape), f"{name}_quantized"),
+                    numpy_helper.from_array(np.asarray(scale, np.float32).reshape(()), f"{name}_scale"),
+                    numpy_helper.from_array(np.asarray(zero_point, np.int8).reshape(()), f"{name}_zero_point")])
+                new_nodes.append(onnx.helper.make_node("DequantizeLinear", [f"{name}_quantized", f"{name}_scale",
+                                                                            f"{name}_zero_point"], [f"{name}_dequantized"]))
+                done[name] = f"{name}_dequantized"
+            node.input[1] = done[name]
+    used = {i for n in model.graph.node for i in n.input}
+    kept = [t for t in model.graph.initializer if t.name in used or t.name not in done]
+    del model.graph.initializer[:]
+    model.graph.initializer.extend(kept)
+    nodes = list(model.graph.node)
+    del model.graph.node[:]
+    model.graph.node.extend(new_nodes + nodes)  # the DequantizeLinear nodes read only initializers: first is in order
+    onnx.save(model, str(dst), save_as_external_data=True, location=dst.name + ".data")
+    return dst
 
 
 def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden: int, head_widths: set[int]) -> tuple[Path, GraphReport]:

@@ -38,7 +38,7 @@ def ours(bundle_dir: Path) -> dict:
     coarse = np.arange(30) * 100
     _, _, cache330 = ph.prefill(np.arange(30) + 1000, *no_img, 300, cache)
     return {"prefill_300": median_ms(lambda: ph.prefill(ids, *no_img, 0, ph.empty_cache())),
-            "chunk_30_on_300": median_ms(lambda: ph.refine(coarse, 300, cache)),
+            "chunk_30_on_300": median_ms(lambda: ph.refine(coarse, np.arange(300, 330), cache)),
             "decode_on_330": median_ms(lambda: ph.decode_step(5, 330, cache330))}
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from linkvla.core.bundle_format import BUNDLE_VERSION
 from linkvla.core.embedded import MissingAssetError, default_weights_id
 
 import linkvla
@@ -21,9 +22,10 @@ def cache_dir() -> Path:
 
 
 def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
-    """The cache folder of an exported default (or preset) bundle. The default's is named by its weights'
-    hash, so a retrained default never meets a stale bundle."""
-    name = f"{model}-{linkvla.__version__}-{recipe}"
+    """The cache folder of an exported default (or preset) bundle. It is named by the bundle format version,
+    and the default's also by its weights' hash, so neither a newer toolkit nor a retrained default ever
+    meets a stale bundle."""
+    name = f"{model}-{linkvla.__version__}-b{BUNDLE_VERSION}-{recipe}"
     if model == "default":
         try:
             name += f"-{default_weights_id()}"

@@ -23,6 +23,7 @@ from linkvla.core.prompt import PromptError
 from .bundle import BundleError
 from .cache import cached_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
+from .openvino_vision import BACKENDS
 from .overlay import draw
 from .preprocess import InputError, load_image
 
@@ -115,6 +116,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
+    p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime",
+                   help="run the vision graph on onnxruntime (default) or openvino (pip install 'linkvla-edge[openvino]')")
     add_service_args(p)
     return p
 
@@ -151,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
-        engine = Engine.load(args.bundle or default_bundle(), threads=args.threads)
+        engine = Engine.load(args.bundle or default_bundle(), threads=args.threads, vision_backend=args.vision_backend)
     except BundleError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2

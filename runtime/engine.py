@@ -105,9 +105,9 @@ class Explanation:
 
 
 class Engine:
-    def __init__(self, bundle: Bundle, threads: int = 2):
+    def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime"):
         self.bundle = bundle
-        self.phases = Phases(bundle, threads=threads)
+        self.phases = Phases(bundle, threads=threads, vision=vision_backend)
         self.tokenizer = bundle.tokenizer()
         self.special = SpecialIds.from_tokenizer(self.tokenizer)
         self.image_spec = ImageSpec.from_bundle(bundle.image)
@@ -115,9 +115,11 @@ class Engine:
         self.schedule = bundle.schedule
 
     @classmethod
-    def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True) -> "Engine":
-        """Open a bundle (verifying version and file hashes) with onnxruntime's CPU provider."""
-        return cls(Bundle.open(bundle_dir, verify=verify), threads=threads)
+    def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True,
+             vision_backend: str = "onnxruntime") -> "Engine":
+        """Open a bundle (verifying version and file hashes) with onnxruntime's CPU provider; the vision graph
+        on `vision_backend` ("onnxruntime", or "openvino" with the openvino extra)."""
+        return cls(Bundle.open(bundle_dir, verify=verify), threads=threads, vision_backend=vision_backend)
 
     @property
     def n_image_tokens(self) -> int:
@@ -202,4 +204,5 @@ class Engine:
         ms = timer.with_total()
         return Plan(path=path, speed=speed_wps, tokens=tokens.tokens, endpoints=tokens.endpoints, commentary=commentary,
                     commentary_tokens=np.asarray(tokens.commentary, np.int64),
-                    timings_ms=ms, valid=why is None, reason=why or "ok", controls=ctl, plan=plan)
+                    timings_ms=ms, valid=why is None, reason=why or "ok", controls=ctl, plan=plan,
+                    extra={"backends": self.phases.backends})

@@ -27,6 +27,7 @@ from linkvla.core import contract as C
 from linkvla.core.schedule import AR_CHUNK, PlanTokens
 
 from .bundle import Bundle, BundleError
+from .openvino_vision import BACKENDS, OpenVinoVision
 
 Cache = list[ort.OrtValue]  # past/present tensors in graph order: key.0, value.0, key.1, ...
 
@@ -69,33 +70,59 @@ class Timer:
         return {**self.ms, "total": sum(self.ms.values())}
 
 
+# What each graph's phases bind, by the contract's names: (inputs, outputs) besides the cache.
+BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
+         C.DECODER: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.POSITION_IDS, C.BLOCK, C.ACTION_ROWS, C.TEXT_ROWS],
+                     [C.ACTION_LOGITS, C.TEXT_LOGITS]),
+         C.PREFILL: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.POSITION_IDS], [C.GOAL_LOGITS, C.LAST_LOGITS]),
+         C.REFINE: ([C.COARSE_TOKENS, C.POSITION_IDS], [C.REFINED_TOKENS, C.ACTION_LOGITS]),
+         C.DECODE: ([C.INPUT_IDS, C.POSITION_IDS], [C.LOGITS])}
+# "unified": the decoder graph serves prefill, refinement and decode steps from one session, so the decoder
+# weights are loaded and prepacked once (each onnxruntime session keeps its own copy: docs/facts.md,
+# "Deployment"). "split": the prefill, refine and decode graphs, a session each, as a static-shape
+# accelerator would run them; `linkvla-export --check` runs the golden cases both ways.
+DECODER_MODES = {"unified": (C.DECODER,), "split": (C.PREFILL, C.REFINE, C.DECODE)}
+
+
 class Phases:
-    def __init__(self, bundle: Bundle, threads: int = 2):
-        self.bundle = bundle
+    def __init__(self, bundle: Bundle, threads: int = 2, decoder: str = "unified", vision: str = "onnxruntime"):
+        """decoder: a DECODER_MODES key; vision: the backend of the vision graph, one of BACKENDS."""
+        if decoder not in DECODER_MODES:
+            raise ValueError(f"decoder must be one of {sorted(DECODER_MODES)}, got {decoder!r}")
+        if vision not in BACKENDS:
+            raise ValueError(f"the vision backend must be one of {BACKENDS}, got {vision!r}")
+        self.bundle, self.mode = bundle, decoder
         self.layout, self.codebook, self.schedule = bundle.layout, bundle.codebook, bundle.schedule
+        self._openvino = OpenVinoVision(bundle, threads) if vision == "openvino" else None
+        self.backends = {"vision": vision if self._openvino is None else f"openvino {self._openvino.precision}",
+                         "decoder": "onnxruntime"}
+        graphs = DECODER_MODES[decoder] if self._openvino else (C.VISION, *DECODER_MODES[decoder])
+        missing = [g for g in graphs if g not in bundle.manifest["graphs"]]
+        if missing:
+            raise BundleError(f"{bundle.path} has no {missing} graph (written by an older linkvla-export); "
+                              "re-export the model with this toolkit's linkvla-export")
         so = session_options(threads)
-        self.sessions = {
-            name: ort.InferenceSession(str(bundle.graph_file(name)), so, providers=["CPUExecutionProvider"])
-            for name in C.GRAPH_NAMES
-        }
-        table = {name: bundle.graph_io(name) for name in C.GRAPH_NAMES}
+        self.sessions = {name: ort.InferenceSession(str(bundle.graph_file(name)), so, providers=["CPUExecutionProvider"])
+                         for name in graphs}
+        table = {name: bundle.graph_io(name) for name in graphs}
         self._check_names(table)
-        inputs = {io["name"]: io for io in table[C.PREFILL]["inputs"]}
+        inputs = {io["name"]: io for io in table[DECODER_MODES[decoder][0]]["inputs"]}
         self.past_names = [name for name in inputs if name.startswith(C.PAST + "_")]
         _, self.kv_heads, _, self.head_dim = inputs[self.past_names[0]]["shape"]
-        self.width = inputs[C.IMAGE_EMBEDS]["shape"][1]  # A, the rows of image_embeds
-        self.outputs = {name: [o["name"] for o in table[name]["outputs"]] for name in C.GRAPH_NAMES}
+        self.width = bundle.graph_io(C.VISION)["outputs"][0]["shape"][1]  # A, the rows of image_embeds
+        self.outputs = {name: [o["name"] for o in table[name]["outputs"]] for name in graphs}
+        # The vision run's activations (attention over 1,025 tokens a tile: ~460 MB at real size) go back to the
+        # system after the run instead of staying in its session's arena, under the decoder's: that would
+        # stack two phases' peaks. The decoder keeps its arena (shrinking it costs every decode step).
+        self._vision_run = ort.RunOptions()
+        self._vision_run.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
 
     def _check_names(self, table: dict) -> None:
         """Every name the phases bind must be in the bundle's table, and the table must be what the sessions
         opened; otherwise the bundle was written by another exporter."""
-        binds = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
-                 C.PREFILL: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.POSITION_IDS], [C.GOAL_LOGITS, C.LAST_LOGITS]),
-                 C.REFINE: ([C.COARSE_TOKENS, C.POSITION_IDS], [C.REFINED_TOKENS, C.ACTION_LOGITS]),
-                 C.DECODE: ([C.INPUT_IDS, C.POSITION_IDS], [C.LOGITS])}
-        for graph, (ins, outs) in binds.items():
+        for graph, session in self.sessions.items():
+            ins, outs = BINDS[graph]
             listed = {kind: [io["name"] for io in table[graph][kind]] for kind in ("inputs", "outputs")}
-            session = self.sessions[graph]
             opened = {"inputs": [i.name for i in session.get_inputs()], "outputs": [o.name for o in session.get_outputs()]}
             missing = [n for n in ins if n not in listed["inputs"]] + [n for n in outs if n not in listed["outputs"]]
             if missing or sorted(listed["inputs"]) != sorted(opened["inputs"]) or sorted(listed["outputs"]) != sorted(opened["outputs"]):
@@ -121,13 +148,38 @@ class Phases:
         present = [values[name] for name in self.outputs[graph] if name.startswith(C.PRESENT + "_")]
         return {name: v.numpy() for name, v in values.items() if not C.is_cache(name)}, present
 
+    def _decoder(self, ids: np.ndarray, positions: np.ndarray, past: Cache, *, block: bool, action_rows, text_rows,
+                 image_embeds: np.ndarray | None = None, image_positions: np.ndarray | None = None):
+        """One call of the decoder graph -> (action logits (R, K), unified logits (S, V), present cache)."""
+        t = len(ids)
+        no_embeds, no_positions = self._no_image()
+        out, present = self._run(C.DECODER, {
+            C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
+            C.IMAGE_EMBEDS: np.ascontiguousarray(no_embeds if image_embeds is None else image_embeds, np.float32),
+            C.IMAGE_POSITIONS: np.ascontiguousarray(no_positions if image_positions is None else image_positions, np.int64),
+            C.POSITION_IDS: np.ascontiguousarray(positions, np.int64).reshape(1, t),
+            C.BLOCK: np.array([int(block)], np.int64),
+            C.ACTION_ROWS: np.asarray(action_rows, np.int64),
+            C.TEXT_ROWS: np.asarray(text_rows, np.int64),
+        }, past)
+        return out[C.ACTION_LOGITS][0], out[C.TEXT_LOGITS][0], present
+
     # ---- phases ------------------------------------------------------------------------------------
     def encode_image(self, pixels: np.ndarray) -> np.ndarray:
-        (image,) = self.sessions[C.VISION].run([C.IMAGE_EMBEDS], {C.PIXEL_VALUES: np.ascontiguousarray(pixels, np.float32)})
+        if self._openvino is not None:
+            return self._openvino(pixels)
+        (image,) = self.sessions[C.VISION].run([C.IMAGE_EMBEDS], {C.PIXEL_VALUES: np.ascontiguousarray(pixels, np.float32)},
+                                               self._vision_run)
         return image
 
     def prefill(self, ids: np.ndarray, image_embeds: np.ndarray, image_positions: np.ndarray, start: int, past: Cache):
+        """A causal chunk of T >= 2 tokens -> action logits at its last two rows (2, K), unified logits at its
+        last row (V,), cache."""
         t = len(ids)
+        if self.mode == "unified":
+            goal, text, present = self._decoder(ids, np.arange(start, start + t), past, block=False, action_rows=[t - 2, t - 1],
+                                                text_rows=[t - 1], image_embeds=image_embeds, image_positions=image_positions)
+            return goal, text[0], present
         out, present = self._run(C.PREFILL, {
             C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
             C.IMAGE_EMBEDS: np.ascontiguousarray(image_embeds, np.float32),
@@ -137,7 +189,12 @@ class Phases:
         return out[C.GOAL_LOGITS][0], out[C.LAST_LOGITS][0], present  # (2, K), (V,), cache
 
     def refine(self, coarse: np.ndarray, positions: np.ndarray, past: Cache) -> tuple[np.ndarray, np.ndarray]:
+        """n coarse codebook indices at `positions`, as one block -> refined indices (n,), action logits (n, K)."""
         n = len(coarse)
+        if self.mode == "unified":
+            ids = self.layout.action_ids(coarse)
+            logits, _, _ = self._decoder(ids, positions, past, block=True, action_rows=np.arange(n), text_rows=[])
+            return logits.argmax(-1), logits
         out, _ = self._run(C.REFINE, {
             C.COARSE_TOKENS: np.ascontiguousarray(coarse, np.int64).reshape(1, n),
             C.POSITION_IDS: np.ascontiguousarray(positions, np.int64).reshape(1, n),
@@ -145,6 +202,11 @@ class Phases:
         return out[C.REFINED_TOKENS][0], out[C.ACTION_LOGITS][0]  # (n,), (n, K)
 
     def decode_step(self, token_id: int, position: int, past: Cache) -> tuple[np.ndarray, Cache]:
+        """One token -> unified logits (V,), cache."""
+        if self.mode == "unified":
+            _, text, present = self._decoder(np.array([token_id]), np.array([position]), past, block=False,
+                                             action_rows=[], text_rows=[0])
+            return text[0], present
         out, present = self._run(C.DECODE, {
             C.INPUT_IDS: np.array([[token_id]], np.int64), C.POSITION_IDS: np.array([[position]], np.int64),
         }, past)

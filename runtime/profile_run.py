@@ -52,7 +52,7 @@ def plan_prompt_ids(engine: Engine) -> np.ndarray:
 def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.ndarray) -> dict:
     """Plan `frame` warmup + frames times under the profile -> the report (JSON-ready)."""
     cores = restrict_cores(profile.threads)
-    engine = Engine.load(bundle_dir, threads=profile.threads)
+    engine = Engine.load(bundle_dir, threads=profile.threads, vision_backend=profile.vision_backend)
     if engine.image_spec.tiles != profile.tiles_per_frame:
         raise ProfileError(f"{profile.name}: wants {profile.tiles_per_frame} tiles, the bundle has {engine.image_spec.tiles}")
     samples: dict[str, list[float]] = {}
@@ -75,6 +75,6 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
-            "threads": profile.threads, "frames": frames, "warmup": warmup, "phases_ms": stats,
+            "threads": profile.threads, "backends": engine.phases.backends, "frames": frames, "warmup": warmup, "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
             "throughput_gops": throughput, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}

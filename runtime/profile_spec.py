@@ -1,8 +1,10 @@
 """A deployment profile (profiles/*.toml): what it deploys and the latency and memory budgets it sets.
 
     name = "tiny-2core"
-    [deployment]  threads, model ("default" or a preset), quantization, tiles_per_frame, plan, commentary, bundle
+    [deployment]  threads, model ("default" or a preset), quantization, tiles_per_frame, plan, commentary, bundle,
+                  vision_backend ("onnxruntime", the default, or "openvino")
     [budget.p50_ms] / [budget.p99_ms]  per phase (PHASES), ms      [budget.memory]  peak_rss_mb, peak_rss_vs_bundle
+    [service]  deadline_ms (optional): how long `linkvla-run --zenoh --profile` lets a plan stay fresh on CAN
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from linkvla.core.bundle_format import RECIPES
 
 from .engine import PLANS
+from .openvino_vision import BACKENDS
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
@@ -37,6 +40,8 @@ class Profile:
     p99_ms: dict[str, float] = field(default_factory=dict)
     peak_rss_mb: float | None = None
     peak_rss_vs_bundle: float | None = None
+    service_deadline_ms: float | None = None
+    vision_backend: str = "onnxruntime"
 
     def __post_init__(self) -> None:
         if self.threads < 1:
@@ -45,6 +50,8 @@ class Profile:
             raise ProfileError(f"{self.name}: deployment.quantization must be one of {RECIPES}, got {self.quantization!r}")
         if self.plan not in PLANS:
             raise ProfileError(f"{self.name}: deployment.plan must be one of {PLANS}, got {self.plan!r}")
+        if self.vision_backend not in BACKENDS:
+            raise ProfileError(f"{self.name}: deployment.vision_backend must be one of {BACKENDS}, got {self.vision_backend!r}")
         if self.tiles_per_frame < 1:
             raise ProfileError(f"{self.name}: deployment.tiles_per_frame must be >= 1")
         for table in (self.p50_ms, self.p99_ms):
@@ -53,6 +60,19 @@ class Profile:
                     raise ProfileError(f"{self.name}: budget for unknown phase {phase!r}; phases are {PHASES}")
                 if not (isinstance(ms, (int, float)) and ms > 0):
                     raise ProfileError(f"{self.name}: budget {phase} must be a positive number of ms, got {ms!r}")
+        if self.service_deadline_ms is not None and not self.service_deadline_ms > 0:
+            raise ProfileError(f"{self.name}: service.deadline_ms must be > 0, got {self.service_deadline_ms!r}")
+
+    @property
+    def deadline_ms(self) -> float:
+        """The service deadline this deployment implies: [service] deadline_ms, else the p99 end-to-end budget
+        (a plan later than that is one the profile already calls a failure)."""
+        if self.service_deadline_ms is not None:
+            return float(self.service_deadline_ms)
+        if "total" in self.p99_ms:
+            return float(self.p99_ms["total"])
+        raise ProfileError(f"{self.name}: sets neither [service] deadline_ms nor a p99 total budget, so it implies no "
+                           "service deadline; add one of them or pass --deadline-ms")
 
     @classmethod
     def load(cls, path: str | Path) -> "Profile":
@@ -68,6 +88,8 @@ class Profile:
                        quantization=dep["quantization"], tiles_per_frame=int(dep["tiles_per_frame"]), plan=dep["plan"],
                        commentary=bool(dep["commentary"]), bundle=dep.get("bundle"),
                        p50_ms=dict(budget.get("p50_ms", {})), p99_ms=dict(budget.get("p99_ms", {})),
-                       peak_rss_mb=memory.get("peak_rss_mb"), peak_rss_vs_bundle=memory.get("peak_rss_vs_bundle"))
+                       peak_rss_mb=memory.get("peak_rss_mb"), peak_rss_vs_bundle=memory.get("peak_rss_vs_bundle"),
+                       service_deadline_ms=d.get("service", {}).get("deadline_ms"),
+                       vision_backend=dep.get("vision_backend", "onnxruntime"))
         except KeyError as e:
             raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None

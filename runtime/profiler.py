@@ -17,12 +17,14 @@ import argparse
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from linkvla.sim.render import road_frame
 
 from .bundle import BundleError
 from .cache import cached_bundle, default_bundle_dir
+from .openvino_vision import BACKENDS
 from .profile_budget import check
 from .profile_run import run
 from .profile_spec import PHASES, Profile, ProfileError
@@ -60,10 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bundle", type=Path, help="bundle to profile (default: the profile's bundle or model)")
     p.add_argument("--frames", type=int, default=100, help="plans to measure (default 100)")
     p.add_argument("--warmup", type=int, default=5, help="plans before measuring (default 5)")
+    p.add_argument("--vision-backend", choices=BACKENDS, help="override the profile's deployment.vision_backend")
     p.add_argument("--report", type=Path, help="JSON report path (default profile-<name>.json); the PNG goes beside it")
     args = p.parse_args(argv)
     try:
         profile = Profile.load(args.profile)
+        if args.vision_backend:
+            profile = replace(profile, vision_backend=args.vision_backend)
         bundle = args.bundle or (Path(profile.bundle) if profile.bundle else profile_bundle(profile))
         report = run(profile, bundle, args.frames, args.warmup, road_frame(PROFILE_FRAME_CURVATURE))
     except (ProfileError, BundleError) as e:

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from linkvla.runtime.bundle import BundleError
 from linkvla.runtime.engine import PLANS, Engine
+from linkvla.runtime.openvino_vision import BACKENDS
 
 from .language import family_of, instruction, lane_side
 from .metrics import ade, fde, success
@@ -106,6 +107,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--explain", action="store_true", help="also score captions of the dreamer trajectories")
     p.add_argument("--json", type=Path, help="write all numbers to this JSON file")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2)")
+    p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime",
+                   help="run the vision graph on onnxruntime (default) or openvino (the openvino extra)")
     return p
 
 
@@ -120,11 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     results: dict = {}
     for path in args.bundles:
         try:
-            engine = Engine.load(path, threads=args.threads)
+            engine = Engine.load(path, threads=args.threads, vision_backend=args.vision_backend)
         except BundleError as e:
             print(f"linkvla-eval: {e}", file=sys.stderr)
             return 2
-        name = f"{path.name} ({engine.bundle.manifest['quantization']['recipe']})"
+        vision = "" if args.vision_backend == "onnxruntime" else f", vision on {engine.phases.backends['vision']}"
+        name = f"{path.name} ({engine.bundle.manifest['quantization']['recipe']}{vision})"
         results[name] = {plan: evaluate(engine, scenes, frames, plan).summary() for plan in args.plans}
         if args.explain:
             results[name]["explain"] = explain_accuracy(engine, scenes, frames)

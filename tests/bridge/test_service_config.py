@@ -1,13 +1,16 @@
 """ServiceConfig and `linkvla-run --zenoh`: the frame-mode flags become the service's initial state, or are refused."""
 
 import argparse
+from pathlib import Path
 
 import pytest
 from linkvla.bridge import service as service_module
 from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args, service_config
 from linkvla.bridge.transport import CanOptions, ZenohOptions
+from linkvla.core.can_layout import DEADLINE_MS
 from linkvla.runtime.cli import main as run_main
 from linkvla.runtime.engine import DEFAULT_TARGET
+from linkvla.runtime.profile_spec import Profile, ProfileError
 
 
 def _parse(argv):
@@ -76,3 +79,34 @@ def test_linkvla_run_refuses_a_bad_service_setting_before_loading_the_model(serv
     with pytest.raises(SystemExit):
         run_main([str(tmp_path / "no-bundle"), "--zenoh", "--deadline-ms", "-5"])
     assert "must be > 0" in capsys.readouterr().err
+
+
+PROFILES = Path(__file__).resolve().parents[2] / "profiles"
+
+
+def test_the_deadline_comes_from_the_flag_else_the_profile_else_the_default(tmp_path):
+    base = (PROFILES / "tiny-2core.toml").read_text()  # no [service] table: its p99 total budget is the deadline
+    plain = tmp_path / "plain.toml"
+    plain.write_text(base)
+    want = Profile.load(plain).p99_ms["total"]
+
+    def deadline(argv):
+        return service_config(_parse(argv), plan="c2f", cot=False, initial=InitialState()).deadline_ms
+
+    assert deadline(["--profile", str(plain)]) == want
+    assert deadline(["--profile", str(plain), "--deadline-ms", "700"]) == 700.0
+    assert deadline([]) == DEADLINE_MS
+    own = tmp_path / "own.toml"
+    own.write_text(base + "\n[service]\ndeadline_ms = 1234\n")
+    assert deadline(["--profile", str(own)]) == 1234.0
+    bare = tmp_path / "bare.toml"
+    bare.write_text(base.replace("[budget.p99_ms]\ntotal = 60.0\n", ""))
+    with pytest.raises(ProfileError, match="neither"):
+        deadline(["--profile", str(bare)])
+    assert Profile.load(PROFILES / "internvl2-1b-2core.toml").deadline_ms == 6000.0  # the real size says its own
+
+
+def test_linkvla_run_takes_the_service_deadline_from_a_profile(bundles, served):
+    real = PROFILES / "internvl2-1b-2core.toml"
+    assert run_main([str(bundles["int8"]), "--zenoh", "--profile", str(real)]) == 0
+    assert served["config"].deadline_ms == Profile.load(real).deadline_ms

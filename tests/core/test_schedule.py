@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from linkvla.core.codebook import ActionCodebook, coarse_trajectory
-from linkvla.core.contract import COARSE_TOKENS, INPUT_IDS, POSITION_IDS, PREFILL, REFINE
+from linkvla.core.contract import COARSE_TOKENS, DECODER, INPUT_IDS, POSITION_IDS, PREFILL, REFINE
 from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.core.prompt import Prompt, PromptTemplate
 from linkvla.core.schedule import AR, AR_CHUNK, BLOCK, PAD, PREFIX, PlanSchedule, segment_mask
@@ -122,22 +122,29 @@ def test_the_torch_reference_runs_the_schedule(tiny_model, monkeypatch):
     assert np.array_equal(plan.tokens[list(s.goal_waypoints)], plan.endpoints)
 
 
-def test_the_runtime_phases_run_the_schedule(bundles, monkeypatch):
+@pytest.mark.parametrize("decoder", ["unified", "split"])
+def test_the_runtime_phases_run_the_schedule(bundles, monkeypatch, decoder):
     bundle = Bundle.open(bundles["float32"])
-    phases, s, lay = Phases(bundle), bundle.schedule, bundle.layout
+    phases, s, lay = Phases(bundle, decoder=decoder), bundle.schedule, bundle.layout
     case = load_golden(bundle.path / bundle.manifest["golden"])[0]
     p = len(case["input_ids"])
-    fed = []
+    fed = []  # (graph, positions, vocabulary ids) of every decoder call
     run = Phases._run
-    monkeypatch.setattr(Phases, "_run", lambda self, graph, feeds, past: (
-        fed.append((graph, feeds[POSITION_IDS][0].tolist(), feeds.get(INPUT_IDS, feeds.get(COARSE_TOKENS))[0].tolist())),
-        run(self, graph, feeds, past))[1])
+
+    def spy(self, graph, feeds, past):
+        ids = feeds[INPUT_IDS] if INPUT_IDS in feeds else lay.action_ids(feeds[COARSE_TOKENS])
+        fed.append((graph, feeds[POSITION_IDS][0].tolist(), ids[0].tolist()))
+        return run(self, graph, feeds, past)
+
+    monkeypatch.setattr(Phases, "_run", spy)
     c2f = phases.plan_c2f(case["pixel_values"], case["input_ids"], case["image_positions"])
-    assert fed[1] == (REFINE, s.block_positions(p).tolist(), s.coarse(bundle.codebook, c2f.endpoints).tolist())
+    refine_graph = DECODER if decoder == "unified" else REFINE
+    coarse_ids = lay.action_ids(s.coarse(bundle.codebook, c2f.endpoints)).tolist()
+    assert fed[1] == (refine_graph, s.block_positions(p).tolist(), coarse_ids)
     fed.clear()
     ar = phases.plan_ar(case["pixel_values"], case["input_ids"], case["image_positions"])
     chain = s.chain_positions(p).tolist()
-    assert fed[1] == (PREFILL, chain[:AR_CHUNK], lay.action_ids(ar.endpoints).tolist())
+    assert fed[1] == (DECODER if decoder == "unified" else PREFILL, chain[:AR_CHUNK], lay.action_ids(ar.endpoints).tolist())
     assert [f[1][0] for f in fed[2:]] == chain[AR_CHUNK:]
     # teacher forcing the runtime's own plan through the schedule feeds exactly what greedy decoding fed
     fed_ids = [i for f in fed[1:] for i in f[2]]

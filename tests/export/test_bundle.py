@@ -8,7 +8,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-from linkvla.export.check import QUANT_BOUNDS, RANDOM_WEIGHT_BOUNDS, quant_bounds
+from linkvla.export.check import FLOAT_TOLERANCE, QUANT_BOUNDS, RANDOM_WEIGHT_BOUNDS, quant_bounds
 from linkvla.export.cli import main as export_main
 from linkvla.export.default import default_model
 from linkvla.export.generate import generate_ar, generate_c2f
@@ -68,6 +68,34 @@ def test_each_float32_graph_matches_pytorch_on_fresh_inputs(bundles, model):
     compare("prefill", (ids, torch.randn(2, lc.hidden, generator=gen), torch.tensor([1, 4]), torch.arange(11, 17)[None], *past))
     compare("refine", (torch.randint(0, m.layout.n_action, (1, 30), generator=gen), torch.arange(11, 41)[None], *past))
     compare("decode", (torch.tensor([[m.layout.path_goal]]), torch.tensor([[11]]), *past))
+    no_image, no_rows = (torch.zeros(0, lc.hidden), torch.zeros(0, dtype=torch.int64)), torch.zeros(0, dtype=torch.int64)
+    compare("decoder", (ids, torch.randn(2, lc.hidden, generator=gen), torch.tensor([1, 4]), torch.arange(11, 17)[None],
+                        torch.tensor([0]), torch.tensor([4, 5]), torch.tensor([5]), *past))  # as prefill
+    compare("decoder", (m.layout.action_start + torch.randint(0, m.layout.n_action, (1, 30), generator=gen), *no_image,
+                        torch.arange(11, 41)[None], torch.tensor([1]), torch.arange(30), no_rows, *past))  # as refine
+    compare("decoder", (torch.tensor([[m.layout.path_goal]]), *no_image, torch.tensor([[11]]), torch.tensor([0]), no_rows,
+                        torch.tensor([0]), *past))  # as one decode step
+
+
+@torch.no_grad()
+def test_the_decoder_graph_computes_what_prefill_refine_and_decode_compute(bundles):
+    b = Bundle.open(bundles["float32"])
+    unified, split = Phases(b, decoder="unified"), Phases(b, decoder="split")
+    rng = np.random.default_rng(5)
+    ids = rng.integers(0, b.layout.vocab_size, 9)
+    image, positions = rng.standard_normal((3, unified.width)).astype(np.float32), np.array([1, 2, 3])
+    (g1, l1, c1), (g2, l2, c2) = (p.prefill(ids, image, positions, 0, p.empty_cache()) for p in (unified, split))
+    np.testing.assert_allclose(g1, g2, atol=FLOAT_TOLERANCE, rtol=0)
+    np.testing.assert_allclose(l1, l2, atol=FLOAT_TOLERANCE, rtol=0)
+    coarse = rng.integers(0, b.layout.n_action, 30)
+    (t1, a1), (t2, a2) = unified.refine(coarse, np.arange(9, 39), c1), split.refine(coarse, np.arange(9, 39), c2)
+    np.testing.assert_array_equal(t1, t2)
+    np.testing.assert_allclose(a1, a2, atol=FLOAT_TOLERANCE, rtol=0)
+    (d1, k1), (d2, k2) = unified.decode_step(int(ids[0]), 9, c1), split.decode_step(int(ids[0]), 9, c2)
+    np.testing.assert_allclose(d1, d2, atol=FLOAT_TOLERANCE, rtol=0)
+    for x, y in zip(k1, k2, strict=True):
+        np.testing.assert_allclose(x.numpy(), y.numpy(), atol=FLOAT_TOLERANCE, rtol=0)
+    assert set(unified.sessions) == {"vision", "decoder"} and set(split.sessions) == {"vision", "prefill", "refine", "decode"}
 
 
 @pytest.mark.parametrize("case", range(4))

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from linkvla.core.bundle_format import BUNDLE_VERSION
 from linkvla.core.prompt import Prompt
 from linkvla.export.default import default_model
 from linkvla.export.generate import generate_ar, generate_c2f, generate_commentary
@@ -138,10 +139,15 @@ def test_bundle_errors_are_typed(bundles, tmp_path):
     with pytest.raises(BundleError, match="prefill.onnx: SHA-256 differs"):
         Engine.load(broken)
     manifest = json.loads((broken / "bundle.json").read_text())
-    manifest["bundle_version"] = 2
+    manifest["bundle_version"] = BUNDLE_VERSION + 1
     manifest["toolkit_version"] = "9.0.0"
     (broken / "bundle.json").write_text(json.dumps(manifest))
-    with pytest.raises(BundleError, match="bundle version 2 written by linkvla-edge 9.0.0"):
+    with pytest.raises(BundleError, match=f"bundle version {BUNDLE_VERSION + 1} written by linkvla-edge 9.0.0"):
+        Engine.load(broken)
+    # a bundle from before the decoder graph (version 1) is refused with the way out
+    manifest.update(bundle_version=1, toolkit_version="0.1.0")
+    (broken / "bundle.json").write_text(json.dumps(manifest))
+    with pytest.raises(BundleError, match="bundle version 1 .*Re-export the model"):
         Engine.load(broken)
 
 

@@ -1,0 +1,166 @@
+"""The real-size frame against its peers on the same weights, in one run: onnxruntime CPU, OpenVINO CPU, ours.
+
+    .venv/bin/python profiles/bench_peers.py [BUNDLE] [--runs 5]    # default: the cached internvl2-1b int8 bundle
+
+Rows (2 pinned cores, 2 threads everywhere, median of --runs after a warm-up):
+  vision, 2 tiles   onnxruntime on the bundle's dynamic-int8 vision graph (the toolkit's onnxruntime recipe);
+                    OpenVINO on that same graph, and on vision_w8 (the same int8 weights dequantized in the
+                    graph) in bf16 where the CPU has it: OpenVINO's best recipe on these weights
+  prefill / refine / decode step
+                    onnxruntime on the split prefill / refine / decode graphs (one session each) and on the
+                    decoder graph (one session for all three, what the runtime runs)
+  whole frame       Engine.plan, C2F, vision on onnxruntime and on OpenVINO; peak RSS of each in a fresh process
+Prints a JSON report; docs/performance.md quotes it. The onnxruntime-genai peer is profiles/bench_genai.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
+from linkvla.core import contract as C
+from linkvla.runtime.bundle import Bundle
+from linkvla.runtime.phases import Phases, session_options
+
+FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
+
+
+def _openvino(path: Path, threads: int):
+    import openvino as ov
+
+    core = ov.Core()
+    precision = "bf16" if "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
+    return core.compile_model(core.read_model(str(path)), "CPU", {"INFERENCE_PRECISION_HINT": precision,
+                              "INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}), precision
+
+
+def vision_rows(bundle: Bundle, runs: int, threads: int) -> dict:
+    pixels = np.random.default_rng(0).standard_normal((2, 3, 448, 448)).astype(np.float32)
+    out = {}
+    session = ort.InferenceSession(str(bundle.graph_file(C.VISION)), session_options(threads), providers=["CPUExecutionProvider"])
+    ref = session.run(None, {C.PIXEL_VALUES: pixels})[0]
+    out["onnxruntime dynamic int8 (vision)"] = {"ms": median_ms(lambda: session.run(None, {C.PIXEL_VALUES: pixels}), runs)}
+    session = None  # its weights out of memory before OpenVINO compiles its own
+    for graph in (C.VISION, C.VISION_W8):
+        if graph not in bundle.manifest["graphs"]:
+            continue
+        compiled, precision = _openvino(bundle.graph_file(graph), threads)
+        y = compiled(pixels)[0]
+        out[f"openvino {precision} ({graph})"] = {"ms": median_ms(lambda c=compiled: c(pixels), runs),
+                                                  "r_vs_onnxruntime": round(float(np.corrcoef(y.ravel(), ref.ravel())[0, 1]), 6)}
+        del compiled
+    return out
+
+
+def _decoder_phases(bundle: Bundle, mode: str, runs: int, threads: int, ids: np.ndarray, coarse: np.ndarray) -> dict:
+    ph = Phases(bundle, threads=threads, decoder=mode)
+    no_img = ph._no_image()
+    _, _, cache = ph.prefill(ids, *no_img, 0, ph.empty_cache())
+    blocks = ph.schedule.block_positions(len(ids))
+    return {"prefill_ms": median_ms(lambda: ph.prefill(ids, *no_img, 0, ph.empty_cache()), runs),
+            "refine_ms": median_ms(lambda: ph.refine(coarse, blocks, cache), runs),
+            "decode_step_ms": median_ms(lambda: ph.decode_step(5, len(ids), cache), runs)}
+
+
+def decoder_rows(bundle: Bundle, runs: int, threads: int, prompt_tokens: int) -> dict:
+    rng = np.random.default_rng(0)
+    ids = rng.integers(0, bundle.layout.text_vocab, prompt_tokens)
+    coarse = rng.integers(0, bundle.layout.n_action, 30)
+    return {f"onnxruntime {mode}": _decoder_phases(bundle, mode, runs, threads, ids, coarse) for mode in ("split", "unified")}
+
+
+def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -> dict:
+    """Where the time goes inside onnxruntime: its own profiler over one vision run (2 tiles) and one prefill,
+    milliseconds summed per operator type (the graph as onnxruntime optimised it), the top few."""
+    import tempfile
+
+    rng = np.random.default_rng(0)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for graph in (C.VISION, C.DECODER):
+            so = session_options(threads)
+            so.enable_profiling = True
+            so.profile_file_prefix = str(Path(tmp) / graph)
+            s = ort.InferenceSession(str(bundle.graph_file(graph)), so, providers=["CPUExecutionProvider"])
+            if graph == C.VISION:
+                feeds = {C.PIXEL_VALUES: rng.standard_normal((2, 3, 448, 448)).astype(np.float32)}
+            else:
+                io = {i["name"]: i for i in bundle.graph_io(graph)["inputs"]}
+                empty = {n: np.zeros((1, e["shape"][1], 0, e["shape"][3]), np.float32) for n, e in io.items() if n.startswith("past_")}
+                width = io[C.IMAGE_EMBEDS]["shape"][1]
+                feeds = {C.INPUT_IDS: rng.integers(0, bundle.layout.text_vocab, (1, prompt_tokens)),
+                         C.IMAGE_EMBEDS: rng.standard_normal((512, width)).astype(np.float32),
+                         C.IMAGE_POSITIONS: np.arange(10, 522), C.POSITION_IDS: np.arange(prompt_tokens)[None],
+                         C.BLOCK: np.array([0]), C.ACTION_ROWS: np.array([prompt_tokens - 2, prompt_tokens - 1]),
+                         C.TEXT_ROWS: np.array([prompt_tokens - 1]), **empty}
+            s.run(None, feeds)  # warm-up, then the profiled run
+            s.run(None, feeds)
+            trace = json.loads(Path(s.end_profiling()).read_text())
+            runs = [e for e in trace if e.get("cat") == "Session" and e.get("name") == "model_run"]
+            last_start = runs[-1]["ts"]
+            by_op: dict[str, float] = {}
+            for e in trace:
+                if e.get("cat") == "Node" and e["name"].endswith("_kernel_time") and e["ts"] >= last_start:
+                    op = e["args"]["op_name"]
+                    by_op[op] = by_op.get(op, 0.0) + e["dur"] / 1e3
+            total = sum(by_op.values())
+            out[graph] = {"total_ms": round(total, 1), "top_ms": {k: round(v, 1) for k, v in
+                                                                   sorted(by_op.items(), key=lambda kv: -kv[1])[:top]}}
+    return out
+
+
+def frame_in_fresh_process(bundle_dir: Path, backend: str, runs: int, threads: int) -> dict:
+    """Engine.plan in a child process, so that each backend's peak RSS is its own."""
+    code = f"""
+import json, os, resource, statistics
+os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:{threads}])
+from linkvla.runtime import Engine
+from linkvla.sim.render import road_frame
+e = Engine.load({str(bundle_dir)!r}, threads={threads}, verify=False, vision_backend={backend!r})
+frame = road_frame(0.002)
+plans = [e.plan(frame, **{FRAME!r}) for _ in range({runs} + 1)][1:]
+med = {{k: round(statistics.median(p.timings_ms[k] for p in plans), 1) for k in plans[0].timings_ms}}
+med["action"] = round(statistics.median(p.timings_ms["interpolate"] + p.timings_ms["refine"] + p.timings_ms["decode_tokens"]
+                                        for p in plans), 1)
+print(json.dumps({{"ms": med, "backends": e.phases.backends,
+                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}}))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if done.returncode != 0:
+        return {"error": done.stderr.strip().splitlines()[-1]}
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("bundle", nargs="?", type=Path, help="a real-size bundle (default: the cached internvl2-1b int8)")
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--prompt-tokens", type=int, default=560, help="prefill length (the 2-tile planning prompt)")
+    args = p.parse_args()
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.threads])
+    if args.bundle is None:
+        from linkvla.export.default import ensure_default_bundle
+
+        args.bundle = ensure_default_bundle("int8", "internvl2-1b")
+    bundle = Bundle.open(args.bundle, verify=False)
+    bundle_mb = sum(e["bytes"] for e in bundle.manifest["files"].values()) / 1e6
+    report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads,
+              "vision_2_tiles": vision_rows(bundle, args.runs, args.threads),
+              "decoder": decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens),
+              "op_profile": op_profile(bundle, args.threads, args.prompt_tokens),
+              "frame": {b: frame_in_fresh_process(args.bundle, b, args.runs, args.threads) for b in ("onnxruntime", "openvino")},
+              "this_process_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
