@@ -68,7 +68,7 @@ class Attention(nn.Module):
         self.wv = nn.Linear(cfg.hidden, cfg.kv_heads * hd, bias=True)
         self.wo = nn.Linear(cfg.heads * hd, cfg.hidden, bias=False)
 
-    def forward(self, x, cos, sin, mask, past_k, past_v):
+    def forward(self, x, cos, sin, bias, past_k, past_v):
         b, t, _ = x.shape
         h, hkv, hd = self.cfg.heads, self.cfg.kv_heads, self.cfg.head_dim
         q = self.wq(x).reshape(b, t, h, hd).transpose(1, 2)  # (B, H, T, hd)
@@ -83,8 +83,8 @@ class Attention(nn.Module):
         qg = q.reshape(b, hkv, g * t, hd)  # (B, Hkv, g*T, hd)
         att = (qg @ k.transpose(-2, -1)) * hd**-0.5  # (B, Hkv, g*T, P+T)
         att = att.reshape(b, hkv, g, t, -1)  # (B, Hkv, g, T, P+T)
-        if mask is not None:  # None: every new token sees everything (refinement block, one-token decode)
-            att = att.masked_fill(~mask[:, :, None], torch.finfo(att.dtype).min)
+        if bias is not None:  # None: every new token sees everything (refinement block, one-token decode)
+            att = att + bias[:, :, None]  # (B|1, 1, 1, T, P+T): 0 where seen, the dtype's minimum where not
         att = att.softmax(dim=-1)
         y = att.reshape(b, hkv, g * t, -1) @ v  # (B, Hkv, g*T, hd)
         y = y.reshape(b, h, t, hd).transpose(1, 2).reshape(b, t, h * hd)  # (B, T, H*hd)
@@ -110,8 +110,8 @@ class DecoderLayer(nn.Module):
         self.mlp_norm = RMSNorm(cfg.hidden, cfg.rms_eps)
         self.mlp = MLP(cfg)
 
-    def forward(self, x, cos, sin, mask, past_k, past_v):
-        a, k, v = self.attn(self.attn_norm(x), cos, sin, mask, past_k, past_v)
+    def forward(self, x, cos, sin, bias, past_k, past_v):
+        a, k, v = self.attn(self.attn_norm(x), cos, sin, bias, past_k, past_v)
         x = x + a
         return x + self.mlp(self.mlp_norm(x)), k, v
 
@@ -137,8 +137,13 @@ class Decoder(nn.Module):
         if len(past) != len(self.layers):
             raise ValueError(f"Decoder: past cache has {len(past)} layers, the model has {len(self.layers)}")
         cos, sin = rotary(positions, self.cfg.head_dim, self.cfg.rope_theta)
+        # The mask as an additive bias, made once for all layers: a broadcast Add per layer is several times
+        # cheaper in onnxruntime than a masked fill (Where), and gives the same softmax (the minimum plus a
+        # score rounds to the minimum, whose exponential is 0).
+        bias = None if mask is None else torch.zeros(mask.shape, dtype=embeds.dtype, device=embeds.device).masked_fill(
+            ~mask, torch.finfo(embeds.dtype).min)  # (B|1, 1, T, P+T)
         x, present = embeds, []
         for layer, (pk, pv) in zip(self.layers, past, strict=False):
-            x, k, v = layer(x, cos, sin, mask, pk, pv)
+            x, k, v = layer(x, cos, sin, bias, pk, pv)
             present.append((k, v))
         return self.norm(x), tuple(present)

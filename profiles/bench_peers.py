@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -29,6 +28,7 @@ from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import Phases, session_options
+from linkvla.runtime.profile_run import peak_rss_mb
 
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
 
@@ -120,7 +120,8 @@ def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -
 def frame_in_fresh_process(bundle_dir: Path, backend: str, runs: int, threads: int) -> dict:
     """Engine.plan in a child process, so that each backend's peak RSS is its own."""
     code = f"""
-import json, os, resource, statistics
+import json, os, statistics
+from linkvla.runtime.profile_run import peak_rss_mb
 os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:{threads}])
 from linkvla.runtime import Engine
 from linkvla.sim.render import road_frame
@@ -131,7 +132,7 @@ med = {{k: round(statistics.median(p.timings_ms[k] for p in plans), 1) for k in 
 med["action"] = round(statistics.median(p.timings_ms["interpolate"] + p.timings_ms["refine"] + p.timings_ms["decode_tokens"]
                                         for p in plans), 1)
 print(json.dumps({{"ms": med, "backends": e.phases.backends,
-                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}}))
+                  "peak_rss_mb": round(peak_rss_mb())}}))
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     if done.returncode != 0:
@@ -158,7 +159,7 @@ def main() -> None:
               "decoder": decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens),
               "op_profile": op_profile(bundle, args.threads, args.prompt_tokens),
               "frame": {b: frame_in_fresh_process(args.bundle, b, args.runs, args.threads) for b in ("onnxruntime", "openvino")},
-              "this_process_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}
+              "this_process_peak_rss_mb": round(peak_rss_mb())}
     print(json.dumps(report, indent=1))
 
 

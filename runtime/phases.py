@@ -7,6 +7,8 @@
 
 The plans (C2F, AR, commentary first) chain these phases as linkvla.core.schedule lays them out, and
 every input and output is bound by its name in the bundle's contract table (linkvla.core.contract).
+prefill, refine and decode_step all run on the decoder graph in one session (DECODER_MODES); the vision
+graph runs on onnxruntime or, with the openvino extra, on OpenVINO (runtime/openvino_vision.py).
 
 The KV cache lives in onnxruntime OrtValues: each call binds the previous call's present tensors as its
 past inputs (IOBinding), so the cache never round-trips through numpy. What still copies: each graph's
@@ -111,11 +113,12 @@ class Phases:
         _, self.kv_heads, _, self.head_dim = inputs[self.past_names[0]]["shape"]
         self.width = bundle.graph_io(C.VISION)["outputs"][0]["shape"][1]  # A, the rows of image_embeds
         self.outputs = {name: [o["name"] for o in table[name]["outputs"]] for name in graphs}
-        # The vision run's activations (attention over 1,025 tokens a tile: ~460 MB at real size) go back to the
-        # system after the run instead of staying in its session's arena, under the decoder's: that would
-        # stack two phases' peaks. The decoder keeps its arena (shrinking it costs every decode step).
-        self._vision_run = ort.RunOptions()
-        self._vision_run.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
+        # The once-a-frame runs (each vision tile, the prompt's prefill) give their activations back to the
+        # system when they finish instead of keeping them in their session's arena, where each would sit
+        # under the other's peak (real size: ~230 MB a tile, ~110 MB a 560-token prefill). The refinement and
+        # decode steps keep the arena: shrinking it would cost every step.
+        self._release = ort.RunOptions()
+        self._release.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
 
     def _check_names(self, table: dict) -> None:
         """Every name the phases bind must be in the bundle's table, and the table must be what the sessions
@@ -133,8 +136,10 @@ class Phases:
         empty = np.zeros((1, self.kv_heads, 0, self.head_dim), np.float32)
         return [ort.OrtValue.ortvalue_from_numpy(empty) for _ in self.past_names]
 
-    def _run(self, graph: str, feeds: dict[str, np.ndarray], past: Cache) -> tuple[dict[str, np.ndarray], Cache]:
-        """Bind numpy feeds and the cache by name, run -> (non-cache outputs by name as numpy, present cache)."""
+    def _run(self, graph: str, feeds: dict[str, np.ndarray], past: Cache,
+             release: bool = False) -> tuple[dict[str, np.ndarray], Cache]:
+        """Bind numpy feeds and the cache by name, run -> (non-cache outputs by name as numpy, present cache);
+        release: give the run's activations back afterwards (once-a-frame runs)."""
         session = self.sessions[graph]
         io = session.io_binding()
         for name, value in feeds.items():
@@ -143,13 +148,13 @@ class Phases:
             io.bind_ortvalue_input(name, value)
         for name in self.outputs[graph]:
             io.bind_output(name, "cpu")
-        session.run_with_iobinding(io)
+        session.run_with_iobinding(io, self._release if release else None)
         values = dict(zip(self.outputs[graph], io.get_outputs(), strict=True))
         present = [values[name] for name in self.outputs[graph] if name.startswith(C.PRESENT + "_")]
         return {name: v.numpy() for name, v in values.items() if not C.is_cache(name)}, present
 
     def _decoder(self, ids: np.ndarray, positions: np.ndarray, past: Cache, *, block: bool, action_rows, text_rows,
-                 image_embeds: np.ndarray | None = None, image_positions: np.ndarray | None = None):
+                 image_embeds: np.ndarray | None = None, image_positions: np.ndarray | None = None, release: bool = False):
         """One call of the decoder graph -> (action logits (R, K), unified logits (S, V), present cache)."""
         t = len(ids)
         no_embeds, no_positions = self._no_image()
@@ -161,16 +166,18 @@ class Phases:
             C.BLOCK: np.array([int(block)], np.int64),
             C.ACTION_ROWS: np.asarray(action_rows, np.int64),
             C.TEXT_ROWS: np.asarray(text_rows, np.int64),
-        }, past)
+        }, past, release)
         return out[C.ACTION_LOGITS][0], out[C.TEXT_LOGITS][0], present
 
     # ---- phases ------------------------------------------------------------------------------------
     def encode_image(self, pixels: np.ndarray) -> np.ndarray:
         if self._openvino is not None:
             return self._openvino(pixels)
-        (image,) = self.sessions[C.VISION].run([C.IMAGE_EMBEDS], {C.PIXEL_VALUES: np.ascontiguousarray(pixels, np.float32)},
-                                               self._vision_run)
-        return image
+        # One tile a run: a tile's attention (1,025 x 1,025 scores per head) is the largest transient of the
+        # frame, and a 2-tile batch holds two; measured the same speed (docs/performance.md).
+        session, tiles = self.sessions[C.VISION], np.ascontiguousarray(pixels, np.float32)
+        return np.concatenate([session.run([C.IMAGE_EMBEDS], {C.PIXEL_VALUES: tiles[i : i + 1]}, self._release)[0]
+                               for i in range(len(tiles))])
 
     def prefill(self, ids: np.ndarray, image_embeds: np.ndarray, image_positions: np.ndarray, start: int, past: Cache):
         """A causal chunk of T >= 2 tokens -> action logits at its last two rows (2, K), unified logits at its
@@ -178,14 +185,15 @@ class Phases:
         t = len(ids)
         if self.mode == "unified":
             goal, text, present = self._decoder(ids, np.arange(start, start + t), past, block=False, action_rows=[t - 2, t - 1],
-                                                text_rows=[t - 1], image_embeds=image_embeds, image_positions=image_positions)
+                                                text_rows=[t - 1], image_embeds=image_embeds, image_positions=image_positions,
+                                                release=True)
             return goal, text[0], present
         out, present = self._run(C.PREFILL, {
             C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
             C.IMAGE_EMBEDS: np.ascontiguousarray(image_embeds, np.float32),
             C.IMAGE_POSITIONS: np.ascontiguousarray(image_positions, np.int64),
             C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
-        }, past)
+        }, past, release=True)
         return out[C.GOAL_LOGITS][0], out[C.LAST_LOGITS][0], present  # (2, K), (V,), cache
 
     def refine(self, coarse: np.ndarray, positions: np.ndarray, past: Cache) -> tuple[np.ndarray, np.ndarray]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import resource
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,18 @@ def operations(manifest: dict, prompt_tokens: int) -> dict[str, float]:
     return {"encode_image": float(vision), "prefill": float(prefill), "refine": float(refine)}
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory. Linux: VmHWM, which starts afresh at exec (ru_maxrss carries a
+    parent's peak into a child started with fork and exec); elsewhere ru_maxrss (kB on Linux, bytes on macOS)."""
+    status = Path("/proc/self/status")
+    if status.is_file():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 2**20 if sys.platform == "darwin" else rss / 1024
+
+
 def plan_prompt_ids(engine: Engine) -> np.ndarray:
     """The prompt the profile plans with, for counting its tokens."""
     return build_prompt(engine.tokenizer, engine.layout, engine.codebook, n_image_tokens=engine.n_image_tokens,
@@ -72,7 +85,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     ops = operations(manifest, prompt_tokens)
     throughput = {k: round(ops[k] / (stats[k]["p50"] / 1e3) / 1e9, 2) for k in ops if k in stats}
     bundle_mb = sum(e["bytes"] for e in manifest["files"].values()) / 1e6
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak_mb = peak_rss_mb()
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
             "threads": profile.threads, "backends": engine.phases.backends, "frames": frames, "warmup": warmup, "phases_ms": stats,

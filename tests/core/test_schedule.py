@@ -131,10 +131,10 @@ def test_the_runtime_phases_run_the_schedule(bundles, monkeypatch, decoder):
     fed = []  # (graph, positions, vocabulary ids) of every decoder call
     run = Phases._run
 
-    def spy(self, graph, feeds, past):
+    def spy(self, graph, feeds, past, release=False):
         ids = feeds[INPUT_IDS] if INPUT_IDS in feeds else lay.action_ids(feeds[COARSE_TOKENS])
         fed.append((graph, feeds[POSITION_IDS][0].tolist(), ids[0].tolist()))
-        return run(self, graph, feeds, past)
+        return run(self, graph, feeds, past, release)
 
     monkeypatch.setattr(Phases, "_run", spy)
     c2f = phases.plan_c2f(case["pixel_values"], case["input_ids"], case["image_positions"])
