@@ -111,7 +111,7 @@ class Phases:
         inputs = {io["name"]: io for io in table[DECODER_MODES[decoder][0]]["inputs"]}
         self.past_names = [name for name in inputs if name.startswith(C.PAST + "_")]
         _, self.kv_heads, _, self.head_dim = inputs[self.past_names[0]]["shape"]
-        self.width = bundle.graph_io(C.VISION)["outputs"][0]["shape"][1]  # A, the rows of image_embeds
+        self.width = inputs[C.IMAGE_EMBEDS]["shape"][1]  # A, the rows of image_embeds
         self.outputs = {name: [o["name"] for o in table[name]["outputs"]] for name in graphs}
         # The once-a-frame runs (each vision tile, the prompt's prefill) give their activations back to the
         # system when they finish instead of keeping them in their session's arena, where each would sit
