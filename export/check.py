@@ -194,9 +194,11 @@ def check_openvino(bundle: Bundle, cases: list[dict], report: CheckReport, threa
     bounds = quant_bounds("int4" if recipe == "int4" else "int8", bundle.manifest["source"])
     _within_bounds(recipe, bounds, dev, r, f"vision on {phases.backends['vision']}")
     report.backend_deviation_m[phases.backends["vision"]] = dev
+    waypoints = ("no waypoint bound: random weights" if bounds["c2f_mean_m"] is None
+                 else f"C2F mean <= {bounds['c2f_mean_m']} m")
     report.add(f"golden, vision on {phases.backends['vision']}: logit correlation >= {r:.4f}; C2F mean "
                f"{dev['c2f']['mean']:.2f} m, AR mean {dev['ar']['mean']:.2f} m (bounds r >= {bounds['min_logit_r']}, "
-               f"C2F mean <= {bounds['c2f_mean_m']} m)")
+               f"{waypoints})")
 
 
 def check_source(bundle: Bundle, report: CheckReport) -> None:
