@@ -124,9 +124,10 @@ def _golden_pass(phases: Phases, cases: list[dict], exact: bool) -> tuple[dict, 
     worst, min_r = 0.0, 1.0
     for i, case in enumerate(cases):
         embeds = phases.encode_image(case["pixel_values"])
-        goal, last, _ = phases.prefill(case["input_ids"], embeds, case["image_positions"], 0, phases.empty_cache())
-        c2f = phases.plan_c2f(case["pixel_values"], case["input_ids"], case["image_positions"])
-        ar = phases.plan_ar(case["pixel_values"], case["input_ids"], case["image_positions"])
+        goal, last, cache = phases.prefill(case["input_ids"], embeds, case["image_positions"], 0, phases.empty_cache())
+        # both plans continue this one prompt, as plan_c2f and plan_ar would after their own encode and prefill
+        c2f = phases.c2f_after_goals(goal, cache, len(case["input_ids"]))
+        ar = phases.ar_after_goals(goal, cache, len(case["input_ids"]))
         dev["c2f"].append(waypoint_deviation(cb, c2f.tokens, case["c2f_tokens"]))
         dev["ar"].append(waypoint_deviation(cb, ar.tokens, case["ar_tokens"]))
         min_r = min([min_r, np.corrcoef(last, case["last_logits"])[0, 1]]

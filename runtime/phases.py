@@ -227,12 +227,12 @@ class Phases:
     def plan_c2f(self, pixels, ids, image_positions, timer: Timer | None = None) -> PlanTokens:
         t = timer or Timer()
         goal_logits, _, cache = self._prompt(pixels, ids, image_positions, t)
-        return self._c2f_after_goals(goal_logits, cache, len(ids), t)
+        return self.c2f_after_goals(goal_logits, cache, len(ids), t)
 
     def plan_ar(self, pixels, ids, image_positions, timer: Timer | None = None) -> PlanTokens:
         t = timer or Timer()
         goal_logits, _, cache = self._prompt(pixels, ids, image_positions, t)
-        return self._ar_after_goals(goal_logits, cache, len(ids), t)
+        return self.ar_after_goals(goal_logits, cache, len(ids), t)
 
     def plan_cot(self, pixels, ids_open, image_positions, stop_ids: tuple[int, ...], max_tokens: int,
                  plan: str = "c2f", timer: Timer | None = None) -> PlanTokens:
@@ -245,7 +245,7 @@ class Phases:
         goals = np.array([lay.path_goal, lay.waypoint_goal])
         with t("prefill_goals"):
             goal_logits, _, cache = self.prefill(goals, *self._no_image(), pos, cache)
-        after = self._c2f_after_goals if plan == "c2f" else self._ar_after_goals
+        after = self.c2f_after_goals if plan == "c2f" else self.ar_after_goals
         return replace(after(goal_logits, cache, pos + len(goals), t), commentary=words)
 
     def describe(self, pixels, ids, image_positions, stop_ids: tuple[int, ...], max_tokens: int,
@@ -280,8 +280,10 @@ class Phases:
         with t("prefill"):
             return self.prefill(ids, image, image_positions, 0, self.empty_cache())
 
-    def _c2f_after_goals(self, goal_logits, cache, p: int, t: Timer) -> PlanTokens:
-        """The schedule's C2F block after a prompt of p tokens whose cache is `cache`."""
+    def c2f_after_goals(self, goal_logits, cache, p: int, t: Timer | None = None) -> PlanTokens:
+        """The schedule's C2F block after a prompt of p tokens whose cache is `cache` (left as it was, so the
+        same prompt cache can also serve ar_after_goals)."""
+        t = t or Timer()
         with t("interpolate"):
             endpoints = goal_logits.argmax(-1)
             coarse = self.schedule.coarse(self.codebook, endpoints)
@@ -289,8 +291,9 @@ class Phases:
             refined, _ = self.refine(coarse, self.schedule.block_positions(p), cache)
         return PlanTokens(endpoints=endpoints, coarse=coarse, tokens=refined)
 
-    def _ar_after_goals(self, goal_logits, cache, p: int, t: Timer) -> PlanTokens:
+    def ar_after_goals(self, goal_logits, cache, p: int, t: Timer | None = None) -> PlanTokens:
         """The schedule's AR chain after a prompt of p tokens: the endpoints as one chunk, then one token a step."""
+        t = t or Timer()
         lay, s = self.layout, self.schedule
         endpoints = goal_logits.argmax(-1)
         positions = s.chain_positions(p)
