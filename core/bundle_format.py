@@ -16,8 +16,10 @@ from pathlib import Path
 
 BUNDLE_FORMAT = "linkvla-bundle"
 # Bump when a bundle written by an older exporter can no longer be read. 2: the decoder graph, which the
-# runtime runs for prefill, refinement and decode steps in one session.
-BUNDLE_VERSION = 2
+# runtime runs for prefill, refinement and decode steps in one session. 3: a quantized bundle's vision graph
+# is static int8 (calibrated QuantizeLinear/DequantizeLinear), the one form both engines run fast; version 2
+# carried a dynamic-int8 vision graph and a weight-only copy of it (vision_w8) for OpenVINO.
+BUNDLE_VERSION = 3
 MANIFEST_FILE = "bundle.json"
 WEIGHTS_FILE = "weights.bin"
 TOKENIZER_FILE = "tokenizer.json"

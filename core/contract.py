@@ -21,9 +21,6 @@ from .vocab import TokenLayout
 # graph names
 VISION, PREFILL, REFINE, DECODE, DECODER = "vision", "prefill", "refine", "decode", "decoder"
 GRAPH_NAMES = (VISION, PREFILL, REFINE, DECODE, DECODER)  # each exported from its torch function
-# vision_w8: the vision graph of a quantized bundle again, with its int8 weights dequantized in the graph and
-# float activations (export/quantize.py, weight_only_int8): the form OpenVINO runs. Same weights, same contract.
-VISION_W8 = "vision_w8"
 
 # input and output names
 PIXEL_VALUES = "pixel_values"
@@ -82,7 +79,6 @@ def graph_table(d: GraphDims) -> dict[str, dict[str, list[dict]]]:
     }
     return {
         VISION: vision,
-        VISION_W8: vision,
         PREFILL: {
             "inputs": [
                 _io(INPUT_IDS, "int64", [1, "seq"]),

@@ -26,12 +26,13 @@ from linkvla.core.bundle_format import (
     sha256,
 )
 from linkvla.core.camera import IMAGENET_MEAN, IMAGENET_STD, SIMLINGO_CAMERA
-from linkvla.core.contract import GRAPH_NAMES, VISION, VISION_W8, graph_table
+from linkvla.core.contract import GRAPH_NAMES, VISION, graph_table
 from linkvla.core.prompt import SPECIAL_TOKENS, Prompt, PromptTemplate, build_prompt, load_tokenizer
 from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.sim.language import instruction
 from linkvla.sim.render import render
-from linkvla.sim.seeds import golden_scenes
+from linkvla.sim.scene import Scene
+from linkvla.sim.seeds import calibration_scenes, golden_scenes
 
 import linkvla
 
@@ -40,16 +41,20 @@ from .generate import generate_ar, generate_c2f
 from .graphs import PrefillGraph
 from .model import LinkVLA
 from .onnx_export import export_graph
-from .quantize import apply, weight_only_int8
+from .quantize import apply
 from .weights import ALIGN, WeightStore
 
 RECIPE_TEXT = {
     "float32": "float32 weights; onnxruntime transformer-optimizer fusions",
-    "int8": "dynamic int8 (onnxruntime.quantization.quantize_dynamic, QInt8 weights, per tensor) of every "
-            "MatMul with a constant weight, the patch Conv and the embedding Gather; fusions first",
+    "int8": "decoder graphs: dynamic int8 (onnxruntime.quantization.quantize_dynamic, QInt8 weights, per tensor) "
+            "of every MatMul with a constant weight and the embedding Gather, fusions first; vision graph: static "
+            "int8 (nncf, QuantizeLinear/DequantizeLinear, per-channel weights) of the linear layers and the patch "
+            "Conv, calibrated on frames of the synthetic world, attention float",
     "int4": "decoder graphs: MatMulNBits 4-bit weights (block 32, symmetric, accuracy level 4) except the text "
-            "and action heads and the embedding, which are dynamic int8; vision graph as int8; fusions first",
+            "and action heads and the embedding, which are dynamic int8, fusions first; vision graph as int8",
 }
+# Frames whose activation ranges calibrate a quantized vision graph (training scenes, linkvla.sim.seeds).
+CALIBRATION_FRAMES = 4
 
 # Golden cases: held-out scenes of the synthetic world (their instruction families; seeds from
 # linkvla.sim.seeds), so the check runs on frames and prompts like the ones the model plans on; fixed so
@@ -67,21 +72,31 @@ def image_section(cfg: LinkVLAConfig) -> dict:
             "tokens_per_tile": cfg.tokens_per_tile, "mean": IMAGENET_MEAN, "std": IMAGENET_STD, "camera": SIMLINGO_CAMERA}
 
 
+def frame_tiles(cfg: LinkVLAConfig, scene: Scene) -> np.ndarray:
+    """A scene drawn as wide as the model's tile count needs (the SimLingo camera for 2 tiles), preprocessed
+    as the runtime does: (tiles, 3, S, S)."""
+    camera = dict(SIMLINGO_CAMERA, width=SIMLINGO_CAMERA["height"] * cfg.tiles_per_frame)
+    return preprocess(render(scene, camera), ImageSpec.from_bundle(image_section(cfg)))
+
+
 def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate, n: int = len(GOLDEN_MODES)) -> list[dict]:
     """Frames of the golden scenes, drawn as wide as the model's tile count needs (the SimLingo camera for 2 tiles),
     preprocessed as the runtime does, with their planning prompts."""
     cfg, tok = model.cfg, load_tokenizer(tokenizer_file)
     n_img = cfg.tiles_per_frame * cfg.tokens_per_tile
-    camera = dict(SIMLINGO_CAMERA, width=SIMLINGO_CAMERA["height"] * cfg.tiles_per_frame)
-    spec = ImageSpec.from_bundle(image_section(cfg))
     cases = []
     for scene in golden_scenes(GOLDEN_MODES[:n]):
         prompt = build_prompt(tok, model.layout, model.codebook, n_image_tokens=n_img, speed=scene.speed,
                               target=scene.targets, instruction=instruction(scene), template=template)
-        pixels = preprocess(render(scene, camera), spec)
+        pixels = frame_tiles(cfg, scene)
         assert pixels.shape[0] == cfg.tiles_per_frame, f"golden frame gives {pixels.shape[0]} tiles"
         cases.append({"pixel_values": pixels, "input_ids": prompt.ids, "image_positions": prompt.image_positions})
     return cases
+
+
+def calibration_tiles(cfg: LinkVLAConfig, frames: int = CALIBRATION_FRAMES) -> list[np.ndarray]:
+    """The tiles of `frames` training scenes: what a quantized vision graph is calibrated on."""
+    return [tile for scene in calibration_scenes(frames) for tile in frame_tiles(cfg, scene)]
 
 
 @torch.no_grad()
@@ -145,6 +160,7 @@ def write_bundle(
     cfg, lc = model.cfg, model.cfg.language
     table = graph_table(cfg.graph_dims())
     head_widths = {model.layout.text_vocab, model.layout.vocab_size - model.layout.text_vocab}
+    calibration = calibration_tiles(cfg) if recipe != "float32" else None
     staging = Path(tempfile.mkdtemp(prefix=".linkvla-export-", dir=out.parent))
     try:
         final = staging / "bundle"
@@ -156,14 +172,10 @@ def write_bundle(
                 raw = export_graph(model, name, staging / "raw" / f"{name}.onnx", opset=opset)
                 progress(f"{name}: {recipe}")
                 heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == "vision" else (lc.heads, lc.hidden)
-                done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths)
+                done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths,
+                                     calibration=calibration if name == VISION else None)
                 reports[name] = report.to_dict()
                 onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
-                if name == VISION and recipe != "float32":  # the form OpenVINO runs; its int8 weights are the same
-                    progress(f"{VISION_W8}: weight-only int8")
-                    w8 = weight_only_int8(raw.with_name(f"{name}.fused.onnx"), staging / "work" / f"{VISION_W8}.onnx")
-                    onnx.save(store.externalize(w8), str(final / f"{VISION_W8}.onnx"))
-                    written.append(VISION_W8)
                 written.append(name)
                 shutil.rmtree(staging / "raw")  # GBs at real size: keep one graph's intermediates at a time
                 shutil.rmtree(staging / "work", ignore_errors=True)
@@ -189,7 +201,9 @@ def write_bundle(
             "opset": opset,
             "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
             "weights": weights,
-            "quantization": {"recipe": recipe, "description": RECIPE_TEXT[recipe], "graphs": reports},
+            "quantization": {"recipe": recipe, "description": RECIPE_TEXT[recipe], "graphs": reports,
+                             **({"calibration": {"graph": VISION, "frames": CALIBRATION_FRAMES, "tiles": len(calibration),
+                                                 "scenes": "linkvla.sim.seeds.calibration_scenes"}} if calibration else {})},
             "source": source,
             "golden": GOLDEN_FILE,
         }

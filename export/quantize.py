@@ -1,8 +1,10 @@
 """Graph optimisation and quantization recipes: float32, int8, int4. Each writes a file and reports what it did.
 
     float32  onnxruntime transformer-optimizer fusions only
-    int8     fusions, then dynamic int8 (onnxruntime.quantization.quantize_dynamic) of every MatMul, the
-             patch-embedding Conv and the embedding Gather: int8 weights, activations quantised per call
+    int8     decoder graphs: fusions, then dynamic int8 (onnxruntime.quantization.quantize_dynamic) of every
+             MatMul and the embedding Gather: int8 weights, activations quantised per call;
+             vision: static int8 of the linear layers and the patch Conv, calibrated on frames of the
+             synthetic world (nncf), attention float: the one form that both engines run fast
     int4     fusions; decoder graphs: weight-only 4-bit MatMulNBits (block 32, symmetric, accuracy level 4:
              int8 activations in the kernel) for every MatMul but the two heads, which get dynamic int8,
              since a 4-bit lm_head damages token choice (docs/facts.md, "Deployment"); vision as int8
@@ -79,7 +81,7 @@ def _count_ops(path: Path, kinds: tuple[str, ...]) -> dict[str, int]:
     return dict(sorted(Counter(n.op_type for n in proto.graph.node if n.op_type in kinds).items()))
 
 
-QUANT_OPS = ("MatMulInteger", "ConvInteger", "DynamicQuantizeLinear", "DequantizeLinear", "MatMulNBits",
+QUANT_OPS = ("MatMulInteger", "ConvInteger", "DynamicQuantizeLinear", "QuantizeLinear", "DequantizeLinear", "MatMulNBits",
              "DynamicQuantizeMatMul", "QGather")
 
 
@@ -110,51 +112,51 @@ def int4_decoder(src: Path, dst: Path, head_widths: set[int]) -> None:
     int8(mid, dst, nodes=heads + gathers)  # the heads and the embedding at 8 bit
 
 
-def weight_only_int8(src: Path, dst: Path) -> Path:
-    """The weight-only int8 form of a fused float graph: every MatMul and Conv weight becomes int8 + scale,
-    dequantized in the graph (DequantizeLinear), activations stay float.
+def attention_matmuls(model: onnx.ModelProto) -> list[str]:
+    """MatMul nodes with no constant operand: QK^T and softmax . V of each attention layer."""
+    constant = {t.name for t in model.graph.initializer} | {o for n in model.graph.node if n.op_type == "Constant" for o in n.output}
+    return [n.name for n in model.graph.node if n.op_type == "MatMul" and not any(i in constant for i in n.input)]
 
-    This is the form OpenVINO runs fast on this CPU class: it keeps the weights compressed and computes in
-    bf16 on AMX, where the dynamic-int8 form (DynamicQuantizeLinear, MatMulInteger) is 3x slower there. The
-    weights are quantized as quantize_dynamic quantizes them (per tensor, symmetric int8, the same
-    quantize_data call), so their bytes equal the int8 graph's and the bundle stores them once.
+
+def calibrated_int8_vision(src: Path, dst: Path, tiles: list[np.ndarray]) -> Path:
+    """Static int8 of the vision graph's linear layers, activation ranges calibrated on `tiles` (frames of the
+    synthetic world, preprocessed as the runtime does); attention stays float.
+
+    nncf (OpenVINO's compression library, ONNX backend) writes the result as QuantizeLinear/DequantizeLinear
+    pairs: per-channel symmetric int8 weights, per-tensor activations, with SmoothQuant and bias correction
+    (its transformer preset). Both engines read that one file: OpenVINO fuses the pairs into int8 AMX GEMMs
+    and runs the rest in bf16, faster than its bf16 on the float graph on CPUs with AMX, where quantizing the
+    attention MatMuls as well made it slower than that (docs/performance.md); onnxruntime runs it as fast as
+    a dynamic int8 graph. src is the unfused export: nncf knows the standard ops, and either
+    engine fuses at load.
     """
-    from onnx import numpy_helper
-    from onnxruntime.quantization.quant_utils import quantize_data
+    import nncf
 
+    if not tiles:
+        raise ValueError("calibrated_int8_vision: no calibration tiles")
     model = onnx.load(str(src))  # with its weights: the vision tower, 1.2 GB at real size
-    weights = {t.name: t for t in model.graph.initializer}
-    done: dict[str, str] = {}
-    new_nodes = []
-    for node in model.graph.node:
-        if node.op_type in ("MatMul", "Conv") and node.input[1] in weights and len(weights[node.input[1]].dims) >= 2:
-            name = node.input[1]
-            if name not in done:
-                w = numpy_helper.to_array(weights[name])
-                zero_point, scale, q = quantize_data(w.flatten(), onnx.TensorProto.INT8, True, reduce_range=False)
-                model.graph.initializer.extend([
-                    numpy_helper.from_array(np.asarray(q, np.int8).reshape(w.shape), f"{name}_quantized"),
-                    numpy_helper.from_array(np.asarray(scale, np.float32).reshape(()), f"{name}_scale"),
-                    numpy_helper.from_array(np.asarray(zero_point, np.int8).reshape(()), f"{name}_zero_point")])
-                new_nodes.append(onnx.helper.make_node("DequantizeLinear", [f"{name}_quantized", f"{name}_scale",
-                                                                            f"{name}_zero_point"], [f"{name}_dequantized"]))
-                done[name] = f"{name}_dequantized"
-            node.input[1] = done[name]
-    used = {i for n in model.graph.node for i in n.input}
-    kept = [t for t in model.graph.initializer if t.name in used or t.name not in done]
-    del model.graph.initializer[:]
-    model.graph.initializer.extend(kept)
-    nodes = list(model.graph.node)
-    del model.graph.node[:]
-    model.graph.node.extend(new_nodes + nodes)  # the DequantizeLinear nodes read only initializers: first is in order
-    onnx.save(model, str(dst), save_as_external_data=True, location=dst.name + ".data")
+    attention = attention_matmuls(model)
+    assert attention, "vision: found no attention MatMul to keep float; the graph layout changed"
+    with _quiet():
+        quantized = nncf.quantize(model, nncf.Dataset([{"pixel_values": t[None]} for t in tiles]),
+                                  model_type=nncf.ModelType.TRANSFORMER, subset_size=len(tiles),
+                                  ignored_scope=nncf.IgnoredScope(names=attention))
+    onnx.save(quantized, str(dst), save_as_external_data=True, location=dst.name + ".data")
     return dst
 
 
-def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden: int, head_widths: set[int]) -> tuple[Path, GraphReport]:
-    """Run one recipe on one exported graph; returns the resulting file and what was done."""
+def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden: int, head_widths: set[int],
+          calibration: list[np.ndarray] | None = None) -> tuple[Path, GraphReport]:
+    """Run one recipe on one exported graph; returns the resulting file and what was done. `calibration`:
+    the vision tiles a quantized recipe calibrates the vision graph on."""
     if recipe not in RECIPES:
         raise ValueError(f"unknown quantization {recipe!r}; choose one of {RECIPES}")
+    if graph == "vision" and recipe != "float32":
+        if calibration is None:
+            raise ValueError(f"{recipe}: the vision graph is calibrated; pass its calibration tiles")
+        work.mkdir(parents=True, exist_ok=True)
+        out = calibrated_int8_vision(src, work / f"{graph}.{recipe}.onnx", calibration)
+        return out, GraphReport(fusions={}, quantized_ops=_count_ops(out, QUANT_OPS))
     fused_path = src.with_name(f"{graph}.fused.onnx")
     fusions = optimize(src, fused_path, graph, heads, hidden)
     if recipe == "float32":
@@ -162,7 +164,7 @@ def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden:
     else:
         work.mkdir(parents=True, exist_ok=True)
         out = work / f"{graph}.{recipe}.onnx"
-        if recipe == "int4" and graph != "vision":
+        if recipe == "int4":
             int4_decoder(fused_path, out, head_widths)
         else:
             int8(fused_path, out)

@@ -2,6 +2,8 @@
 own block above it, so the evaluation set, the bundles' golden cases and the demo never share a scene.
 
     0 .. HELD_OUT_SEED - 1                                   training (linkvla-train asserts it stays below)
+    0 .. n - 1 of those                                      the frames that calibrate a bundle's int8 vision
+                                                             graph (training data: no held-out scene is seen)
     HELD_OUT_SEED + EVAL_BLOCK * mode index + i              linkvla-eval, i < EVAL_BLOCK per mode
     HELD_OUT_SEED + GOLDEN_OFFSET + i                        golden cases of every exported bundle
     HELD_OUT_SEED + DEMO_OFFSET + i                          linkvla-demo
@@ -26,6 +28,12 @@ def eval_seed(mode: str, i: int) -> int:
 def held_out(per_mode: int, modes: tuple[str, ...] = MODES) -> list[Scene]:
     """per_mode evaluation scenes of each mode."""
     return [sample_scene(eval_seed(m, i), m) for m in modes for i in range(per_mode)]
+
+
+def calibration_scenes(n: int) -> list[Scene]:
+    """The first n training scenes, the instruction families in turn, so that objects and stop lines are among
+    the frames whose activation ranges a quantized vision graph is calibrated on."""
+    return [sample_scene(i, MODES[i % len(MODES)]) for i in range(n)]
 
 
 def golden_scenes(modes: tuple[str, ...]) -> list[Scene]:

@@ -148,7 +148,7 @@ def test_quantized_bundles_report_their_deviation_within_the_documented_bounds(b
     ops = {k: v for g in q["graphs"].values() for k, v in g["quantized_ops"].items()}
     assert ("MatMulNBits" in ops) == (recipe == "int4") and "MatMulInteger" in ops
     fusions = {k for g in q["graphs"].values() for k in g["fusions"]}
-    assert {"SkipLayerNormalization", "SkipSimplifiedLayerNormalization"} <= fusions
+    assert "SkipSimplifiedLayerNormalization" in fusions and q["graphs"]["vision"]["fusions"] == {}  # nncf's own graph
 
 
 def test_random_weights_bound_only_their_logits():

@@ -60,4 +60,4 @@ def test_realsize_export_loads_with_the_contract_shapes(model, tmp_path, recipe)
         if np.isfinite(bundle.manifest["quantization"]["golden_min_logit_r"]):
             assert "tokens identical" in golden
     else:
-        assert sizes["weights.bin"] / params < 1.3  # int8 weights (per-tensor scales; norms stay float)
+        assert sizes["weights.bin"] / params < 1.3  # int8 weights with their scales; norms stay float

@@ -1,0 +1,62 @@
+"""The calibrated static-int8 vision graph of a quantized bundle (export/quantize.py)."""
+
+import numpy as np
+import onnx
+import pytest
+from linkvla.export.bundle import CALIBRATION_FRAMES, calibration_tiles
+from linkvla.export.quantize import apply
+from linkvla.runtime.bundle import Bundle
+from linkvla.sim.scene import MODES
+from linkvla.sim.seeds import HELD_OUT_SEED, calibration_scenes
+
+
+def _producers(model: onnx.ModelProto) -> dict[str, onnx.NodeProto]:
+    return {o: n for n in model.graph.node for o in n.output}
+
+
+@pytest.mark.parametrize("recipe", ["int8", "int4"])
+def test_the_vision_graph_quantizes_every_linear_layer_statically_and_leaves_attention_float(bundles, recipe):
+    b = Bundle.open(bundles[recipe])
+    model = onnx.load(str(b.graph_file("vision")), load_external_data=False)
+    ops = {n.op_type for n in model.graph.node}
+    assert "DynamicQuantizeLinear" not in ops and "MatMulInteger" not in ops  # nothing quantized per call
+    made_by = _producers(model)
+    layers = b.manifest["model"]["vision"]["layers"]
+    int8_weights = {t.name for t in model.graph.initializer if t.data_type == onnx.TensorProto.INT8}
+    linear, attention = [], []
+    for node in (n for n in model.graph.node if n.op_type in ("MatMul", "Gemm")):
+        activation, weight = (made_by.get(i) for i in node.input[:2])
+        dequantized = [p is not None and p.op_type == "DequantizeLinear" for p in (activation, weight)]
+        assert dequantized in ([True, True], [False, False]), f"{node.name}: one operand int8, one float"
+        (linear if dequantized[0] else attention).append(node.name)
+        if dequantized[0]:
+            assert made_by[activation.input[0]].op_type == "QuantizeLinear", node.name  # a calibrated, fixed scale
+            assert weight.input[0] in int8_weights, node.name
+    assert len(linear) == 4 * layers + 2  # qkv, proj, fc1, fc2 a block; the projector's two
+    assert len(attention) == 2 * layers  # QK^T and softmax . V of each block, float
+
+
+def test_calibration_frames_are_training_scenes_of_every_family_and_recorded(bundles):
+    scenes = calibration_scenes(CALIBRATION_FRAMES + len(MODES))
+    assert all(s.seed < HELD_OUT_SEED for s in scenes)  # never a held-out (evaluation, golden, demo) scene
+    assert {s.mode for s in scenes} == set(MODES)
+    b = Bundle.open(bundles["int8"])
+    calibration = b.manifest["quantization"]["calibration"]
+    assert calibration["frames"] == CALIBRATION_FRAMES
+    assert calibration["tiles"] == CALIBRATION_FRAMES * b.manifest["image"]["tiles_per_frame"]
+    assert "calibration" not in Bundle.open(bundles["float32"]).manifest["quantization"]
+
+
+def test_calibration_tiles_are_preprocessed_frames():
+    from linkvla.export.default import default_model
+
+    cfg = default_model()[0].cfg
+    tiles = calibration_tiles(cfg, frames=2)
+    assert len(tiles) == 2 * cfg.tiles_per_frame
+    assert all(t.shape == (3, cfg.vision.image_size, cfg.vision.image_size) and t.dtype == np.float32 for t in tiles)
+    assert np.abs(np.mean(tiles)) < 3 and np.std(tiles) > 0.1  # normalised pixels, not raw bytes or zeros
+
+
+def test_a_quantized_vision_graph_needs_its_calibration_tiles(tmp_path):
+    with pytest.raises(ValueError, match="calibration tiles"):
+        apply("int8", "vision", tmp_path / "vision.onnx", tmp_path, heads=1, hidden=1, head_widths=set())
