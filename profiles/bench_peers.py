@@ -2,15 +2,18 @@
 
     .venv/bin/python profiles/bench_peers.py [BUNDLE] [--runs 5]    # default: the cached internvl2-1b int8 bundle
 
-Rows (2 pinned cores, 2 threads everywhere, median of --runs after a warm-up):
-  vision, 2 tiles   onnxruntime on the bundle's dynamic-int8 vision graph (the toolkit's onnxruntime recipe);
-                    OpenVINO on that same graph, and on vision_w8 (the same int8 weights dequantized in the
-                    graph) in bf16 where the CPU has it: OpenVINO's best recipe on these weights
+Rows (2 pinned cores, 2 threads everywhere, median of --runs after a warm-up, one tile a run as the runtime
+runs them; the vision rows interleaved round by round, so that a drifting machine slows them alike):
+  vision, 2 tiles   the peers on the bundle's source weights, its float32 vision graph exported afresh:
+                    onnxruntime float32 and dynamic int8 (bundle version 2's recipe); OpenVINO bf16, bf16 with
+                    nncf's int8 weight compression, nncf's default static int8 (transformer preset, the same
+                    calibration tiles); and the bundle's own static-int8 vision graph on both engines (ours)
   prefill / refine / decode step
                     onnxruntime on the split prefill / refine / decode graphs (one session each) and on the
                     decoder graph (one session for all three, what the runtime runs)
   whole frame       Engine.plan, C2F, vision on onnxruntime and on OpenVINO; peak RSS of each in a fresh process
-Prints a JSON report; docs/performance.md quotes it. The onnxruntime-genai peer is profiles/bench_genai.py.
+Needs the export and openvino extras. Prints a JSON report; docs/performance.md quotes it. The
+onnxruntime-genai peer is profiles/bench_genai.py.
 """
 
 from __future__ import annotations
@@ -18,8 +21,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,37 +33,99 @@ import onnxruntime as ort
 from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.bundle import Bundle
+from linkvla.runtime.openvino_vision import OpenVinoVision
 from linkvla.runtime.phases import Phases, session_options
 from linkvla.runtime.profile_run import peak_rss_mb
 
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
 
 
-def _openvino(path: Path, threads: int):
+def source_model(bundle: Bundle):
+    """The PyTorch model the bundle was exported from: the peers run on the same weights."""
+    from linkvla.export.checkpoint import load_checkpoint
+    from linkvla.export.config import preset
+    from linkvla.export.default import default_model, default_source
+    from linkvla.export.model import LinkVLA, init_weights
+
+    source = bundle.manifest["source"]
+    if source.get("kind") == "random":
+        return init_weights(LinkVLA(preset(source["preset"])), seed=source["seed"]).eval()
+    if source.get("kind") == "checkpoint":
+        return load_checkpoint(source["path"])
+    if source == default_source():
+        return default_model()[0]
+    raise SystemExit(f"bench_peers: the bundle's source {source} cannot be rebuilt here")
+
+
+def _openvino(model, threads: int, precision: str):
     import openvino as ov
 
+    compiled = ov.Core().compile_model(model, "CPU", {"INFERENCE_PRECISION_HINT": precision, "INFERENCE_NUM_THREADS": threads,
+                                                      "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1})
+    request = compiled.create_infer_request()
+    return lambda x: request.infer({C.PIXEL_VALUES: x})[0].copy()
+
+
+def _onnxruntime(path: Path, threads: int):
+    session = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+    return lambda x: session.run(None, {C.PIXEL_VALUES: x})[0]
+
+
+def vision_peers(bundle: Bundle, threads: int, work: Path) -> dict:
+    """name -> one-tile function, every peer recipe on the bundle's source weights and the bundle's own graph."""
+    import nncf
+    import openvino as ov
+    from linkvla.export.bundle import calibration_tiles
+    from linkvla.export.onnx_export import export_graph
+    from linkvla.export.quantize import int8, optimize
+
+    model = source_model(bundle)
+    cfg = model.cfg
+    raw = export_graph(model, C.VISION, work / "vision.onnx")
+    del model
+    fused = work / "vision.fused.onnx"
+    optimize(raw, fused, C.VISION, cfg.vision.heads, cfg.vision.hidden)
+    int8(fused, work / "vision.int8.onnx")
+    precision = "bf16" if "BF16" in ov.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
     core = ov.Core()
-    precision = "bf16" if "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
-    return core.compile_model(core.read_model(str(path)), "CPU", {"INFERENCE_PRECISION_HINT": precision,
-                              "INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}), precision
+    tiles = nncf.Dataset([{C.PIXEL_VALUES: t[None]} for t in calibration_tiles(cfg)])
+    static = nncf.quantize(core.read_model(str(raw)), tiles, model_type=nncf.ModelType.TRANSFORMER,
+                           subset_size=len(calibration_tiles(cfg)))
+    ours = OpenVinoVision(bundle, threads)
+    return {
+        "onnxruntime float32": _onnxruntime(fused, threads),
+        "onnxruntime dynamic int8 (bundle v2 recipe)": _onnxruntime(work / "vision.int8.onnx", threads),
+        f"openvino {precision} (float32 graph)": _openvino(core.read_model(str(fused)), threads, precision),
+        f"openvino {precision} + nncf int8 weight compression": _openvino(nncf.compress_weights(core.read_model(str(fused))),
+                                                                       threads, precision),
+        f"openvino nncf static int8, default transformer preset ({precision} elsewhere)": _openvino(static, threads, precision),
+        "ours: onnxruntime, bundle's static int8": _onnxruntime(bundle.graph_file(C.VISION), threads),
+        f"ours: openvino {ours.precision}, bundle's static int8": ours,
+    }
 
 
 def vision_rows(bundle: Bundle, runs: int, threads: int) -> dict:
-    pixels = np.random.default_rng(0).standard_normal((2, 3, 448, 448)).astype(np.float32)
-    out = {}
-    session = ort.InferenceSession(str(bundle.graph_file(C.VISION)), session_options(threads), providers=["CPUExecutionProvider"])
-    ref = session.run(None, {C.PIXEL_VALUES: pixels})[0]
-    out["onnxruntime dynamic int8 (vision)"] = {"ms": median_ms(lambda: session.run(None, {C.PIXEL_VALUES: pixels}), runs)}
-    session = None  # its weights out of memory before OpenVINO compiles its own
-    for graph in (C.VISION, C.VISION_W8):
-        if graph not in bundle.manifest["graphs"]:
-            continue
-        compiled, precision = _openvino(bundle.graph_file(graph), threads)
-        y = compiled(pixels)[0]
-        out[f"openvino {precision} ({graph})"] = {"ms": median_ms(lambda c=compiled: c(pixels), runs),
-                                                  "r_vs_onnxruntime": round(float(np.corrcoef(y.ravel(), ref.ravel())[0, 1]), 6)}
-        del compiled
-    return out
+    """2 tiles, one a run, each peer once a round; correlation of its image embeddings with onnxruntime float32."""
+    from linkvla.export.bundle import calibration_tiles
+
+    tiles = [t[None] for t in calibration_tiles(source_model(bundle).cfg, frames=1)]  # a frame's 2 tiles
+    with tempfile.TemporaryDirectory() as tmp:
+        peers = vision_peers(bundle, threads, Path(tmp))
+        outputs = {name: np.concatenate([f(t) for t in tiles]) for name, f in peers.items()}  # also the warm-up
+        ref = outputs["onnxruntime float32"].ravel()
+        times = {name: [] for name in peers}
+        for _ in range(runs):
+            for name, f in peers.items():
+                t0 = time.perf_counter()
+                for t in tiles:
+                    f(t)
+                times[name].append((time.perf_counter() - t0) * 1e3)
+    ours = min((n for n in times if n.startswith("ours")), key=lambda n: statistics.median(times[n]))
+    best_peer = min((n for n in times if n.startswith("openvino")), key=lambda n: statistics.median(times[n]))
+    rows = {name: {"ms": round(statistics.median(t)), "r_vs_float32": round(float(np.corrcoef(outputs[name].ravel(), ref)[0, 1]), 6)}
+            for name, t in times.items()}
+    return {"rows": rows, "fastest_ours": ours, "best_openvino_peer": best_peer,
+            "ours_over_best_openvino_peer": round(statistics.median(times[ours]) / statistics.median(times[best_peer]), 3)}
 
 
 def _decoder_phases(bundle: Bundle, mode: str, runs: int, threads: int, ids: np.ndarray, coarse: np.ndarray) -> dict:
@@ -153,6 +221,8 @@ def main() -> None:
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     bundle = Bundle.open(args.bundle, verify=False)
+    if bundle.manifest["quantization"]["recipe"] == "float32":
+        raise SystemExit("bench_peers: give a quantized bundle (its static-int8 vision graph is what is compared)")
     bundle_mb = sum(e["bytes"] for e in bundle.manifest["files"].values()) / 1e6
     report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads,
               "vision_2_tiles": vision_rows(bundle, args.runs, args.threads),
