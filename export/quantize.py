@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 from linkvla.core.bundle_format import RECIPES
+from linkvla.core.contract import PIXEL_VALUES, VISION
 
 OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2", "decoder": "gpt2"}
 
@@ -138,7 +139,7 @@ def calibrated_int8_vision(src: Path, dst: Path, tiles: list[np.ndarray]) -> Pat
     attention = attention_matmuls(model)
     assert attention, "vision: found no attention MatMul to keep float; the graph layout changed"
     with _quiet():
-        quantized = nncf.quantize(model, nncf.Dataset([{"pixel_values": t[None]} for t in tiles]),
+        quantized = nncf.quantize(model, nncf.Dataset([{PIXEL_VALUES: t[None]} for t in tiles]),
                                   model_type=nncf.ModelType.TRANSFORMER, subset_size=len(tiles),
                                   ignored_scope=nncf.IgnoredScope(names=attention))
     onnx.save(quantized, str(dst), save_as_external_data=True, location=dst.name + ".data")
@@ -151,7 +152,7 @@ def apply(recipe: str, graph: str, src: Path, work: Path, *, heads: int, hidden:
     the vision tiles a quantized recipe calibrates the vision graph on."""
     if recipe not in RECIPES:
         raise ValueError(f"unknown quantization {recipe!r}; choose one of {RECIPES}")
-    if graph == "vision" and recipe != "float32":
+    if graph == VISION and recipe != "float32":
         if calibration is None:
             raise ValueError(f"{recipe}: the vision graph is calibrated; pass its calibration tiles")
         work.mkdir(parents=True, exist_ok=True)

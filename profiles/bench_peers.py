@@ -71,26 +71,24 @@ def _onnxruntime(path: Path, threads: int):
     return lambda x: session.run(None, {C.PIXEL_VALUES: x})[0]
 
 
-def vision_peers(bundle: Bundle, threads: int, work: Path) -> dict:
-    """name -> one-tile function, every peer recipe on the bundle's source weights and the bundle's own graph."""
+def vision_peers(bundle: Bundle, model, threads: int, work: Path) -> dict:
+    """name -> one-tile function, every peer recipe on the source weights (`model`) and the bundle's own graph."""
     import nncf
     import openvino as ov
     from linkvla.export.bundle import calibration_tiles
     from linkvla.export.onnx_export import export_graph
     from linkvla.export.quantize import int8, optimize
 
-    model = source_model(bundle)
     cfg = model.cfg
     raw = export_graph(model, C.VISION, work / "vision.onnx")
-    del model
     fused = work / "vision.fused.onnx"
     optimize(raw, fused, C.VISION, cfg.vision.heads, cfg.vision.hidden)
     int8(fused, work / "vision.int8.onnx")
     precision = "bf16" if "BF16" in ov.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
     core = ov.Core()
-    tiles = nncf.Dataset([{C.PIXEL_VALUES: t[None]} for t in calibration_tiles(cfg)])
-    static = nncf.quantize(core.read_model(str(raw)), tiles, model_type=nncf.ModelType.TRANSFORMER,
-                           subset_size=len(calibration_tiles(cfg)))
+    tiles = calibration_tiles(cfg)
+    static = nncf.quantize(core.read_model(str(raw)), nncf.Dataset([{C.PIXEL_VALUES: t[None]} for t in tiles]),
+                           model_type=nncf.ModelType.TRANSFORMER, subset_size=len(tiles))
     ours = OpenVinoVision(bundle, threads)
     return {
         "onnxruntime float32": _onnxruntime(fused, threads),
@@ -105,12 +103,16 @@ def vision_peers(bundle: Bundle, threads: int, work: Path) -> dict:
 
 
 def vision_rows(bundle: Bundle, runs: int, threads: int) -> dict:
-    """2 tiles, one a run, each peer once a round; correlation of its image embeddings with onnxruntime float32."""
-    from linkvla.export.bundle import calibration_tiles
+    """2 tiles, one a run, each peer once a round; correlation of its image embeddings with onnxruntime float32
+    on a held-out frame (a golden scene, not one the calibration saw)."""
+    from linkvla.export.bundle import frame_tiles
+    from linkvla.sim.seeds import golden_scenes
 
-    tiles = [t[None] for t in calibration_tiles(source_model(bundle).cfg, frames=1)]  # a frame's 2 tiles
+    model = source_model(bundle)
+    tiles = [t[None] for t in frame_tiles(model.cfg, golden_scenes(("none",))[0])]
     with tempfile.TemporaryDirectory() as tmp:
-        peers = vision_peers(bundle, threads, Path(tmp))
+        peers = vision_peers(bundle, model, threads, Path(tmp))
+        del model
         outputs = {name: np.concatenate([f(t) for t in tiles]) for name, f in peers.items()}  # also the warm-up
         ref = outputs["onnxruntime float32"].ravel()
         times = {name: [] for name in peers}
