@@ -66,7 +66,8 @@ def optimize(src: Path, dst: Path, graph: str, heads: int, hidden: int) -> dict[
         fused = {k: int(v) for k, v in opt.get_fused_operator_statistics().items() if v}
     # intermediate shapes recorded before fusion can contradict the fused graph; the quantizer re-infers them
     del opt.model.graph.value_info[:]
-    opt.save_model_to_file(str(dst))  # its saver also declares the com.microsoft opset of the fused ops
+    with _quiet():  # it logs at INFO, which the int4 quantizer's import turns on for the root logger
+        opt.save_model_to_file(str(dst))  # its saver also declares the com.microsoft opset of the fused ops
     return fused
 
 
