@@ -49,7 +49,7 @@ RECIPE_TEXT = {
     "int8": "decoder graphs: dynamic int8 (onnxruntime.quantization.quantize_dynamic, QInt8 weights, per tensor) "
             "of every MatMul with a constant weight and the embedding Gather, fusions first; vision graph: static "
             "int8 (nncf, QuantizeLinear/DequantizeLinear, per-channel weights) of the linear layers and the patch "
-            "Conv, calibrated on frames of the synthetic world, attention float",
+            "Conv, calibrated on camera frames (quantization.calibration says which), attention float",
     "int4": "decoder graphs: MatMulNBits 4-bit weights (block 32, symmetric, accuracy level 4) except the text "
             "and action heads and the embedding, which are dynamic int8, fusions first; vision graph as int8",
 }
@@ -95,8 +95,22 @@ def golden_inputs(model: LinkVLA, tokenizer_file: Path, template: PromptTemplate
 
 
 def calibration_tiles(cfg: LinkVLAConfig, frames: int = CALIBRATION_FRAMES) -> list[np.ndarray]:
-    """The tiles of `frames` training scenes: what a quantized vision graph is calibrated on."""
+    """The tiles of `frames` training scenes: what a quantized vision graph is calibrated on by default."""
     return [tile for scene in calibration_scenes(frames) for tile in frame_tiles(cfg, scene)]
+
+
+def calibration_set(cfg: LinkVLAConfig, images: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], dict]:
+    """The tiles a quantized vision graph is calibrated on and what bundle.json records of them: the user's
+    camera frames (BGR, as the runtime takes them) where given, since a model trained on real images is best
+    calibrated on images like the ones it will see; else the synthetic world's training scenes."""
+    if images is None:
+        tiles = calibration_tiles(cfg)
+        return tiles, {"frames": CALIBRATION_FRAMES, "tiles": len(tiles), "source": "linkvla.sim.seeds.calibration_scenes"}
+    if not images:
+        raise ExportError("no calibration frames given; pass camera frames, or none for the synthetic world's")
+    spec = ImageSpec.from_bundle(image_section(cfg))
+    tiles = [tile for image in images for tile in preprocess(image, spec)]
+    return tiles, {"frames": len(images), "tiles": len(tiles), "source": "the exporter's frames (linkvla-export --calibration)"}
 
 
 @torch.no_grad()
@@ -143,9 +157,11 @@ def write_bundle(
     overwrite: bool = False,
     template: PromptTemplate | None = None,
     golden_cases: int = len(GOLDEN_MODES),
+    calibration_images: list[np.ndarray] | None = None,
     progress: Callable[[str], None] = lambda s: None,
 ) -> Path:
-    """Export `model` into the bundle directory `out`; returns `out`."""
+    """Export `model` into the bundle directory `out`; returns `out`. calibration_images: camera frames that
+    calibrate a quantized vision graph (calibration_set); default, the synthetic world's."""
     if recipe not in RECIPES:
         raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
     out = Path(out)
@@ -160,7 +176,9 @@ def write_bundle(
     cfg, lc = model.cfg, model.cfg.language
     table = graph_table(cfg.graph_dims())
     head_widths = {model.layout.text_vocab, model.layout.vocab_size - model.layout.text_vocab}
-    calibration = calibration_tiles(cfg) if recipe != "float32" else None
+    if recipe == "float32" and calibration_images is not None:
+        raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
+    calibration, calibrated = calibration_set(cfg, calibration_images) if recipe != "float32" else (None, None)
     staging = Path(tempfile.mkdtemp(prefix=".linkvla-export-", dir=out.parent))
     try:
         final = staging / "bundle"
@@ -202,8 +220,7 @@ def write_bundle(
             "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
             "weights": weights,
             "quantization": {"recipe": recipe, "description": RECIPE_TEXT[recipe], "graphs": reports,
-                             **({"calibration": {"graph": VISION, "frames": CALIBRATION_FRAMES, "tiles": len(calibration),
-                                                 "scenes": "linkvla.sim.seeds.calibration_scenes"}} if calibration else {})},
+                             **({"calibration": {"graph": VISION, **calibrated}} if calibrated else {})},
             "source": source,
             "golden": GOLDEN_FILE,
         }

@@ -3,6 +3,7 @@
     linkvla-export -o bundle                       # the embedded default model, float32
     linkvla-export --quantize -o bundle            # int8 (bare --quantize, as the user's card writes it)
     linkvla-export CKPT --quantize int4 -o bundle  # a toolkit checkpoint or an InternVL2 directory
+    linkvla-export CKPT --quantize --calibration FRAMES_DIR -o bundle   # calibrate on your camera's frames
     linkvla-export --check bundle
 """
 
@@ -29,6 +30,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--quantize", nargs="?", const="int8", default="float32", choices=RECIPES,
                    help="weights: float32 (default), int8 (bare --quantize) or int4")
     p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
+    p.add_argument("--calibration", type=Path, metavar="DIR",
+                   help="camera frames (*.png, *.jpg) that calibrate a quantized vision graph's activation ranges "
+                        "(default: 4 scenes of the synthetic world); a few dozen like the ones the model will see")
     p.add_argument("--tiles", type=int, help="image tiles per frame (default: the model's, 2 for SimLingo's camera)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for export and for the parity run (default 2)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bundle directory")
@@ -47,6 +51,28 @@ def _load(checkpoint: Path | None):
         return load_checkpoint(checkpoint), checkpoint / "tokenizer.json", {"kind": "checkpoint", "path": str(checkpoint.resolve())}
     model = import_internvl(checkpoint)
     return model, checkpoint / "tokenizer.json", {"kind": "internvl", "path": str(checkpoint.resolve())}
+
+
+CALIBRATION_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def _calibration_frames(folder: Path | None) -> list | None:
+    """The frames in `folder`, sorted by name, decoded as the runtime decodes an image file."""
+    from linkvla.runtime.preprocess import InputError, load_image
+
+    from .bundle import ExportError
+
+    if folder is None:
+        return None
+    if not folder.is_dir():
+        raise ExportError(f"--calibration {folder}: not a directory; give a folder of camera frames (*.png, *.jpg)")
+    files = sorted(f for f in folder.iterdir() if f.suffix.lower() in CALIBRATION_SUFFIXES)
+    if not files:
+        raise ExportError(f"--calibration {folder}: no {', '.join(CALIBRATION_SUFFIXES)} files in it")
+    try:
+        return [load_image(f) for f in files]
+    except InputError as e:
+        raise ExportError(f"--calibration: {e}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,11 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     try:
+        calibration = _calibration_frames(args.calibration)
         model, tokenizer, source = _load(args.checkpoint)
         if args.tiles:
             model.cfg = dataclasses.replace(model.cfg, tiles_per_frame=args.tiles)
         write_bundle(model, tokenizer, args.output, recipe=args.quantize, opset=args.opset, source=source,
-                     overwrite=args.overwrite, progress=lambda s: print(f"  {s}", flush=True))
+                     overwrite=args.overwrite, calibration_images=calibration,
+                     progress=lambda s: print(f"  {s}", flush=True))
     except (ExportError, CheckpointError, ValueError) as e:
         print(f"linkvla-export: {e}", file=sys.stderr)
         return 1

@@ -121,8 +121,9 @@ def attention_matmuls(model: onnx.ModelProto) -> list[str]:
 
 
 def calibrated_int8_vision(src: Path, dst: Path, tiles: list[np.ndarray]) -> Path:
-    """Static int8 of the vision graph's linear layers, activation ranges calibrated on `tiles` (frames of the
-    synthetic world, preprocessed as the runtime does); attention stays float.
+    """Static int8 of the vision graph's linear layers, activation ranges calibrated on `tiles` (camera
+    frames preprocessed as the runtime does: the synthetic world's unless the user gives theirs); attention
+    stays float.
 
     nncf (OpenVINO's compression library, ONNX backend) writes the result as QuantizeLinear/DequantizeLinear
     pairs: per-channel symmetric int8 weights, per-tensor activations, with SmoothQuant and bias correction

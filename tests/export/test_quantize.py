@@ -60,3 +60,59 @@ def test_calibration_tiles_are_preprocessed_frames():
 def test_a_quantized_vision_graph_needs_its_calibration_tiles(tmp_path):
     with pytest.raises(ValueError, match="calibration tiles"):
         apply("int8", "vision", tmp_path / "vision.onnx", tmp_path, heads=1, hidden=1, head_widths=set())
+
+
+def _scales(bundle_dir) -> dict[str, np.ndarray]:
+    """The activation scales of a vision graph: the scale input of each QuantizeLinear."""
+    from onnx import numpy_helper
+
+    model = onnx.load(str(bundle_dir / "vision.onnx"))  # its weights resolve against weights.bin beside it
+    inits = {t.name: t for t in model.graph.initializer}
+    consts = {n.output[0]: n.attribute[0].t for n in model.graph.node if n.op_type == "Constant"}
+    return {n.name: numpy_helper.to_array(inits.get(n.input[1]) or consts[n.input[1]])
+            for n in model.graph.node if n.op_type == "QuantizeLinear"}
+
+
+def test_export_calibrates_on_the_users_frames(bundles, tmp_path, capsys):
+    import cv2
+    from linkvla.export.cli import main as export_main
+    from linkvla.sim.render import road_frame
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, curvature in enumerate((0.0, 0.02, -0.02)):
+        cv2.imwrite(str(frames / f"{i}.png"), road_frame(curvature))
+    (frames / "notes.txt").write_text("not a frame")  # other files in the folder are not frames
+    out = tmp_path / "bundle"
+    assert export_main(["--quantize", "--calibration", str(frames), "-o", str(out)]) == 0, capsys.readouterr().err
+    b = Bundle.open(out)
+    calibration = b.manifest["quantization"]["calibration"]
+    assert calibration["frames"] == 3 and calibration["tiles"] == 3 * b.manifest["image"]["tiles_per_frame"]
+    assert "--calibration" in calibration["source"]
+    ours, default = _scales(out), _scales(bundles["int8"])
+    assert ours.keys() == default.keys() and any(not np.allclose(ours[k], default[k]) for k in ours)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("empty", "no .png, .jpg, .jpeg files"),
+    ("broken", "cannot decode"),
+    ("float32", "apply to a quantized bundle"),
+    ("missing", "not a directory"),
+])
+def test_export_refuses_calibration_frames_it_cannot_use(tmp_path, capsys, case, message):
+    from linkvla.export.cli import main as export_main
+
+    frames = tmp_path / "frames"
+    if case != "missing":
+        frames.mkdir()
+    if case == "broken":
+        (frames / "0.png").write_bytes(b"not a png")
+    if case == "float32":
+        import cv2
+        from linkvla.sim.render import road_frame
+
+        cv2.imwrite(str(frames / "0.png"), road_frame(0.0))
+    args = ["--calibration", str(frames), "-o", str(tmp_path / "bundle")] + ([] if case == "float32" else ["--quantize"])
+    assert export_main(args) == 1
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "bundle").exists()
