@@ -33,7 +33,7 @@ import onnxruntime as ort
 from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.bundle import Bundle
-from linkvla.runtime.openvino_vision import OpenVinoVision
+from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
 from linkvla.runtime.phases import Phases, session_options
 from linkvla.runtime.profile_run import peak_rss_mb
 
@@ -57,12 +57,8 @@ def source_model(bundle: Bundle):
     raise SystemExit(f"bench_peers: the bundle's source {source} cannot be rebuilt here")
 
 
-def _openvino(model, threads: int, precision: str):
-    import openvino as ov
-
-    compiled = ov.Core().compile_model(model, "CPU", {"INFERENCE_PRECISION_HINT": precision, "INFERENCE_NUM_THREADS": threads,
-                                                      "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1})
-    request = compiled.create_infer_request()
+def _openvino(model, threads: int):
+    request = compile_cpu(model, threads)[0].create_infer_request()
     return lambda x: request.infer({C.PIXEL_VALUES: x})[0].copy()
 
 
@@ -84,19 +80,19 @@ def vision_peers(bundle: Bundle, model, threads: int, work: Path) -> dict:
     fused = work / "vision.fused.onnx"
     optimize(raw, fused, C.VISION, cfg.vision.heads, cfg.vision.hidden)
     int8(fused, work / "vision.int8.onnx")
-    precision = "bf16" if "BF16" in ov.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
     core = ov.Core()
     tiles = calibration_tiles(cfg)
     static = nncf.quantize(core.read_model(str(raw)), nncf.Dataset([{C.PIXEL_VALUES: t[None]} for t in tiles]),
                            model_type=nncf.ModelType.TRANSFORMER, subset_size=len(tiles))
     ours = OpenVinoVision(bundle, threads)
+    precision = ours.precision
     return {
         "onnxruntime float32": _onnxruntime(fused, threads),
         "onnxruntime dynamic int8 (bundle v2 recipe)": _onnxruntime(work / "vision.int8.onnx", threads),
-        f"openvino {precision} (float32 graph)": _openvino(core.read_model(str(fused)), threads, precision),
+        f"openvino {precision} (float32 graph)": _openvino(core.read_model(str(fused)), threads),
         f"openvino {precision} + nncf int8 weight compression": _openvino(nncf.compress_weights(core.read_model(str(fused))),
-                                                                       threads, precision),
-        f"openvino nncf static int8, default transformer preset ({precision} elsewhere)": _openvino(static, threads, precision),
+                                                                       threads),
+        f"openvino nncf static int8, default transformer preset ({precision} elsewhere)": _openvino(static, threads),
         "ours: onnxruntime, bundle's static int8": _onnxruntime(bundle.graph_file(C.VISION), threads),
         f"ours: openvino {ours.precision}, bundle's static int8": ours,
     }

@@ -19,21 +19,29 @@ from .bundle import Bundle, BundleError
 BACKENDS = ("onnxruntime", "openvino")
 
 
+def compile_cpu(model, threads: int):
+    """An OpenVINO model (or a file path) compiled for the CPU plugin as this backend runs it -> (compiled
+    model, precision): one stream, latency hint, `threads` threads, bf16 only where the CPU computes it
+    natively (AMX or AVX512-BF16), elsewhere OpenVINO's f32."""
+    import openvino as ov
+
+    core = ov.Core()
+    precision = "bf16" if "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
+    config = {"INFERENCE_PRECISION_HINT": precision, "INFERENCE_NUM_THREADS": threads,
+              "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
+    return core.compile_model(model, "CPU", config), precision
+
+
 class OpenVinoVision:
     """encode_image on OpenVINO: tiles (N, 3, S, S) float32 -> image embeddings (N * tokens_per_tile, A)."""
 
     def __init__(self, bundle: Bundle, threads: int):
         try:
-            import openvino as ov
+            import openvino  # noqa: F401
         except ImportError as e:
             raise BundleError(f"the openvino backend needs the openvino package ({e}); "
                               "pip install 'linkvla-edge[openvino]', or use the default onnxruntime backend") from None
-        core = ov.Core()
-        # bf16 only where the CPU computes it natively (AMX or AVX512-BF16); elsewhere OpenVINO's f32
-        self.precision = "bf16" if "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES") else "f32"
-        config = {"INFERENCE_PRECISION_HINT": self.precision, "INFERENCE_NUM_THREADS": threads,
-                  "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
-        self.compiled = core.compile_model(core.read_model(str(bundle.graph_file(VISION))), "CPU", config)
+        self.compiled, self.precision = compile_cpu(str(bundle.graph_file(VISION)), threads)
         self.request = self.compiled.create_infer_request()
 
     def kernels(self) -> dict[tuple[str, str], int]:
