@@ -25,6 +25,7 @@ from .cache import cached_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
+from .phases import DEFAULT_PREFILL_CHUNK, MIN_PREFILL_CHUNK
 from .preprocess import InputError, load_image
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"}
@@ -118,8 +119,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
     p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime",
                    help="run the vision graph on onnxruntime (default) or openvino (pip install 'linkvla-edge[openvino]')")
+    p.add_argument("--prefill-chunk", type=_prefill_chunk, default=DEFAULT_PREFILL_CHUNK, metavar="TOKENS",
+                   help=f"prefill a longer prompt in causal chunks of at most this many tokens, 0 for one call "
+                        f"(default {DEFAULT_PREFILL_CHUNK}; faster at real size, docs/runtime.md)")
     add_service_args(p)
     return p
+
+
+def _prefill_chunk(text: str) -> int | None:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of tokens, got {text!r}") from None
+    if value != 0 and value < MIN_PREFILL_CHUNK:
+        raise argparse.ArgumentTypeError(f"expected 0 (one call) or >= {MIN_PREFILL_CHUNK} tokens, got {value}")
+    return None if value == 0 else value
 
 
 def _service_config(parser: argparse.ArgumentParser, args: argparse.Namespace, target) -> ServiceConfig:
@@ -154,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
-        engine = Engine.load(args.bundle or default_bundle(), threads=args.threads, vision_backend=args.vision_backend)
+        engine = Engine.load(args.bundle or default_bundle(), threads=args.threads, vision_backend=args.vision_backend,
+                             prefill_chunk=args.prefill_chunk)
     except BundleError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2

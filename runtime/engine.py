@@ -18,7 +18,7 @@ from linkvla.core.prompt import SpecialIds, build_prompt
 from linkvla.core.schedule import SIMLINGO_SCHEDULE, PlanSchedule, PlanTokens
 
 from .bundle import Bundle
-from .phases import Phases, Timer
+from .phases import DEFAULT_PREFILL_CHUNK, Phases, Timer
 from .preprocess import ImageSpec, InputError, preprocess
 
 PLANS = ("c2f", "ar")
@@ -105,9 +105,10 @@ class Explanation:
 
 
 class Engine:
-    def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime"):
+    def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime",
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK):
         self.bundle = bundle
-        self.phases = Phases(bundle, threads=threads, vision=vision_backend)
+        self.phases = Phases(bundle, threads=threads, vision=vision_backend, prefill_chunk=prefill_chunk)
         self.tokenizer = bundle.tokenizer()
         self.special = SpecialIds.from_tokenizer(self.tokenizer)
         self.image_spec = ImageSpec.from_bundle(bundle.image)
@@ -116,10 +117,12 @@ class Engine:
 
     @classmethod
     def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True,
-             vision_backend: str = "onnxruntime") -> "Engine":
+             vision_backend: str = "onnxruntime", prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK) -> "Engine":
         """Open a bundle (verifying version and file hashes) with onnxruntime's CPU provider; the vision graph
-        on `vision_backend` ("onnxruntime", or "openvino" with the openvino extra)."""
-        return cls(Bundle.open(bundle_dir, verify=verify), threads=threads, vision_backend=vision_backend)
+        on `vision_backend` ("onnxruntime", or "openvino" with the openvino extra); a prompt longer than
+        `prefill_chunk` tokens prefilled in chunks (None: in one call)."""
+        return cls(Bundle.open(bundle_dir, verify=verify), threads=threads, vision_backend=vision_backend,
+                   prefill_chunk=prefill_chunk)
 
     @property
     def n_image_tokens(self) -> int:

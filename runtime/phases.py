@@ -83,12 +83,38 @@ BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
 # weights are loaded and prepacked once (each onnxruntime session keeps its own copy: docs/facts.md,
 # "Deployment"). "split": the prefill, refine and decode graphs, a session each, as a static-shape
 # accelerator would run them; `linkvla-export --check` runs the golden cases both ways.
+MIN_PREFILL_CHUNK = 16
+# A 2-tile real-size prompt (~560 tokens) in two chunks: 20 % faster than one call on 2 cores, and the
+# golden logits as close to PyTorch (docs/performance.md, 2026-12-16 second run). Shorter prompts are one call.
+DEFAULT_PREFILL_CHUNK = 288
+
+
+def chunk_bounds(t: int, chunk: int | None) -> list[int]:
+    """[0, ..., t]: the edges of consecutive chunks of at most `chunk` tokens, the last at least 2 (the split
+    prefill graph's shortest input, and the two goal rows); one chunk when chunk is None or >= t.
+
+    Why chunk: the causal scores of a T-token prompt are T x T per head, half of them masked, and onnxruntime
+    computes (and soft-maxes) all of them; c chunks compute about (c + 1) / 2c of that, and each chunk's
+    activations stay closer to the cache (docs/performance.md, 2026-12-16 second run)."""
+    if chunk is None or t <= chunk:
+        return [0, t]
+    edges = list(range(0, t, chunk)) + [t]
+    if edges[-1] - edges[-2] < 2:
+        del edges[-2]
+    return edges
+
+
 DECODER_MODES = {"unified": (C.DECODER,), "split": (C.PREFILL, C.REFINE, C.DECODE)}
 
 
 class Phases:
-    def __init__(self, bundle: Bundle, threads: int = 2, decoder: str = "unified", vision: str = "onnxruntime"):
-        """decoder: a DECODER_MODES key; vision: the backend of the vision graph, one of BACKENDS."""
+    def __init__(self, bundle: Bundle, threads: int = 2, decoder: str = "unified", vision: str = "onnxruntime",
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK):
+        """decoder: a DECODER_MODES key; vision: the backend of the vision graph, one of BACKENDS;
+        prefill_chunk: run a longer prompt as causal chunks of at most this many tokens (None: one call)."""
+        if prefill_chunk is not None and prefill_chunk < MIN_PREFILL_CHUNK:
+            raise ValueError(f"prefill_chunk must be >= {MIN_PREFILL_CHUNK} tokens or None, got {prefill_chunk}")
+        self.prefill_chunk = prefill_chunk
         if decoder not in DECODER_MODES:
             raise ValueError(f"decoder must be one of {sorted(DECODER_MODES)}, got {decoder!r}")
         if vision not in BACKENDS:
@@ -180,8 +206,22 @@ class Phases:
                                for i in range(len(tiles))])
 
     def prefill(self, ids: np.ndarray, image_embeds: np.ndarray, image_positions: np.ndarray, start: int, past: Cache):
-        """A causal chunk of T >= 2 tokens -> action logits at its last two rows (2, K), unified logits at its
-        last row (V,), cache."""
+        """A causal run of T >= 2 tokens -> action logits at its last two rows (2, K), unified logits at its
+        last row (V,), cache. With prefill_chunk, as consecutive chunks, each after the cache of the ones before."""
+        bounds = chunk_bounds(len(ids), self.prefill_chunk)
+        if len(bounds) == 2:
+            return self._prefill_once(ids, image_embeds, image_positions, start, past)
+        image_positions = np.asarray(image_positions)
+        for lo, hi in zip(bounds[:-2], bounds[1:-1], strict=True):
+            rows = (image_positions >= lo) & (image_positions < hi)
+            # the logits of an inner chunk are not read; one graph for every chunk keeps a single session
+            _, _, past = self._prefill_once(ids[lo:hi], image_embeds[rows], image_positions[rows] - lo, start + lo, past)
+        lo = bounds[-2]
+        rows = image_positions >= lo
+        return self._prefill_once(ids[lo:], image_embeds[rows], image_positions[rows] - lo, start + lo, past)
+
+    def _prefill_once(self, ids: np.ndarray, image_embeds: np.ndarray, image_positions: np.ndarray, start: int,
+                      past: Cache):
         t = len(ids)
         if self.mode == "unified":
             goal, text, present = self._decoder(ids, np.arange(start, start + t), past, block=False, action_rows=[t - 2, t - 1],

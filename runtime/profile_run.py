@@ -65,7 +65,8 @@ def plan_prompt_ids(engine: Engine) -> np.ndarray:
 def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.ndarray) -> dict:
     """Plan `frame` warmup + frames times under the profile -> the report (JSON-ready)."""
     cores = restrict_cores(profile.threads)
-    engine = Engine.load(bundle_dir, threads=profile.threads, vision_backend=profile.vision_backend)
+    engine = Engine.load(bundle_dir, threads=profile.threads, vision_backend=profile.vision_backend,
+                         prefill_chunk=profile.prefill_chunk)
     if engine.image_spec.tiles != profile.tiles_per_frame:
         raise ProfileError(f"{profile.name}: wants {profile.tiles_per_frame} tiles, the bundle has {engine.image_spec.tiles}")
     samples: dict[str, list[float]] = {}
@@ -88,6 +89,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     peak_mb = peak_rss_mb()
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
-            "threads": profile.threads, "backends": engine.phases.backends, "frames": frames, "warmup": warmup, "phases_ms": stats,
+            "threads": profile.threads, "backends": engine.phases.backends,
+            "prefill_chunk": profile.prefill_chunk, "frames": frames, "warmup": warmup, "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
             "throughput_gops": throughput, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}

@@ -2,7 +2,9 @@
 
     name = "tiny-2core"
     [deployment]  threads, model ("default" or a preset), quantization, tiles_per_frame, plan, commentary, bundle,
-                  vision_backend ("onnxruntime", the default, or "openvino")
+                  vision_backend ("onnxruntime", the default, or "openvino"),
+                  prefill_chunk (tokens a prefill call takes at most; 0: the whole prompt in one call; default
+                  the runtime's DEFAULT_PREFILL_CHUNK)
     [budget.p50_ms] / [budget.p99_ms]  per phase (PHASES), ms      [budget.memory]  peak_rss_mb, peak_rss_vs_bundle
     [service]  deadline_ms (optional): how long `linkvla-run --zenoh --profile` lets a plan stay fresh on CAN
 """
@@ -17,6 +19,7 @@ from linkvla.core.bundle_format import RECIPES
 
 from .engine import PLANS
 from .openvino_vision import BACKENDS
+from .phases import DEFAULT_PREFILL_CHUNK, MIN_PREFILL_CHUNK
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
@@ -24,6 +27,13 @@ PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "pref
 
 class ProfileError(ValueError):
     """A profile file that does not say what a profile must; the message names the field."""
+
+
+def _chunk(value) -> int | None:
+    """TOML has no null: 0 says "the whole prompt in one call"."""
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ProfileError(f"deployment.prefill_chunk must be an integer number of tokens, got {value!r}")
+    return None if value == 0 else value
 
 
 @dataclass(frozen=True)
@@ -42,6 +52,7 @@ class Profile:
     peak_rss_vs_bundle: float | None = None
     service_deadline_ms: float | None = None
     vision_backend: str = "onnxruntime"
+    prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK
 
     def __post_init__(self) -> None:
         if self.threads < 1:
@@ -52,6 +63,9 @@ class Profile:
             raise ProfileError(f"{self.name}: deployment.plan must be one of {PLANS}, got {self.plan!r}")
         if self.vision_backend not in BACKENDS:
             raise ProfileError(f"{self.name}: deployment.vision_backend must be one of {BACKENDS}, got {self.vision_backend!r}")
+        if self.prefill_chunk is not None and self.prefill_chunk < MIN_PREFILL_CHUNK:
+            raise ProfileError(f"{self.name}: deployment.prefill_chunk must be 0 (one call) or >= {MIN_PREFILL_CHUNK} "
+                               f"tokens, got {self.prefill_chunk}")
         if self.tiles_per_frame < 1:
             raise ProfileError(f"{self.name}: deployment.tiles_per_frame must be >= 1")
         for table in (self.p50_ms, self.p99_ms):
@@ -90,6 +104,7 @@ class Profile:
                        p50_ms=dict(budget.get("p50_ms", {})), p99_ms=dict(budget.get("p99_ms", {})),
                        peak_rss_mb=memory.get("peak_rss_mb"), peak_rss_vs_bundle=memory.get("peak_rss_vs_bundle"),
                        service_deadline_ms=d.get("service", {}).get("deadline_ms"),
-                       vision_backend=dep.get("vision_backend", "onnxruntime"))
+                       vision_backend=dep.get("vision_backend", "onnxruntime"),
+                       prefill_chunk=_chunk(dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)))
         except KeyError as e:
             raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None

@@ -68,6 +68,9 @@ def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         run_main([str(bundles["int8"]), "--image", str(bad), "--target", "north"])
     assert e.value.code == 2 and "expected X,Y" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        run_main([str(bundles["int8"]), "--image", str(bad), "--prefill-chunk", "4"])
+    assert e.value.code == 2 and "expected 0 (one call) or >= 16 tokens" in capsys.readouterr().err
 
 
 def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, capsys, monkeypatch):

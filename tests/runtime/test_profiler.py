@@ -31,12 +31,25 @@ def test_every_shipped_profile_validates_and_says_where_its_numbers_come_from(pa
     (lambda t: t.replace("total = 20.0", "total = -1"), "positive number"),
     (lambda t: t.replace("[deployment]", "[deploy]"), "lacks 'deployment'"),
     (lambda t: t + "\n[[broken", "cannot read profile"),
+    (lambda t: t.replace("[deployment]", "[deployment]\nprefill_chunk = 8"), "prefill_chunk must be 0"),
+    (lambda t: t.replace("[deployment]", "[deployment]\nprefill_chunk = \"all\""), "prefill_chunk must be an integer"),
 ])
 def test_bad_profiles_name_the_field(tmp_path, edit, message):
     bad = tmp_path / "bad.toml"
     bad.write_text(edit((Path(PROFILES[0]).parent / "tiny-2core.toml").read_text()))
     with pytest.raises(ProfileError, match=message):
         Profile.load(bad)
+
+
+def test_prefill_chunk_zero_means_one_call_and_absent_means_the_runtime_default(tmp_path):
+    from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK
+
+    text = (Path(PROFILES[0]).parent / "tiny-2core.toml").read_text()
+    assert "prefill_chunk" not in text
+    (tmp_path / "a.toml").write_text(text)
+    (tmp_path / "b.toml").write_text(text.replace("[deployment]", "[deployment]\nprefill_chunk = 0"))
+    assert Profile.load(tmp_path / "a.toml").prefill_chunk == DEFAULT_PREFILL_CHUNK
+    assert Profile.load(tmp_path / "b.toml").prefill_chunk is None
 
 
 def test_check_names_each_exceeded_budget():
