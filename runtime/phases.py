@@ -214,26 +214,28 @@ class Phases:
         image_positions = np.asarray(image_positions)
         for lo, hi in zip(bounds[:-2], bounds[1:-1], strict=True):
             rows = (image_positions >= lo) & (image_positions < hi)
-            # the logits of an inner chunk are not read; one graph for every chunk keeps a single session
-            _, _, past = self._prefill_once(ids[lo:hi], image_embeds[rows], image_positions[rows] - lo, start + lo, past)
+            # the logits of an inner chunk are not read; one graph for every chunk keeps a single session. Its
+            # activations stay in the arena for the next chunk, which needs as much; the last one releases them.
+            _, _, past = self._prefill_once(ids[lo:hi], image_embeds[rows], image_positions[rows] - lo, start + lo, past,
+                                            release=False)
         lo = bounds[-2]
         rows = image_positions >= lo
         return self._prefill_once(ids[lo:], image_embeds[rows], image_positions[rows] - lo, start + lo, past)
 
     def _prefill_once(self, ids: np.ndarray, image_embeds: np.ndarray, image_positions: np.ndarray, start: int,
-                      past: Cache):
+                      past: Cache, release: bool = True):
         t = len(ids)
         if self.mode == "unified":
             goal, text, present = self._decoder(ids, np.arange(start, start + t), past, block=False, action_rows=[t - 2, t - 1],
                                                 text_rows=[t - 1], image_embeds=image_embeds, image_positions=image_positions,
-                                                release=True)
+                                                release=release)
             return goal, text[0], present
         out, present = self._run(C.PREFILL, {
             C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
             C.IMAGE_EMBEDS: np.ascontiguousarray(image_embeds, np.float32),
             C.IMAGE_POSITIONS: np.ascontiguousarray(image_positions, np.int64),
             C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
-        }, past, release=True)
+        }, past, release=release)
         return out[C.GOAL_LOGITS][0], out[C.LAST_LOGITS][0], present  # (2, K), (V,), cache
 
     def refine(self, coarse: np.ndarray, positions: np.ndarray, past: Cache) -> tuple[np.ndarray, np.ndarray]:
