@@ -10,7 +10,8 @@ runs them; the vision rows interleaved round by round, so that a drifting machin
                     calibration tiles); and the bundle's own static-int8 vision graph on both engines (ours)
   prefill / refine / decode step
                     onnxruntime on the split prefill / refine / decode graphs (one session each) and on the
-                    decoder graph (one session for all three, what the runtime runs)
+                    decoder graph (one session for all three, what the runtime runs), the prompt in one call;
+                    and the runtime's default, the decoder graph with the prompt in causal chunks
   whole frame       Engine.plan, C2F, vision on onnxruntime and on OpenVINO; peak RSS of each in a fresh process
 Needs the export and openvino extras. Prints a JSON report; docs/performance.md quotes it. The
 onnxruntime-genai peer is profiles/bench_genai.py.
@@ -34,7 +35,7 @@ from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
-from linkvla.runtime.phases import Phases, session_options
+from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases, session_options
 from linkvla.runtime.profile_run import peak_rss_mb
 
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
@@ -126,8 +127,9 @@ def vision_rows(bundle: Bundle, runs: int, threads: int) -> dict:
             "ours_over_best_openvino_peer": round(statistics.median(times[ours]) / statistics.median(times[best_peer]), 3)}
 
 
-def _decoder_phases(bundle: Bundle, mode: str, runs: int, threads: int, ids: np.ndarray, coarse: np.ndarray) -> dict:
-    ph = Phases(bundle, threads=threads, decoder=mode)
+def _decoder_phases(bundle: Bundle, mode: str, chunk: int | None, runs: int, threads: int, ids: np.ndarray,
+                    coarse: np.ndarray) -> dict:
+    ph = Phases(bundle, threads=threads, decoder=mode, prefill_chunk=chunk)
     no_img = ph._no_image()
     _, _, cache = ph.prefill(ids, *no_img, 0, ph.empty_cache())
     blocks = ph.schedule.block_positions(len(ids))
@@ -140,7 +142,9 @@ def decoder_rows(bundle: Bundle, runs: int, threads: int, prompt_tokens: int) ->
     rng = np.random.default_rng(0)
     ids = rng.integers(0, bundle.layout.text_vocab, prompt_tokens)
     coarse = rng.integers(0, bundle.layout.n_action, 30)
-    return {f"onnxruntime {mode}": _decoder_phases(bundle, mode, runs, threads, ids, coarse) for mode in ("split", "unified")}
+    rows = {f"onnxruntime {mode}, prefill in one call": (mode, None) for mode in ("split", "unified")}
+    rows[f"ours: onnxruntime unified, prefill in {DEFAULT_PREFILL_CHUNK}-token chunks"] = ("unified", DEFAULT_PREFILL_CHUNK)
+    return {name: _decoder_phases(bundle, mode, chunk, runs, threads, ids, coarse) for name, (mode, chunk) in rows.items()}
 
 
 def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -> dict:
@@ -212,6 +216,7 @@ def main() -> None:
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--prompt-tokens", type=int, default=560, help="prefill length (the 2-tile planning prompt)")
+    p.add_argument("--skip-vision", action="store_true", help="leave out the vision peers (the slowest part of the run)")
     args = p.parse_args()
     os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.threads])
     if args.bundle is None:
@@ -223,7 +228,7 @@ def main() -> None:
         raise SystemExit("bench_peers: give a quantized bundle (its static-int8 vision graph is what is compared)")
     bundle_mb = sum(e["bytes"] for e in bundle.manifest["files"].values()) / 1e6
     report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads,
-              "vision_2_tiles": vision_rows(bundle, args.runs, args.threads),
+              "vision_2_tiles": None if args.skip_vision else vision_rows(bundle, args.runs, args.threads),
               "decoder": decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens),
               "op_profile": op_profile(bundle, args.threads, args.prompt_tokens),
               "frame": {b: frame_in_fresh_process(args.bundle, b, args.runs, args.threads) for b in ("onnxruntime", "openvino")},
