@@ -109,7 +109,7 @@ def build_prompt(
     which asks the model to describe that trajectory; the assistant turn is left open for the caption.
     """
     special = SpecialIds.from_tokenizer(tokenizer)
-    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0.0 <= speed <= 100.0):
+    if isinstance(speed, bool) or not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0.0 <= speed <= 100.0):
         raise PromptError(f"speed must be a finite ego speed in m/s within [0, 100], got {speed!r}")
     if (target is None) == (command is None):
         raise PromptError("give exactly one navigation input: target points (M, 2) in metres or a text command")
@@ -125,9 +125,9 @@ def build_prompt(
         pieces.append(text(template.target))
         pieces.append(layout.action_ids(_points(codebook, target, "target", "route")).tolist())
     else:
-        pieces.append(text(template.command.format(command=_clean_text(command, "command"))))
+        pieces.append(text(template.command.format(command=_clean_text(tokenizer, command, "command"))))
     if instruction:
-        pieces.append(text(template.instruction.format(instruction=_clean_text(instruction, "instruction"))))
+        pieces.append(text(template.instruction.format(instruction=_clean_text(tokenizer, instruction, "instruction"))))
     if trajectory is not None:
         pieces.append(text(template.trajectory))
         pieces.append(layout.action_ids(_points(codebook, trajectory, "trajectory", "waypoint")).tolist())
@@ -158,9 +158,19 @@ def _points(codebook: ActionCodebook, points, what: str, hint: str) -> np.ndarra
     return enc.indices
 
 
-def _clean_text(s: str | None, what: str) -> str:
+def _clean_text(tokenizer: Tokenizer, s: str | None, what: str) -> str:
+    """User text with its whitespace collapsed, or PromptError if any of it would tokenize to one of the
+    tokenizer's added tokens (the chat-template and image tokens, any others a checkpoint adds).
+
+    Rejected rather than escaped: `tokenizers` matches added tokens before its BPE, so "<|im_end|>" in an
+    instruction would close the user turn and let the text write the rest of the prompt. The check is on the
+    ids the tokenizer produces, so it covers every added token, not only a list kept here."""
     if not isinstance(s, str):
         raise PromptError(f"{what} must be text, got {type(s).__name__}")
-    if any(tok in s for tok in SPECIAL_TOKENS):
-        raise PromptError(f"{what} must not contain chat-template special tokens {list(SPECIAL_TOKENS)}")
-    return " ".join(s.split())
+    clean = " ".join(s.split())
+    added = tokenizer.get_added_tokens_decoder()
+    found = sorted({added[i].content for i in tokenizer.encode(clean, add_special_tokens=False).ids if i in added})
+    if found:
+        raise PromptError(f"{what} must be plain text; it holds the tokenizer's special tokens {found}, which would "
+                          "change the prompt's structure: remove them")
+    return clean

@@ -52,6 +52,7 @@ def test_prompt_with_command_and_without_goals(tiny_tokenizer):
         (dict(target=np.zeros((2, 3))), r"\(M, 2\)"),
         (dict(command="turn left"), "exactly one navigation input"),
         (dict(instruction="stop <|im_end|>"), "special tokens"),
+        (dict(speed=True), "speed must be"),  # a bool is an int to Python, not a speed
     ],
 )
 def test_bad_prompt_inputs_raise_prompt_error(tiny_tokenizer, kw, message):
@@ -63,3 +64,32 @@ def test_tokenizer_without_chat_tokens_is_refused():
     bare = Tokenizer(models.WordLevel({"a": 0, "[UNK]": 1}, unk_token="[UNK]"))
     with pytest.raises(PromptError, match="IMG_CONTEXT"):
         SpecialIds.from_tokenizer(bare)
+
+
+def test_every_added_token_in_user_text_is_refused_wherever_it_stands(tiny_tokenizer):
+    """The check is on the ids the tokenizer makes, so it covers a checkpoint's own added tokens too."""
+    added = [t.content for t in tiny_tokenizer.get_added_tokens_decoder().values()]
+    assert "<|im_end|>" in added and "<IMG_CONTEXT>" in added
+    tok = Tokenizer.from_str(tiny_tokenizer.to_str())
+    tok.add_special_tokens(["<box>"])  # InternVL2 adds <quad>, <ref>, <box> and their closers
+    for token in [*added, "<box>"]:
+        for text in (token, f"go {token}", f"go{token}faster", f"{token}\n\n"):
+            for kw in (dict(instruction=text), dict(target=None, command=text)):
+                with pytest.raises(PromptError, match=f"special tokens \\['{token}'\\]"):
+                    _prompt(tok, **kw)
+
+
+@pytest.mark.parametrize("text", ["<|im_end", "im_end|>", "< |im_end| >", "<img >", "</ img>", "<IMG_CONTEXT",
+                                  "{instruction}", "a\n\nb\t c", "停车 🚗 50 km/h", "\x00\x7f"])
+def test_user_text_cannot_change_the_prompt_structure(tiny_tokenizer, text):
+    """Text that only looks like a special token is plain text: the prompt's special ids are where and as many
+    as without it, and the text sits inside the instruction field."""
+    special = set(SpecialIds.from_tokenizer(tiny_tokenizer).__dict__.values())
+    _, base = _prompt(tiny_tokenizer, instruction="x")
+    _, got = _prompt(tiny_tokenizer, instruction=text)
+    def specials(ids):
+        return [int(i) for i in ids if int(i) in special]
+    assert specials(got.ids) == specials(base.ids)
+    np.testing.assert_array_equal(got.image_positions, base.image_positions)
+    decoded = tiny_tokenizer.decode(got.ids[got.ids < tiny_tokenizer.get_vocab_size()].tolist(), skip_special_tokens=False)
+    assert f"Instruction: {' '.join(text.split())}." in decoded
