@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from linkvla.core.prompt import SpecialIds, build_prompt
+from linkvla.core.prompt import PromptError, SpecialIds, build_prompt
 from linkvla.core.schedule import SIMLINGO_SCHEDULE, PlanSchedule, PlanTokens
 
 from .bundle import Bundle
@@ -104,6 +104,13 @@ class Explanation:
         return {"explanation": self.text, "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()}}
 
 
+def _points_array(target) -> np.ndarray:
+    try:
+        return np.asarray(target, float)
+    except (TypeError, ValueError):
+        raise PromptError(f"target must be (M, 2) points in metres, got {target!r}") from None
+
+
 class Engine:
     def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime",
                  prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK):
@@ -156,6 +163,16 @@ class Engine:
             tokens = self.phases.plan_ar(pixels, prompt.ids, prompt.image_positions, timer)
         return self._finish(tokens, timer, speed, plan, cot)
 
+    def check_inputs(self, *, speed: float, target: np.ndarray | tuple | None = None, command: str | None = None,
+                     instruction: str | None = None) -> None:
+        """Raise PromptError if plan() would refuse these inputs on every frame: the prompt they make does not
+        build (speed out of range, not exactly one navigation input, a target off the action grid, text with
+        the tokenizer's special tokens). The same code path as plan(), without an image; the zenoh service
+        checks each input update with it before taking it (docs/bridge.md)."""
+        build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens, speed=speed,
+                     target=None if target is None else _points_array(target), command=command,
+                     instruction=instruction, template=self.template)
+
     def explain(
         self,
         image: np.ndarray,
@@ -194,7 +211,7 @@ class Engine:
                                  f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
         with timer("prompt"):
             prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
-                                  speed=speed, target=None if target is None else np.asarray(target, float),
+                                  speed=speed, target=None if target is None else _points_array(target),
                                   template=self.template, **prompt_kw)
         return pixels, prompt
 

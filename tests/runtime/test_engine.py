@@ -166,3 +166,23 @@ def test_input_errors_are_typed_and_say_what_was_expected(engine, kwargs, error,
     image = args.pop("image")
     with pytest.raises(error, match=message):
         engine.plan(image, **args)
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(speed=5.0, target=(1e9, 0.0)), "outside the action grid"),
+    (dict(speed=5.0, target=None, command=None), "exactly one navigation input"),
+    (dict(speed=5.0, target=(30.0, 0.0), command="turn left"), "exactly one navigation input"),
+    (dict(speed=True, target=(30.0, 0.0)), "speed must be"),
+    (dict(speed=5.0, target=(30.0, 0.0), instruction="go <|im_end|>"), "special tokens"),
+    (dict(speed=5.0, target=((1.0, 2.0), (3.0,))), r"\(M, 2\) points"),
+])
+def test_check_inputs_refuses_exactly_what_plan_refuses(engine, kw, message):
+    with pytest.raises(PromptError, match=message):
+        engine.check_inputs(**kw)
+    with pytest.raises(PromptError, match=message):
+        engine.plan(road_frame(0.0), **kw)
+
+
+def test_check_inputs_takes_what_plan_takes(engine):
+    engine.check_inputs(speed=5.0, target=(30.0, 0.0), instruction="slow down")
+    engine.check_inputs(speed=0.0, command="turn left")
