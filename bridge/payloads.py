@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 RAW_MAGIC = b"LVRW"
-RAW_HEADER = struct.Struct("<4sBxHHIQ")  # magic, version 1, pad, width, height, seq u32, stamp_ns u64 (20 bytes)
+RAW_HEADER = struct.Struct("<4sBxHHIQ")  # magic, version 1, pad, width, height, seq u32, stamp_ns u64 (22 bytes)
 ATTACHMENT = struct.Struct("<IQ")  # seq u32, stamp_ns u64
 PLAN_MAGIC = b"LVPL"
 PLAN_HEADER = struct.Struct("<4sBBBBIQQIff")  # magic, version 1, valid, n_path, n_speed, seq, frame ns, plan ns, latency us, desired speed, heading
@@ -61,7 +61,7 @@ def decode_frame(payload: bytes, attachment: bytes | None = None) -> Frame:
         return Frame(_imdecode(payload), seq, stamp, "jpeg" if payload[0] == 0xFF else "png")
     if payload[:4] == RAW_MAGIC:
         if len(payload) < RAW_HEADER.size:
-            raise MalformedPayload("raw frame shorter than its 20-byte header")
+            raise MalformedPayload(f"raw frame shorter than its {RAW_HEADER.size}-byte header")
         _, version, w, h, seq, stamp = RAW_HEADER.unpack_from(payload)
         if version != 1:
             raise MalformedPayload(f"raw frame header version {version}, expected 1")
@@ -112,11 +112,18 @@ def _text(payload: bytes, what: str) -> str:
         raise MalformedPayload(f"{what} must be UTF-8 text") from None
 
 
+def _number(value) -> float:
+    """A JSON number; JSON's true / false are not numbers here, though Python's float() would take them."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"not a number: {value!r}")
+    return float(value)
+
+
 def decode_speed(payload: bytes) -> float:
     """'6.5' or {"speed": 6.5}, m/s."""
     text = _text(payload, "speed")
     try:
-        value = float(json.loads(text)["speed"]) if text.startswith("{") else float(text)
+        value = _number(json.loads(text)["speed"]) if text.startswith("{") else float(text)
     except (ValueError, KeyError, TypeError):
         raise MalformedPayload(f'speed must be a number of m/s or {{"speed": v}}, got {text[:40]!r}') from None
     if not (math.isfinite(value) and 0.0 <= value <= 100.0):
@@ -130,7 +137,7 @@ def decode_target(payload: bytes) -> tuple[float, float]:
     try:
         if text.startswith("{"):
             d = json.loads(text)
-            x, y = float(d["x"]), float(d["y"])
+            x, y = _number(d["x"]), _number(d["y"])
         else:
             x, y = (float(v) for v in text.split(","))
     except (ValueError, KeyError, TypeError):

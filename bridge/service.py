@@ -9,11 +9,22 @@ Newest-frame semantics: the subscriber only parks the newest sample in a one-slo
 arrives while a plan runs replaces the parked one, which is counted as dropped. The worker thread decodes,
 plans and publishes. Nothing a sender does can stop the service: malformed payloads are counted and
 dropped with the reason kept in the status.
+
+Inputs are checked when they arrive, not when a frame is planned: an update is applied to a copy of the
+state and taken only if the whole state still makes a prompt (Engine.check_inputs: speed in range, exactly
+one navigation input, a target on the action grid, text without the tokenizer's special tokens); else it is
+counted as malformed and the previous state stays. So no accepted input can make later frames fail.
+
+One ordered input stream: zenoh-python runs each subscriber's callbacks on that subscriber's own thread, so
+samples on different keys, one subscriber each, can be applied in another order than they were sent. One
+subscriber on `<prefix>/**` takes every input key (and the camera, when it is under the prefix), so updates
+are applied one at a time in the order they arrive: the later input always wins.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -53,13 +64,32 @@ class Keys:
     plan_ros: str
     alive: str
     status: str
+    inputs: str  # the one subscription that takes every input key in order: <prefix>/**
 
     @classmethod
     def under(cls, prefix: str, camera: str | None = None) -> "Keys":
         p = prefix.rstrip("/")
         return cls(camera=camera or f"{p}/camera", speed=f"{p}/ego/speed", target=f"{p}/nav/target",
                    command=f"{p}/nav/command", instruction=f"{p}/instruction", plan=f"{p}/plan",
-                   plan_bin=f"{p}/plan/bin", plan_ros=f"{p}/plan/ros", alive=f"{p}/alive", status=f"{p}/status")
+                   plan_bin=f"{p}/plan/bin", plan_ros=f"{p}/plan/ros", alive=f"{p}/alive", status=f"{p}/status",
+                   inputs=f"{p}/**")
+
+
+def apply_input(state: dict, name: str, value) -> dict:
+    """The input state after one update (a new dict): a target replaces the command and a non-empty command
+    the target; an empty command or instruction (value None) clears that input."""
+    new = dict(state, **{name: value})
+    if name == "target":
+        new["command"] = None
+    elif name == "command" and value is not None:
+        new["target"] = None
+    return new
+
+
+def zenoh_key_matches(expr: str, key: str) -> bool:
+    import zenoh
+
+    return zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key))
 
 
 class PlanService:
@@ -75,6 +105,12 @@ class PlanService:
         self._stop = threading.Event()
         self._inputs = {"speed": initial.speed, "target": initial.target, "command": initial.command,
                         "instruction": initial.instruction}
+        engine.check_inputs(**self._inputs)  # PromptError: a service that could never plan does not start
+        k = keys
+        self._parsers = {k.speed: ("speed", payloads.decode_speed), k.target: ("target", payloads.decode_target),
+                         k.command: ("command", lambda b: payloads.decode_text(b, "command") or None),
+                         k.instruction: ("instruction", lambda b: payloads.decode_text(b, "instruction") or None)}
+        self._outputs = {k.plan, k.plan_bin, k.plan_ros, k.status}
         self._seq = 0
         self._trajectory_id = 0
         self._entities: list = []
@@ -86,14 +122,11 @@ class PlanService:
         import zenoh
 
         s, k = self.session, self.keys
-        self._entities = [
-            s.declare_subscriber(k.camera, self._on_frame),
-            s.declare_subscriber(k.speed, self._input("speed", payloads.decode_speed)),
-            s.declare_subscriber(k.target, self._input("target", payloads.decode_target)),
-            s.declare_subscriber(k.command, self._input("command", lambda b: payloads.decode_text(b, "command") or None)),
-            s.declare_subscriber(k.instruction, self._input("instruction", lambda b: payloads.decode_text(b, "instruction") or None)),
-            s.declare_queryable(k.status, self._on_status),
-        ]
+        # remote samples only: the plan keys under the same prefix are this service's own output
+        self._entities = [s.declare_subscriber(k.inputs, self._on_sample, allowed_origin=zenoh.Locality.REMOTE),
+                          s.declare_queryable(k.status, self._on_status)]
+        if not zenoh.KeyExpr(k.inputs).includes(zenoh.KeyExpr(k.camera)):
+            self._entities.append(s.declare_subscriber(k.camera, self._on_frame))
         out = dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.INTERACTIVE_HIGH,
                    express=True, reliability=zenoh.Reliability.RELIABLE)
         self._pub = {name: s.declare_publisher(key, **out) for name, key in
@@ -126,20 +159,32 @@ class PlanService:
             self._mailbox = (sample.payload.to_bytes(), attachment, time.monotonic(), time.time_ns())
             self._cond.notify()
 
-    def _input(self, name: str, parse):
-        def callback(sample) -> None:
+    def _on_sample(self, sample) -> None:
+        """Every sample under the prefix, in arrival order, on one thread: frames to the mailbox, inputs applied."""
+        key = str(sample.key_expr)
+        if key in self._parsers:
+            self._on_input(key, sample.payload.to_bytes())
+        elif zenoh_key_matches(self.keys.camera, key):
+            self._on_frame(sample)
+        elif key not in self._outputs:  # another service's plans under the same prefix are not inputs either
+            self._malformed(f"{key}: no input is read on this key; inputs are {sorted(self._parsers)} and {self.keys.camera}")
+
+    def _on_input(self, key: str, payload: bytes) -> None:
+        name, parse = self._parsers[key]
+        try:
+            value = parse(payload)
+        except payloads.MalformedPayload as e:
+            self._malformed(f"{key}: {e}")
+            return
+        with self._cond:
+            state = apply_input(self._inputs, name, value)
             try:
-                value = parse(sample.payload.to_bytes())
-            except payloads.MalformedPayload as e:
-                self._malformed(f"{sample.key_expr}: {e}")
+                self.engine.check_inputs(**state)
+            except PromptError as e:
+                self.counters.malformed += 1
+                self.counters.last_error = f"{key}: {e}; the previous {name} is kept"
                 return
-            with self._cond:
-                self._inputs[name] = value
-                if name == "target":
-                    self._inputs["command"] = None
-                elif name == "command" and value:
-                    self._inputs["target"] = None
-        return callback
+            self._inputs = state
 
     def _on_status(self, query) -> None:
         query.reply(self.keys.status, json.dumps(self.status()))
@@ -152,11 +197,12 @@ class PlanService:
     def status(self) -> dict:
         with self._cond:
             c = asdict(self.counters)
+            inputs = dict(self._inputs)
         if self.sender is not None:
             c["deadline_misses"] = self.sender.deadline_misses
             c["can_frames_sent"] = self.sender.frames_sent
         return {"health": "ok" if not self._stop.is_set() else "stopping", "uptime_s": round(time.time() - self.started, 1),
-                "plan": self.plan_kind, **c}
+                "plan": self.plan_kind, "inputs": inputs, **c}
 
     # ---- the worker ----------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -208,7 +254,8 @@ class PlanService:
 
 
 def serve(engine: Engine, config: ServiceConfig) -> int:
-    """Run until SIGINT or SIGTERM; then undeclare, close the bus, print the final counters. Returns 0."""
+    """Run until SIGINT or SIGTERM; then undeclare, close the bus, print the final counters. Returns 0, or 2
+    before starting anything when the initial inputs could never make a prompt."""
     import signal
 
     import zenoh
@@ -216,6 +263,12 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
     from .canbus import parse_bus
 
     keys = Keys.under(config.prefix, camera=config.camera_key)
+    try:
+        engine.check_inputs(**asdict(config.initial))
+    except PromptError as e:
+        print(f"linkvla-run: the service's initial inputs (--speed, --target, --command, --instruction) cannot "
+              f"make a prompt: {e}", file=sys.stderr)
+        return 2
     can_opts = config.can
     bus = parse_bus(can_opts.bus, fd=can_opts.fd) if can_opts.bus else None
     logger = None
