@@ -67,3 +67,36 @@ def test_ros_path_uses_rep103_axes():
     pts = pl.decode_ros_path(pl.plan_ros_path(rec))
     np.testing.assert_allclose(pts[:, 0], [p[0] for p in rec["path"]])
     np.testing.assert_allclose(pts[:, 1], [-p[1] for p in rec["path"]])  # y right -> y left
+
+
+DOC_TYPES = {"u8": "B", "u16": "H", "u32": "I", "u64": "Q", "f32": "f", "pad": "x"}
+
+
+def _documented_layout(key: str) -> tuple[str, int]:
+    """The struct format and byte count that docs/bridge.md's key table gives for `key`'s header: the magic
+    in quotes, then comma-separated fields each naming one type of DOC_TYPES, up to "then"."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[2] / "docs" / "bridge.md").read_text()
+    (row,) = [line for line in doc.splitlines() if line.startswith(f"| `<prefix>/{key}` |")]
+    magic, fields = re.search(r'"(LV[A-Z]{2})"`?,(.*?), then', row).groups()
+    # the size is given as "N-byte header" before the magic or "(N bytes)" after the fields
+    size = re.search(r'(\d+)-byte header `?"LV', row) or re.search(r"\((\d+) bytes\), then", row)
+    size = int(size.group(1))
+    fmt = f"<{len(magic)}s"
+    for part in fields.split(","):
+        words = re.findall(r"[a-z0-9]+", part)
+        kinds = ["pad"] if words[:1] == ["pad"] else [w for w in words if w in DOC_TYPES]  # "pad u8": one pad byte
+        assert len(kinds) == 1, f"{key}: cannot tell the type of {part!r}"
+        fmt += DOC_TYPES[kinds[0]]
+    return fmt, size
+
+
+def test_the_documented_headers_are_the_bytes():
+    import struct
+
+    for key, header in (("plan/bin", pl.PLAN_HEADER), ("camera", pl.RAW_HEADER)):
+        fmt, size = _documented_layout(key)
+        assert fmt == header.format, (key, fmt, header.format)
+        assert struct.calcsize(fmt) == size == header.size, (key, size, header.size)
