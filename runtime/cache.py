@@ -35,6 +35,18 @@ def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
 
 
 def cached_bundle(recipe: str = "int8", model: str = "default") -> Path | None:
-    """The cached bundle's folder if it has been exported, else None."""
+    """The cached bundle's folder if it has been exported, else None (whether it is intact: bundle_problem)."""
     path = default_bundle_dir(recipe, model)
     return path if (path / "bundle.json").is_file() else None
+
+
+def bundle_problem(path: Path) -> str | None:
+    """Why the bundle at `path` cannot be used (a file missing, truncated or changed since export, another
+    bundle version), or None when it opens with every file's hash checked."""
+    from .bundle import Bundle
+
+    try:
+        Bundle.open(path, verify=True)
+    except BundleError as e:
+        return str(e)
+    return None

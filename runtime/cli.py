@@ -21,7 +21,7 @@ from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args,
 from linkvla.core.prompt import PromptError
 
 from .bundle import BundleError
-from .cache import cached_bundle
+from .cache import bundle_problem, cached_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
@@ -33,12 +33,18 @@ FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; 
 
 
 def default_bundle(recipe: str = "int8", model: str = "default") -> Path:
-    """The cached default bundle, exported on first use (which needs the export extra once)."""
+    """The cached default bundle, exported on first use (which needs the export extra once), and exported
+    again when the cached one fails its check."""
+    problem = None
     if (path := cached_bundle(recipe, model)) is not None:
-        return path
+        if (problem := bundle_problem(path)) is None:
+            return path
     try:
         from linkvla.export.default import ensure_default_bundle
     except ImportError as e:
+        if problem is not None:
+            raise BundleError(f"the cached bundle {path} fails its check ({problem}); delete it, or install the export "
+                              f"extra (pip install 'linkvla-edge[export]') to export it again ({e})") from None
         raise BundleError(f"no bundle given, and exporting the {model} model needs the export extra ({e}); "
                           "pip install 'linkvla-edge[export]' once, or pass a bundle directory") from None
     return ensure_default_bundle(recipe, model)

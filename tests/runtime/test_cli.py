@@ -82,4 +82,12 @@ def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, 
     assert run_main(["--image", str(img)]) == 0
     out = capsys.readouterr()
     assert "exporting" not in out.err and json.loads(out.out)["tokens"]
-    assert len(list((tmp_path / "cache").iterdir())) == 1
+    (bundle,) = [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".")]  # beside it: its lock file
+    # a cached bundle that fails its check is exported again, not used
+    weights = bundle / "weights.bin"
+    weights.write_bytes(weights.read_bytes()[:-100])
+    assert run_main(["--image", str(img)]) == 0
+    out = capsys.readouterr()
+    assert f"the cached bundle {bundle} fails its check" in out.err and "exporting it again" in out.err
+    assert json.loads(out.out)["tokens"]
+    assert [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".")] == [bundle]
