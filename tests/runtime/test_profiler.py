@@ -99,3 +99,12 @@ def test_an_impossible_budget_fails_naming_the_phase(bundles, tmp_path):
                           "--frames", "5", "--report", str(tmp_path / "s.json")],
                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert out.returncode == 1 and "over budget: prefill p50" in out.stderr
+
+
+def test_without_matplotlib_the_chart_is_left_out_saying_so(monkeypatch, tmp_path, capsys):
+    from linkvla.runtime.profiler import write_chart
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # a runtime-only install: the import fails
+    monkeypatch.delitem(sys.modules, "linkvla.runtime.profile_chart", raising=False)
+    assert write_chart({"phases_ms": {}}, tmp_path / "r.png") is None
+    assert "no chart" in capsys.readouterr().err and not (tmp_path / "r.png").exists()
