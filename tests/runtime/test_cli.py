@@ -91,3 +91,21 @@ def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, 
     assert f"the cached bundle {bundle} fails its check" in out.err and "exporting it again" in out.err
     assert json.loads(out.out)["tokens"]
     assert [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".")] == [bundle]
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda b: (b / "weights.bin").write_bytes((b / "weights.bin").read_bytes()[:-64]), "weights.bin"),
+    (lambda b: (b / "decoder.onnx").unlink(), "decoder.onnx"),
+])
+def test_the_service_with_a_damaged_bundle_exits_2_before_starting_anything(bundles, tmp_path, capsys, damage, message):
+    import shutil
+
+    bundle = tmp_path / "b"
+    shutil.copytree(bundles["int8"], bundle)
+    damage(bundle)
+    log = tmp_path / "plans.log"
+    assert run_main([str(bundle), "--zenoh", "--listen", "tcp/127.0.0.1:0", "--no-multicast-scouting",
+                     "--can-log", str(log)]) == 2
+    out = capsys.readouterr()
+    assert message in out.err and "serving" not in out.out  # no session, no CAN log: nothing half-started
+    assert not log.exists()
