@@ -12,6 +12,7 @@ explicit INVALID_DEADLINE header instead of stale waypoints, once per elapsed de
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -147,6 +148,9 @@ class CanSender:
         self.state = STARTING
         self.deadline_misses = 0
         self.frames_sent = 0
+        self.send_errors = 0  # frames the bus refused (buffer full, interface down): lost, not retried
+        self.last_send_error: str | None = None
+        self.log_error: str | None = None  # set when the log stopped (a full disk): the bus goes on without it
 
     def start(self) -> "CanSender":
         self._thread.start()
@@ -156,11 +160,24 @@ class CanSender:
         self._queue.put(plan)
 
     def _send(self, msg: can.Message) -> None:
+        """One frame on the bus, then in the log. A frame the bus refuses is counted and lost: sent later it
+        would carry a stale plan, and the receiver's E2E counter check sees the gap. The next heartbeat
+        goes out on time whether or not the bus has come back."""
         msg.timestamp = time.time()
-        self.bus.send(msg)
-        if self.logger is not None:
-            self.logger.on_message_received(msg)
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError) as e:
+            self.send_errors += 1
+            self.last_send_error = f"{type(e).__name__}: {e}"
+            return
         self.frames_sent += 1
+        if self.logger is not None:
+            try:
+                self.logger.on_message_received(msg)
+            except OSError as e:  # a full disk, a removed medium: stop logging, keep driving the bus
+                self.log_error = f"CAN log stopped after {self.frames_sent - 1} frames: {e}"
+                self.logger = None
+                print(f"linkvla-run: {self.log_error}; plans still go out on CAN and zenoh", file=sys.stderr)
 
     def _heartbeat(self, now: float) -> None:
         age = now - (self.last_plan_time or self.started)

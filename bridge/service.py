@@ -201,6 +201,9 @@ class PlanService:
         if self.sender is not None:
             c["deadline_misses"] = self.sender.deadline_misses
             c["can_frames_sent"] = self.sender.frames_sent
+            c["can_send_errors"] = self.sender.send_errors
+            c["can_last_error"] = self.sender.last_send_error
+            c["can_log_error"] = self.sender.log_error
         return {"health": "ok" if not self._stop.is_set() else "stopping", "uptime_s": round(time.time() - self.started, 1),
                 "plan": self.plan_kind, "inputs": inputs, **c}
 
@@ -255,7 +258,7 @@ class PlanService:
 
 def serve(engine: Engine, config: ServiceConfig) -> int:
     """Run until SIGINT or SIGTERM; then undeclare, close the bus, print the final counters. Returns 0, or 2
-    before starting anything when the initial inputs could never make a prompt."""
+    before starting anything when the initial inputs could never make a prompt or the CAN log cannot be opened."""
     import signal
 
     import zenoh
@@ -275,7 +278,13 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
     if can_opts.log:
         import can
 
-        logger = can.Logger(can_opts.log)
+        try:
+            logger = can.Logger(can_opts.log)
+        except OSError as e:
+            print(f"linkvla-run: cannot open the CAN log {can_opts.log}: {e}", file=sys.stderr)
+            if bus is not None:
+                bus.shutdown()
+            return 2
         if bus is None:  # no bus named: a private virtual bus, so the frames go to the log only
             bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=can_opts.fd)
     sender = None

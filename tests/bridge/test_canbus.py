@@ -137,3 +137,69 @@ def test_the_committed_dbc_is_what_make_dbc_writes_from_the_layout_constants():
     assert {int(k): str(v) for k, v in choices.items()} == layout.STATE_NAMES
     fd = db.get_message_by_frame_id(layout.PLAN_FD)
     assert sum(s.name.endswith("_X") for s in fd.signals) == layout.FD_POINTS
+
+
+class FlakyBus:
+    """A virtual bus that refuses every frame while `down` is set, as a full transmit queue or a link
+    that went away does (python-can raises CanOperationError)."""
+
+    def __init__(self, channel):
+        self.inner, self.down = can.Bus(interface="virtual", channel=channel), False
+
+    def send(self, msg, timeout=None):
+        if self.down:
+            raise can.CanOperationError("Transmit buffer full")
+        self.inner.send(msg, timeout)
+
+
+def test_a_bus_that_refuses_frames_is_counted_and_the_heartbeat_returns_with_it():
+    tx, rx = FlakyBus("flaky"), can.Bus(interface="virtual", channel="flaky")
+    sender = canbus.CanSender(tx, heartbeat_s=0.02, deadline_s=10.0).start()
+    time.sleep(0.1)
+    tx.down = True
+    time.sleep(0.2)
+    down_at = time.time()
+    sender.submit(_plan(tid=4))  # lost with the bus down
+    time.sleep(0.1)
+    tx.down = False
+    back_at = time.time()
+    time.sleep(0.2)
+    sender.submit(_plan(tid=5))
+    time.sleep(0.1)
+    assert sender._thread.is_alive()  # the refusals did not end the sender thread
+    sender.stop()
+    msgs = _drain(rx)
+    tx.inner.shutdown()
+    rx.shutdown()
+    assert sender.send_errors >= 10 + 31  # ~15 heartbeats and plan 4
+    assert "CanOperationError: Transmit buffer full" in sender.last_send_error
+    beats_after = [m for m in msgs if m.arbitration_id == layout.STATUS and m.timestamp > back_at]
+    assert len(beats_after) >= 5  # the heartbeat came back with the bus
+    assert not [m for m in msgs if down_at - 0.15 < m.timestamp < back_at]  # nothing went out while it was down
+    checker = Checker()
+    trajs = [t for m in msgs for t in checker.feed(m)]
+    assert [t["trajectory_id"] for t in trajs] == [5]  # plan 4 is lost, not sent late
+
+
+class FullDisk(can.Listener):
+    def __init__(self):
+        self.written = 0
+
+    def on_message_received(self, msg):
+        if self.written == 3:
+            raise OSError(28, "No space left on device")
+        self.written += 1
+
+
+def test_a_full_disk_stops_the_log_not_the_bus(capsys):
+    tx, rx = can.Bus(interface="virtual", channel="fulldisk"), can.Bus(interface="virtual", channel="fulldisk")
+    log = FullDisk()
+    sender = canbus.CanSender(tx, heartbeat_s=0.02, logger=log).start()
+    time.sleep(0.3)
+    sender.stop()
+    msgs = _drain(rx)
+    tx.shutdown()
+    rx.shutdown()
+    assert log.written == 3 and "No space left on device" in sender.log_error and sender.logger is None
+    assert len(msgs) >= 10 and sender.frames_sent == len(msgs)  # the bus went on after the log stopped
+    assert "CAN log stopped after 3 frames" in capsys.readouterr().err

@@ -286,11 +286,15 @@ def test_apply_input_by_hand():
     assert state["command"] is None  # the input state is not changed in place
 
 
-def test_the_service_refuses_to_start_on_initial_inputs_that_cannot_plan(engine, capsys):
+def test_the_service_refuses_to_start_on_initial_inputs_that_cannot_plan_or_an_unwritable_can_log(engine, capsys, tmp_path):
     from linkvla.bridge.config import ServiceConfig
     from linkvla.bridge.service import serve
 
     assert serve(engine, ServiceConfig(initial=InitialState(target=(1e9, 0.0)))) == 2
     assert "outside the action grid" in capsys.readouterr().err
+    from linkvla.bridge.transport import CanOptions
+
+    assert serve(engine, ServiceConfig(can=CanOptions(log=str(tmp_path / "no-such-dir" / "plans.log")))) == 2
+    assert "cannot open the CAN log" in capsys.readouterr().err
     with pytest.raises(Exception, match="outside the action grid"):
         PlanService(engine, None, Keys.under("x"), initial=InitialState(target=(1e9, 0.0)))
