@@ -12,10 +12,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def peer_config(listen: int | None = None, connect: int | None = None):
-    """A zenoh peer on loopback only: explicit endpoints, multicast scouting off."""
+def peer_config(listen: int | None = None, connect: int | None = None, mode: str = "peer"):
+    """A zenoh peer (or `mode`: client, router) on loopback only: explicit endpoints, multicast scouting off."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{listen}"]))

@@ -298,3 +298,40 @@ def test_the_service_refuses_to_start_on_initial_inputs_that_cannot_plan_or_an_u
     assert "cannot open the CAN log" in capsys.readouterr().err
     with pytest.raises(Exception, match="outside the action grid"):
         PlanService(engine, None, Keys.under("x"), initial=InitialState(target=(1e9, 0.0)))
+
+
+def test_in_client_mode_the_service_comes_back_by_itself_when_its_router_restarts(engine, loopback):
+    free_port, config = loopback
+    port = free_port()
+    router = zenoh.open(config(listen=port, mode="router"))
+    keys = Keys.under("linkvla/test")
+    service_session = zenoh.open(config(connect=port, mode="client"))
+    service = PlanService(engine, service_session, keys).start()
+    client = zenoh.open(config(connect=port, mode="client"))
+    plans = []
+    client.declare_subscriber(keys.plan, lambda s: plans.append(json.loads(s.payload.to_bytes())))
+
+    def plan_after(n, timeout=20.0):
+        """Put frames until the n-th plan arrives (a put while the router is away is lost, as on a real network)."""
+        end = time.monotonic() + timeout
+        while len(plans) < n and time.monotonic() < end:
+            client.put(keys.camera, JPEG, attachment=pl.ATTACHMENT.pack(n, n))
+            until(lambda: len(plans) >= n, 0.5)
+        return len(plans) >= n
+
+    def alive():
+        return bool([r for r in client.liveliness().get(keys.alive, timeout=1.0) if r.ok is not None])
+
+    try:
+        assert plan_after(1) and until(alive)
+        router.close()
+        time.sleep(0.5)
+        router = zenoh.open(config(listen=port, mode="router"))
+        assert plan_after(2), "no plan after the router came back"
+        assert until(alive), "the liveliness token did not come back"
+        status = json.loads(list(client.get(keys.status, timeout=5.0))[0].ok.payload.to_bytes())
+        assert status["health"] == "ok" and status["plans_out"] >= 2 and status["plan_errors"] == 0
+    finally:
+        service.stop()
+        for s in (client, service_session, router):
+            s.close()
