@@ -24,6 +24,26 @@ zenoh = pytest.importorskip("zenoh")
 JPEG = cv2.imencode(".jpg", road_frame(0.001))[1].tobytes()
 
 
+def listening_sockets(pid: int) -> list[tuple[str, int]]:
+    """(protocol, port) of every listening TCP socket and every bound UDP socket the process holds (Linux /proc)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:  # closed meanwhile
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:["):-1])
+    found = []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        for line in open(f"/proc/{pid}/net/{proto}").read().splitlines()[1:]:
+            fields = line.split()
+            local, state, inode = fields[1], fields[3], fields[9]
+            if inode in inodes and (proto.startswith("udp") or state == "0A"):  # 0A: TCP_LISTEN
+                found.append((proto.rstrip("6"), int(local.rsplit(":", 1)[1], 16)))
+    return sorted(found)
+
+
 def until(condition, timeout=15.0):
     end = time.monotonic() + timeout
     while not condition() and time.monotonic() < end:
@@ -199,6 +219,8 @@ def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     try:
         assert json.loads(proc.stdout.readline())["serving"] == "linkvla/t1"
+        # it listens where it was told and nowhere else: no other TCP port, no UDP socket (scouting is off)
+        assert listening_sockets(proc.pid) == [("tcp", port)]
         client = zenoh.open(peer_config(connect=port))
         plans = []
         client.declare_subscriber("linkvla/t1/plan", lambda s: plans.append(json.loads(s.payload.to_bytes())))
