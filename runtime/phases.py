@@ -79,13 +79,10 @@ BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
          C.PREFILL: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.POSITION_IDS], [C.GOAL_LOGITS, C.LAST_LOGITS]),
          C.REFINE: ([C.COARSE_TOKENS, C.POSITION_IDS], [C.REFINED_TOKENS, C.ACTION_LOGITS]),
          C.DECODE: ([C.INPUT_IDS, C.POSITION_IDS], [C.LOGITS])}
-# "unified": the decoder graph serves prefill, refinement and decode steps from one session, so the decoder
-# weights are loaded and prepacked once (each onnxruntime session keeps its own copy: docs/facts.md,
-# "Deployment"). "split": the prefill, refine and decode graphs, a session each, as a static-shape
-# accelerator would run them; `linkvla-export --check` runs the golden cases both ways.
+
 MIN_PREFILL_CHUNK = 16
-# A 2-tile real-size prompt (~560 tokens) in two chunks: 20 % faster than one call on 2 cores, and the
-# golden logits as close to PyTorch (docs/performance.md, 2026-12-16 second run). Shorter prompts are one call.
+# A 2-tile real-size prompt (~560 tokens) in two chunks: 0.75-0.86x the time of one call on 2 cores, the golden
+# logits as close to PyTorch (docs/performance.md, "Real size, 2026-12-16 (later)"). Shorter prompts: one call.
 DEFAULT_PREFILL_CHUNK = 288
 
 
@@ -95,7 +92,7 @@ def chunk_bounds(t: int, chunk: int | None) -> list[int]:
 
     Why chunk: the causal scores of a T-token prompt are T x T per head, half of them masked, and onnxruntime
     computes (and soft-maxes) all of them; c chunks compute about (c + 1) / 2c of that, and each chunk's
-    activations stay closer to the cache (docs/performance.md, 2026-12-16 second run)."""
+    activations are smaller (docs/performance.md, "Real size, 2026-12-16 (later)")."""
     if chunk is None or t <= chunk:
         return [0, t]
     edges = list(range(0, t, chunk)) + [t]
@@ -104,6 +101,10 @@ def chunk_bounds(t: int, chunk: int | None) -> list[int]:
     return edges
 
 
+# "unified": the decoder graph serves prefill, refinement and decode steps from one session, so the decoder
+# weights are loaded and prepacked once (each onnxruntime session keeps its own copy: docs/facts.md,
+# "Deployment"). "split": the prefill, refine and decode graphs, a session each, as a static-shape
+# accelerator would run them; `linkvla-export --check` runs the golden cases both ways.
 DECODER_MODES = {"unified": (C.DECODER,), "split": (C.PREFILL, C.REFINE, C.DECODE)}
 
 
