@@ -86,12 +86,6 @@ def apply_input(state: dict, name: str, value) -> dict:
     return new
 
 
-def zenoh_key_matches(expr: str, key: str) -> bool:
-    import zenoh
-
-    return zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key))
-
-
 class PlanService:
     def __init__(self, engine: Engine, session, keys: Keys, *, sender: CanSender | None = None, plan: str = "c2f",
                  cot: bool = False, initial: InitialState = NO_INPUTS_YET):
@@ -125,7 +119,8 @@ class PlanService:
         # remote samples only: the plan keys under the same prefix are this service's own output
         self._entities = [s.declare_subscriber(k.inputs, self._on_sample, allowed_origin=zenoh.Locality.REMOTE),
                           s.declare_queryable(k.status, self._on_status)]
-        if not zenoh.KeyExpr(k.inputs).includes(zenoh.KeyExpr(k.camera)):
+        self._camera_expr = zenoh.KeyExpr(k.camera)  # it may be a pattern (--camera-key)
+        if not zenoh.KeyExpr(k.inputs).includes(self._camera_expr):
             self._entities.append(s.declare_subscriber(k.camera, self._on_frame))
         out = dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.INTERACTIVE_HIGH,
                    express=True, reliability=zenoh.Reliability.RELIABLE)
@@ -164,7 +159,7 @@ class PlanService:
         key = str(sample.key_expr)
         if key in self._parsers:
             self._on_input(key, sample.payload.to_bytes())
-        elif zenoh_key_matches(self.keys.camera, key):
+        elif self._camera_expr.intersects(sample.key_expr):
             self._on_frame(sample)
         elif key not in self._outputs:  # another service's plans under the same prefix are not inputs either
             self._malformed(f"{key}: no input is read on this key; inputs are {sorted(self._parsers)} and {self.keys.camera}")
