@@ -174,8 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
+        # default_bundle() hands back a bundle it has just verified or exported: hash its files only once
         engine = Engine.load(args.bundle or default_bundle(), threads=args.threads, vision_backend=args.vision_backend,
-                             prefill_chunk=args.prefill_chunk)
+                             prefill_chunk=args.prefill_chunk, verify=args.bundle is not None)
     except BundleError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
