@@ -25,7 +25,7 @@ from .cache import bundle_problem, cached_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
-from .phases import DEFAULT_PREFILL_CHUNK, MIN_PREFILL_CHUNK
+from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
 from .preprocess import InputError, load_image
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"}
@@ -137,9 +137,10 @@ def _prefill_chunk(text: str) -> int | None:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of tokens, got {text!r}") from None
-    if value != 0 and value < MIN_PREFILL_CHUNK:
-        raise argparse.ArgumentTypeError(f"expected 0 (one call) or >= {MIN_PREFILL_CHUNK} tokens, got {value}")
-    return None if value == 0 else value
+    try:
+        return prefill_chunk_setting(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected {e}") from None
 
 
 def _service_config(parser: argparse.ArgumentParser, args: argparse.Namespace, target) -> ServiceConfig:

@@ -86,6 +86,16 @@ MIN_PREFILL_CHUNK = 16
 DEFAULT_PREFILL_CHUNK = 288
 
 
+def prefill_chunk_setting(value) -> int | None:
+    """A prefill chunk as a command line or a profile states it (0: the whole prompt in one call) -> the
+    Phases argument; ValueError saying what is expected, worded to follow "expected" or "must be"."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"an integer number of tokens, got {value!r}")
+    if value != 0 and value < MIN_PREFILL_CHUNK:
+        raise ValueError(f"0 (one call) or >= {MIN_PREFILL_CHUNK} tokens, got {value}")
+    return None if value == 0 else value
+
+
 def chunk_bounds(t: int, chunk: int | None) -> list[int]:
     """[0, ..., t]: the edges of consecutive chunks of at most `chunk` tokens, the last at least 2 (the split
     prefill graph's shortest input, and the two goal rows); one chunk when chunk is None or >= t.

@@ -19,7 +19,7 @@ from linkvla.core.bundle_format import RECIPES
 
 from .engine import PLANS
 from .openvino_vision import BACKENDS
-from .phases import DEFAULT_PREFILL_CHUNK, MIN_PREFILL_CHUNK
+from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
@@ -29,11 +29,12 @@ class ProfileError(ValueError):
     """A profile file that does not say what a profile must; the message names the field."""
 
 
-def _chunk(value) -> int | None:
+def _chunk(name: str, value) -> int | None:
     """TOML has no null: 0 says "the whole prompt in one call"."""
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise ProfileError(f"deployment.prefill_chunk must be an integer number of tokens, got {value!r}")
-    return None if value == 0 else value
+    try:
+        return prefill_chunk_setting(value)
+    except ValueError as e:
+        raise ProfileError(f"{name}: deployment.prefill_chunk must be {e}") from None
 
 
 @dataclass(frozen=True)
@@ -63,9 +64,8 @@ class Profile:
             raise ProfileError(f"{self.name}: deployment.plan must be one of {PLANS}, got {self.plan!r}")
         if self.vision_backend not in BACKENDS:
             raise ProfileError(f"{self.name}: deployment.vision_backend must be one of {BACKENDS}, got {self.vision_backend!r}")
-        if self.prefill_chunk is not None and self.prefill_chunk < MIN_PREFILL_CHUNK:
-            raise ProfileError(f"{self.name}: deployment.prefill_chunk must be 0 (one call) or >= {MIN_PREFILL_CHUNK} "
-                               f"tokens, got {self.prefill_chunk}")
+        if self.prefill_chunk is not None:
+            _chunk(self.name, self.prefill_chunk)
         if self.tiles_per_frame < 1:
             raise ProfileError(f"{self.name}: deployment.tiles_per_frame must be >= 1")
         for table in (self.p50_ms, self.p99_ms):
@@ -105,6 +105,6 @@ class Profile:
                        peak_rss_mb=memory.get("peak_rss_mb"), peak_rss_vs_bundle=memory.get("peak_rss_vs_bundle"),
                        service_deadline_ms=d.get("service", {}).get("deadline_ms"),
                        vision_backend=dep.get("vision_backend", "onnxruntime"),
-                       prefill_chunk=_chunk(dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)))
+                       prefill_chunk=_chunk(d["name"], dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)))
         except KeyError as e:
             raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None
