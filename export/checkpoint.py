@@ -1,8 +1,10 @@
 """Checkpoints: import a local InternVL2-format directory; save and load the toolkit's own format.
 
-InternVL2 directory: config.json (`internvl_chat`), *.safetensors with the original key names (bf16),
-tokenizer.json. LoRA adapters (PEFT naming, as InternVL's wrap_llm_lora / wrap_backbone_lora leave them)
-are merged into the base weights. The vocabulary is extended with the action and goal tokens.
+InternVL2 directory, as published (docs/model.md, "Bring your own checkpoint"): config.json
+(`internvl_chat`), *.safetensors with the original key names (bf16), and tokenizer.json or Qwen2's
+slow-tokenizer files (vocab.json + merges.txt + added tokens). LoRA adapters, in the checkpoint or as a
+PEFT adapter directory, are merged into the base weights (export/lora.py). The vocabulary is extended with
+the action and goal tokens.
 
 Toolkit directory: model.safetensors (our parameter names, float32), linkvla.json (format, version,
 config), tokenizer.json.
@@ -11,18 +13,23 @@ config), tokenizer.json.
 from __future__ import annotations
 
 import json
-import re
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from linkvla.core.prompt import PromptError, SpecialIds
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
+from tokenizers import Tokenizer
 
 import linkvla
 
 from .config import ActionConfig, LinkVLAConfig
 from .keymap import GLOBAL_KEYS, HEAD_ACTION, internvl_key_map
+from .lora import INTERNVL_LORA_SCALE, plain_key, read_adapter, split_lora
 from .model import LinkVLA
+from .qwen2_tokenizer import TokenizerFilesError, tokenizer_from_slow_files
 
 CHECKPOINT_FORMAT = "linkvla-edge-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -34,47 +41,118 @@ class CheckpointError(ValueError):
 
 
 # ---- reading ----------------------------------------------------------------------------------------
-def read_safetensors(directory: Path) -> dict[str, torch.Tensor]:
-    files = sorted(directory.glob("*.safetensors"))
-    if not files:
-        raise CheckpointError(f"no *.safetensors files in {directory}; export the checkpoint with safe_serialization=True")
-    state: dict[str, torch.Tensor] = {}
-    for f in files:
-        part = load_file(str(f))
-        dup = state.keys() & part.keys()
-        if dup:
-            raise CheckpointError(f"{f.name} repeats keys of another shard: {sorted(dup)[:5]}")
-        state.update(part)
-    return state
+INTERNVL_FILES = ("config.json", "*.safetensors", "tokenizer.json or vocab.json + merges.txt")
+TOOLKIT_FILES = ("linkvla.json", "model.safetensors", "tokenizer.json")
+SLOW_TOKENIZER = ("vocab.json", "merges.txt")
 
 
-_LORA = re.compile(r"^(?P<base>.+)\.lora_(?P<ab>[AB])(?:\.default)?\.weight$")
+@dataclass(frozen=True)
+class CheckpointDir:
+    """What a checkpoint directory holds, found before anything is read or exported."""
+
+    path: Path
+    kind: str  # "checkpoint" (the toolkit's format) or "internvl"
+    weights: tuple[Path, ...]
+    tokenizer: str  # "tokenizer.json" or "vocab.json + merges.txt"
 
 
-def merge_lora(state: dict[str, torch.Tensor], alpha_over_rank: float = 2.0) -> dict[str, torch.Tensor]:
-    """Fold PEFT LoRA pairs into their base weights: W <- W + (alpha / r) B A.
+def inspect_checkpoint(directory: str | Path) -> CheckpointDir:
+    """The checkpoint in `directory`, or CheckpointError naming the files looked for and the ones missing."""
+    path = Path(directory)
+    if not path.is_dir():
+        raise CheckpointError(f"{path}: not a directory; give a checkpoint directory ({_looked_for()})")
+    has = {f.name for f in path.iterdir() if f.is_file()}
+    if "linkvla.json" in has:
+        missing = [f for f in TOOLKIT_FILES if f not in has]
+        if missing:
+            raise CheckpointError(f"{path} is a toolkit checkpoint (linkvla.json) but lacks {', '.join(missing)}")
+        return CheckpointDir(path, "checkpoint", (path / "model.safetensors",), "tokenizer.json")
+    weights = tuple(sorted(path.glob("*.safetensors")))
+    tokenizer = ("tokenizer.json" if "tokenizer.json" in has
+                 else " + ".join(SLOW_TOKENIZER) if set(SLOW_TOKENIZER) <= has else None)
+    missing = [what for what, ok in zip(INTERNVL_FILES, ("config.json" in has, bool(weights), tokenizer is not None), strict=True)
+               if not ok]
+    if missing:
+        found = ", ".join(sorted(has)) or "nothing"
+        raise CheckpointError(f"{path} is not a checkpoint this exporter reads: missing {'; '.join(missing)} "
+                              f"(found: {found}). It looked for {_looked_for()}")
+    return CheckpointDir(path, "internvl", weights, tokenizer)
 
-    alpha_over_rank = 2: InternVL's wrap_llm_lora / wrap_backbone_lora set lora_alpha = 2 * r
-    (LinkVLA: rank 32, alpha 64). PEFT's wrapper prefixes (`base_model.model.`, `.base_layer`) are removed.
-    """
-    def plain(key: str) -> str:
-        return key.replace("base_model.model.", "").replace(".base_layer.", ".")
 
-    out: dict[str, torch.Tensor] = {}
-    pairs: dict[str, dict[str, torch.Tensor]] = {}
-    for key, value in state.items():
-        m = _LORA.match(key)
-        if m:
-            pairs.setdefault(plain(m["base"]) + ".weight", {})[m["ab"]] = value
+def _looked_for() -> str:
+    return (f"an InternVL2 directory as published: {', '.join(INTERNVL_FILES)}; or a toolkit checkpoint: "
+            f"{', '.join(TOOLKIT_FILES)}")
+
+
+def checkpoint_tokenizer(ckpt: CheckpointDir, cfg: LinkVLAConfig) -> Tokenizer:
+    """The checkpoint's tokenizer (its tokenizer.json, else built from Qwen2's slow-tokenizer files),
+    checked against the model: the prompt's special tokens present, every id inside the text vocabulary."""
+    if ckpt.tokenizer == "tokenizer.json":
+        tok = Tokenizer.from_file(str(ckpt.path / "tokenizer.json"))
+    else:
+        try:
+            tok = tokenizer_from_slow_files(ckpt.path)
+        except (TokenizerFilesError, json.JSONDecodeError, KeyError) as e:
+            raise CheckpointError(f"{ckpt.path}: its tokenizer files cannot be read: {e}") from None
+    try:
+        SpecialIds.from_tokenizer(tok)
+    except PromptError as e:
+        raise CheckpointError(f"{ckpt.path}: {e}") from None
+    size, text = tok.get_vocab_size(with_added_tokens=True), cfg.language.text_vocab
+    if size > text:
+        raise CheckpointError(f"{ckpt.path}: the tokenizer ({ckpt.tokenizer}) has {size} tokens but config.json's "
+                              f"vocab_size is {text}; the tokenizer files belong to another model")
+    return tok
+
+
+class Tensors:
+    """Checkpoint tensors by (plain) key, each read when asked for: the bf16 files are never all in memory,
+    nor a float32 copy of them. LoRA pairs are folded in as their weight is read; `replaced` tensors (an
+    adapter's modules_to_save) stand in for the checkpoint's."""
+
+    def __init__(self, files: tuple[Path, ...] = (), state: dict[str, torch.Tensor] | None = None,
+                 adapter: tuple[dict, dict] | None = None):
+        self._raw: dict[str, tuple[Path | None, str]] = {}  # plain key -> (file or None: `state`, raw key)
+        self._state = state or {}
+        self.shapes: dict[str, tuple[int, ...]] = {}
+        lora_keys = {}
+        for f in files:
+            with safe_open(str(f), framework="pt") as h:
+                for key in h.keys():
+                    if key in lora_keys or plain_key(key) in self._raw:
+                        raise CheckpointError(f"{f.name} repeats the key {key} of another shard")
+                    self._add(key, f, tuple(h.get_slice(key).get_shape()), lora_keys)
+        for key, value in self._state.items():
+            self._add(key, None, tuple(value.shape), lora_keys)
+        _, self.pairs = split_lora({k: self._read(*where) for k, where in lora_keys.items()})
+        replaced, extra = adapter or ({}, {})
+        self.replaced = replaced
+        for key, pair in extra.items():
+            if key in self.pairs:
+                raise CheckpointError(f"{key} has LoRA pairs both in the checkpoint and in the adapter")
+            self.pairs[key] = pair
+        self.shapes.update({k: tuple(v.shape) for k, v in replaced.items()})
+        lost = sorted(set(self.pairs) - set(self.shapes))
+        if lost:
+            raise CheckpointError(f"LoRA pairs for weights the checkpoint does not have: {lost[:5]}")
+
+    def _add(self, key: str, f: Path | None, shape: tuple, lora_keys: dict) -> None:
+        if ".lora_" in key:
+            lora_keys[key] = (f, key)
         else:
-            out[plain(key)] = value
-    for weight_key, ab in sorted(pairs.items()):
-        if set(ab) != {"A", "B"} or weight_key not in out:
-            raise CheckpointError(f"incomplete LoRA adapter for {weight_key}: has {sorted(ab)}, base present: {weight_key in out}")
-        a, b = ab["A"].float(), ab["B"].float()  # (r, in), (out, r)
-        w = out[weight_key]
-        out[weight_key] = (w.float() + alpha_over_rank * (b @ a)).to(w.dtype)
-    return out
+            self._raw[plain_key(key)] = (f, key)
+            self.shapes[plain_key(key)] = shape
+
+    def _read(self, f: Path | None, key: str) -> torch.Tensor:
+        if f is None:
+            return self._state[key]
+        with safe_open(str(f), framework="pt") as h:
+            return h.get_tensor(key)
+
+    def __getitem__(self, key: str) -> torch.Tensor:
+        """The tensor of `key` in float32, its LoRA delta added."""
+        t = self.replaced[key] if key in self.replaced else self._read(*self._raw[key])
+        return t.float() + self.pairs[key].delta() if key in self.pairs else t.float()
 
 
 def _draw_rows(base: torch.Tensor, rows: int, seed: int) -> torch.Tensor:
@@ -91,13 +169,10 @@ def _draw_rows(base: torch.Tensor, rows: int, seed: int) -> torch.Tensor:
 EMBED, LM_HEAD = GLOBAL_KEYS["embed.weight"], GLOBAL_KEYS["head_text.weight"]
 
 
-def convert_internvl_state(state: dict[str, torch.Tensor], cfg: LinkVLAConfig) -> dict[str, torch.Tensor]:
-    """InternVL-named tensors -> LinkVLA(cfg) state dict, float32, vocabulary extended.
-
-    embed_tokens and lm_head may have K_text rows (a base InternVL2 checkpoint: the action and goal rows
-    are drawn) or V rows (a LinkVLA checkpoint: kept). Missing, unexpected and mis-shaped keys are
-    reported together in one CheckpointError.
-    """
+def check_internvl_keys(shapes: dict[str, tuple[int, ...]], cfg: LinkVLAConfig) -> bool:
+    """CheckpointError listing the missing, unexpected and mis-shaped keys together; else whether the
+    action and goal rows must be drawn (embed_tokens and lm_head have K_text rows: a base InternVL2
+    checkpoint) or are there (V rows: a LinkVLA checkpoint)."""
     expected = LinkVLA.parameter_shapes(cfg)
     key_map = internvl_key_map(cfg)
     assert set(key_map) | {HEAD_ACTION} == set(expected), "keymap.py and the model disagree; update the tables"
@@ -106,15 +181,15 @@ def convert_internvl_state(state: dict[str, torch.Tensor], cfg: LinkVLAConfig) -
     allowed = {ours: {expected[ours]} for ours in key_map}
     allowed["embed.weight"] = allowed["head_text.weight"] = {(text, width), (vocab, width)}
     theirs = set(key_map.values())
-    missing = sorted(theirs - state.keys())
-    unexpected = sorted(state.keys() - theirs)
+    missing = sorted(theirs - shapes.keys())
+    unexpected = sorted(shapes.keys() - theirs)
     bad_shape = [
-        f"{key}: {tuple(state[key].shape)}, expected {' or '.join(map(str, sorted(allowed[ours])))}"
+        f"{key}: {shapes[key]}, expected {' or '.join(map(str, sorted(allowed[ours])))}"
         for ours, key in key_map.items()
-        if key in state and tuple(state[key].shape) not in allowed[ours]
+        if key in shapes and shapes[key] not in allowed[ours]
     ]
-    if not (missing or unexpected or bad_shape) and state[EMBED].shape[0] != state[LM_HEAD].shape[0]:
-        bad_shape.append(f"{EMBED} has {state[EMBED].shape[0]} rows but {LM_HEAD} {state[LM_HEAD].shape[0]}")
+    if not (missing or unexpected or bad_shape) and shapes[EMBED][0] != shapes[LM_HEAD][0]:
+        bad_shape.append(f"{EMBED} has {shapes[EMBED][0]} rows but {LM_HEAD} {shapes[LM_HEAD][0]}")
     if missing or unexpected or bad_shape:
         lines = [f"checkpoint does not match the {cfg.name} model:"]
         for title, items in (("missing", missing), ("unexpected", unexpected), ("wrong shape", bad_shape)):
@@ -122,14 +197,27 @@ def convert_internvl_state(state: dict[str, torch.Tensor], cfg: LinkVLAConfig) -
                 more = " ..." if len(items) > 20 else ""
                 lines.append(f"  {title} ({len(items)}): " + ", ".join(items[:20]) + more)
         raise CheckpointError("\n".join(lines))
-    out = {ours: state[key].float() for ours, key in key_map.items()}
-    embed, head = out["embed.weight"], out["head_text.weight"]
-    if embed.shape[0] == text:  # a base checkpoint: draw the action and goal rows
-        out["embed.weight"] = torch.cat([embed, _draw_rows(embed, vocab - text, NEW_ROW_SEED)])
-        out[HEAD_ACTION] = _draw_rows(head, vocab - text, NEW_ROW_SEED + 1)
-    else:
-        out["head_text.weight"], out[HEAD_ACTION] = head[:text], head[text:]
-    return out
+    return shapes[EMBED][0] == text
+
+
+def internvl_tensors(tensors: Tensors, cfg: LinkVLAConfig):
+    """(our parameter name, float32 tensor) for every parameter, one at a time, the vocabulary extended."""
+    drawn = check_internvl_keys(tensors.shapes, cfg)
+    text, vocab = cfg.language.text_vocab, cfg.layout.vocab_size
+    for ours, theirs in internvl_key_map(cfg).items():
+        t = tensors[theirs]
+        if ours == "embed.weight" and drawn:
+            t = torch.cat([t, _draw_rows(t, vocab - text, NEW_ROW_SEED)])
+        elif ours == "head_text.weight":
+            yield HEAD_ACTION, _draw_rows(t, vocab - text, NEW_ROW_SEED + 1) if drawn else t[text:]
+            t = t[:text]
+        yield ours, t
+
+
+def convert_internvl_state(state: dict[str, torch.Tensor], cfg: LinkVLAConfig) -> dict[str, torch.Tensor]:
+    """InternVL-named tensors (PEFT-wrapped LoRA pairs merged) -> LinkVLA(cfg) state dict, float32,
+    vocabulary extended."""
+    return dict(internvl_tensors(Tensors(state=state), cfg))
 
 
 def to_internvl_state(model: LinkVLA, dtype: torch.dtype = torch.bfloat16, text_only_vocab: bool = True) -> dict[str, torch.Tensor]:
@@ -150,17 +238,48 @@ def to_internvl_state(model: LinkVLA, dtype: torch.dtype = torch.bfloat16, text_
     return out
 
 
-def import_internvl(directory: str | Path, action: ActionConfig | None = None, name: str | None = None) -> LinkVLA:
-    """Build LinkVLA from a local InternVL2-format checkpoint directory (no hub access)."""
-    directory = Path(directory)
-    cfg_file = directory / "config.json"
-    if not cfg_file.is_file():
-        raise CheckpointError(f"{directory} has no config.json; point at an InternVL2 checkpoint directory")
-    cfg = LinkVLAConfig.from_internvl(json.loads(cfg_file.read_text()), name=name or directory.name, action=action)
-    state = convert_internvl_state(merge_lora(read_safetensors(directory)), cfg)
-    model = LinkVLA(cfg)
-    model.load_state_dict(state, strict=True)
-    return model.eval()
+@dataclass(frozen=True)
+class Imported:
+    model: LinkVLA
+    tokenizer: Tokenizer
+    source: dict  # what bundle.json records of where the weights came from
+
+
+def import_internvl(directory: str | Path, action: ActionConfig | None = None, name: str | None = None,
+                    lora: str | Path | None = None) -> Imported:
+    """LinkVLA, its tokenizer and its `source` record from a local InternVL2-format checkpoint directory
+    (no hub access); lora: a PEFT adapter directory merged into it.
+
+    The files and the tokenizer are checked before any weight is read. The model is built without
+    initialising its weights and filled one tensor at a time, so the peak is the float32 model plus one
+    tensor. The record says whether the action and goal rows were drawn here (a base checkpoint, not
+    trained for actions: export/check.py holds it to looser quantization bounds)."""
+    ckpt = inspect_checkpoint(directory)
+    if ckpt.kind != "internvl":
+        raise CheckpointError(f"{ckpt.path} is a toolkit checkpoint; read it with load_checkpoint()")
+    cfg = LinkVLAConfig.from_internvl(json.loads((ckpt.path / "config.json").read_text()),
+                                      name=name or ckpt.path.name, action=action)
+    tokenizer = checkpoint_tokenizer(ckpt, cfg)
+    adapter, adapter_info = (None, None)
+    if lora is not None:
+        replaced, pairs, adapter_info = read_adapter(lora)
+        adapter = (replaced, pairs)
+    tensors = Tensors(ckpt.weights, adapter=adapter)
+    drawn = check_internvl_keys(tensors.shapes, cfg)
+    with torch.device("meta"):
+        model = LinkVLA(cfg)
+    model.to_empty(device="cpu")
+    params = dict(model.named_parameters())
+    with torch.no_grad():
+        for ours, t in internvl_tensors(tensors, cfg):
+            params[ours].copy_(t)
+    source = {"kind": "internvl", "path": str(ckpt.path.resolve()), "tokenizer": ckpt.tokenizer,
+              "action_rows": f"drawn at import, seed {NEW_ROW_SEED}" if drawn else "from the checkpoint"}
+    if tensors.pairs and adapter_info is None:
+        source["lora"] = {"in_checkpoint": len(tensors.pairs), "scale": INTERNVL_LORA_SCALE}
+    if adapter_info is not None:
+        source["lora"] = adapter_info
+    return Imported(model.eval(), tokenizer, source)
 
 
 # ---- the toolkit's own format -----------------------------------------------------------------------

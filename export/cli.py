@@ -3,6 +3,7 @@
     linkvla-export -o bundle                       # the embedded default model, float32
     linkvla-export --quantize -o bundle            # int8 (bare --quantize, as the user's card writes it)
     linkvla-export CKPT --quantize int4 -o bundle  # a toolkit checkpoint or an InternVL2 directory
+    linkvla-export BASE --lora ADAPTER --quantize -o bundle   # a PEFT LoRA adapter merged into BASE first
     linkvla-export CKPT --quantize --calibration FRAMES_DIR -o bundle   # calibrate on your camera's frames
     linkvla-export --check bundle
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,6 +29,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="toolkit checkpoint (linkvla.json) or InternVL2 directory (config.json + safetensors); "
                         "default: the embedded default model")
     p.add_argument("-o", "--output", type=Path, help="bundle directory to write")
+    p.add_argument("--lora", type=Path, metavar="ADAPTER_DIR",
+                   help="a PEFT LoRA adapter directory (adapter_config.json + adapter_model.safetensors) to merge "
+                        "into the InternVL2 checkpoint first, scaled by its lora_alpha / r")
     p.add_argument("--quantize", nargs="?", const="int8", default="float32", choices=RECIPES,
                    help="weights: float32 (default), int8 (bare --quantize) or int4")
     p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
@@ -40,17 +45,29 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load(checkpoint: Path | None):
-    from .checkpoint import import_internvl, load_checkpoint
+def _load(checkpoint: Path | None, lora: Path | None, workdir: Path):
+    """(model, tokenizer file, source record); a tokenizer built from slow-tokenizer files is saved in workdir."""
+    from .bundle import ExportError
+    from .checkpoint import import_internvl, inspect_checkpoint, load_checkpoint
     from .default import default_model, default_source
 
     if checkpoint is None:
+        if lora is not None:
+            raise ExportError("--lora merges an adapter into an InternVL2 checkpoint directory: give that directory")
         model, tokenizer = default_model()
         return model, tokenizer, default_source()
-    if (checkpoint / "linkvla.json").is_file():
+    ckpt = inspect_checkpoint(checkpoint)
+    if ckpt.kind == "checkpoint":
+        if lora is not None:
+            raise ExportError(f"--lora applies to an InternVL2 checkpoint directory; {checkpoint} is a toolkit "
+                              "checkpoint, whose LoRA is merged already")
         return load_checkpoint(checkpoint), checkpoint / "tokenizer.json", {"kind": "checkpoint", "path": str(checkpoint.resolve())}
-    model = import_internvl(checkpoint)
-    return model, checkpoint / "tokenizer.json", {"kind": "internvl", "path": str(checkpoint.resolve())}
+    imported = import_internvl(checkpoint, lora=lora)
+    tokenizer = checkpoint / "tokenizer.json"
+    if ckpt.tokenizer != "tokenizer.json":
+        tokenizer = workdir / "tokenizer.json"
+        imported.tokenizer.save(str(tokenizer))
+    return imported.model, tokenizer, imported.source
 
 
 CALIBRATION_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -100,12 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         calibration = _calibration_frames(args.calibration)
-        model, tokenizer, source = _load(args.checkpoint)
-        if args.tiles:
-            model.cfg = dataclasses.replace(model.cfg, tiles_per_frame=args.tiles)
-        write_bundle(model, tokenizer, args.output, recipe=args.quantize, opset=args.opset, source=source,
-                     overwrite=args.overwrite, calibration_images=calibration,
-                     progress=lambda s: print(f"  {s}", flush=True))
+        with tempfile.TemporaryDirectory(prefix="linkvla-export-") as workdir:
+            model, tokenizer, source = _load(args.checkpoint, args.lora, Path(workdir))
+            if args.tiles:
+                model.cfg = dataclasses.replace(model.cfg, tiles_per_frame=args.tiles)
+            write_bundle(model, tokenizer, args.output, recipe=args.quantize, opset=args.opset, source=source,
+                         overwrite=args.overwrite, calibration_images=calibration,
+                         progress=lambda s: print(f"  {s}", flush=True))
     except (ExportError, CheckpointError, ValueError) as e:
         print(f"linkvla-export: {e}", file=sys.stderr)
         return 1
