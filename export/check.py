@@ -29,16 +29,32 @@ FLOAT_TOLERANCE = 1e-4
 # What a quantized bundle must keep of the float32 model on the golden scenes (docs/export.md has the
 # measurements). min_logit_r: Pearson correlation of goal and last-position logits with PyTorch's.
 # c2f_mean_m: mean C2F waypoint deviation in metres; None where no waypoint bound is enforced.
-# Trained weights (the embedded default, a checkpoint) have clear margins between action logits, so the
-# waypoints are bounded. Random weights (the real-size profiling exports) leave the 5,656 action logits
-# nearly tied: a perturbation of a few percent moves the argmax to an unrelated cell, so only their
-# logits are bounded.
+# Trained action rows (the embedded default, a toolkit checkpoint, a LinkVLA checkpoint in InternVL
+# layout) have clear margins between action logits, so the waypoints are bounded. Untrained ones (random
+# weights, as the real-size profiling exports have, or rows drawn at import for a base InternVL2
+# checkpoint) leave the 5,656 action logits nearly tied: a perturbation of a few percent moves the argmax
+# to an unrelated cell, so only their logits are bounded.
 QUANT_BOUNDS = {"int8": {"min_logit_r": 0.99, "c2f_mean_m": 0.5}, "int4": {"min_logit_r": 0.93, "c2f_mean_m": 1.0}}
-RANDOM_WEIGHT_BOUNDS = {"int8": {"min_logit_r": 0.98, "c2f_mean_m": None}, "int4": {"min_logit_r": 0.90, "c2f_mean_m": None}}
+UNTRAINED_ACTION_BOUNDS = {"int8": {"min_logit_r": 0.98, "c2f_mean_m": None},
+                           "int4": {"min_logit_r": 0.90, "c2f_mean_m": None}}
+
+
+def action_rows_untrained(source: dict) -> bool:
+    """Whether a bundle's action and goal rows were never trained: random weights, or drawn at import
+    (export/checkpoint.py records which in the bundle's `source`)."""
+    return source.get("kind") == "random" or str(source.get("action_rows", "")).startswith("drawn")
 
 
 def quant_bounds(recipe: str, source: dict) -> dict:
-    return (RANDOM_WEIGHT_BOUNDS if source.get("kind") == "random" else QUANT_BOUNDS)[recipe]
+    return (UNTRAINED_ACTION_BOUNDS if action_rows_untrained(source) else QUANT_BOUNDS)[recipe]
+
+
+def bounds_text(source: dict) -> str:
+    """Which bounds a bundle is held to, and why, for --check's report."""
+    if action_rows_untrained(source):
+        why = "random weights" if source.get("kind") == "random" else source["action_rows"]
+        return f"bounds for untrained action rows ({why}): logits only, no waypoint bound"
+    return "bounds for trained action rows (logits and waypoints)"
 
 
 _DTYPES = {onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.INT64: "int64"}
@@ -175,7 +191,9 @@ def check_golden(bundle: Bundle, report: CheckReport, threads: int = 2) -> None:
         bounds = quant_bounds(recipe, bundle.manifest["source"])
         text = "; ".join(f"{p.upper()} mean {d['mean']:.2f} m, max {d['max']:.2f} m" for p, d in deviation.items())
         report.add(f"golden: {len(cases)} cases, {recipe} against PyTorch float32: logit correlation >= {min_r:.4f}; "
-                   f"waypoint deviation {text} (the split graphs: r >= {split[2]:.4f}, C2F mean {split[0]['c2f']['mean']:.2f} m)")
+                   f"waypoint deviation {text} (the split graphs: r >= {split[2]:.4f}, C2F mean {split[0]['c2f']['mean']:.2f} m); "
+                   f"{bounds_text(bundle.manifest['source'])}: r >= {bounds['min_logit_r']}"
+                   + (f", C2F mean <= {bounds['c2f_mean_m']} m" if bounds["c2f_mean_m"] is not None else ""))
         for mode, (dev, _, r) in runs.items():
             _within_bounds(recipe, bounds, dev, r, f"{mode} graphs")
     check_openvino(bundle, cases, report, threads)
@@ -195,7 +213,7 @@ def check_openvino(bundle: Bundle, cases: list[dict], report: CheckReport, threa
     bounds = quant_bounds("int4" if recipe == "int4" else "int8", bundle.manifest["source"])
     _within_bounds(recipe, bounds, dev, r, f"vision on {phases.backends['vision']}")
     report.backend_deviation_m[phases.backends["vision"]] = dev
-    waypoints = ("no waypoint bound: random weights" if bounds["c2f_mean_m"] is None
+    waypoints = ("no waypoint bound: untrained action rows" if bounds["c2f_mean_m"] is None
                  else f"C2F mean <= {bounds['c2f_mean_m']} m")
     report.add(f"golden, vision on {phases.backends['vision']}: logit correlation >= {r:.4f}; C2F mean "
                f"{dev['c2f']['mean']:.2f} m, AR mean {dev['ar']['mean']:.2f} m (bounds r >= {bounds['min_logit_r']}, "
@@ -209,14 +227,17 @@ def check_source(bundle: Bundle, report: CheckReport) -> None:
         report.add("source: torch not installed, PyTorch re-run skipped (golden outputs were checked)")
         return
     from .bundle import golden_outputs, load_golden
-    from .checkpoint import load_checkpoint
+    from .checkpoint import import_internvl, load_checkpoint
     from .default import default_model, default_source
 
     source = bundle.manifest["source"]
+    lora = source.get("lora", {}).get("path")
     if source == default_source():
         model, _ = default_model()
     elif source.get("kind") == "checkpoint" and Path(source["path"]).is_dir():
         model = load_checkpoint(source["path"])
+    elif source.get("kind") == "internvl" and Path(source["path"]).is_dir() and (lora is None or Path(lora).is_dir()):
+        model = import_internvl(source["path"], lora=lora).model
     else:
         report.add(f"source: {source} not reachable here, PyTorch re-run skipped")
         return

@@ -8,7 +8,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-from linkvla.export.check import FLOAT_TOLERANCE, QUANT_BOUNDS, RANDOM_WEIGHT_BOUNDS, quant_bounds
+from linkvla.export.check import FLOAT_TOLERANCE, QUANT_BOUNDS, UNTRAINED_ACTION_BOUNDS, quant_bounds
 from linkvla.export.cli import main as export_main
 from linkvla.export.default import default_model
 from linkvla.export.generate import generate_ar, generate_c2f
@@ -151,11 +151,15 @@ def test_quantized_bundles_report_their_deviation_within_the_documented_bounds(b
     assert "SkipSimplifiedLayerNormalization" in fusions and q["graphs"]["vision"]["fusions"] == {}  # nncf's own graph
 
 
-def test_random_weights_bound_only_their_logits():
+def test_untrained_action_rows_bound_only_their_logits():
+    drawn = {"kind": "internvl", "path": "x", "action_rows": "drawn at import (seed 0)"}
+    kept = {"kind": "internvl", "path": "x", "action_rows": "from the checkpoint"}
     for recipe in ("int8", "int4"):
-        assert quant_bounds(recipe, {"kind": "random", "preset": "internvl2-1b"}) == RANDOM_WEIGHT_BOUNDS[recipe]
-        assert RANDOM_WEIGHT_BOUNDS[recipe]["c2f_mean_m"] is None
-        assert quant_bounds(recipe, {"kind": "checkpoint", "path": "x"}) == QUANT_BOUNDS[recipe]
+        assert UNTRAINED_ACTION_BOUNDS[recipe]["c2f_mean_m"] is None
+        for source in ({"kind": "random", "preset": "internvl2-1b"}, drawn):
+            assert quant_bounds(recipe, source) == UNTRAINED_ACTION_BOUNDS[recipe]
+        for source in ({"kind": "checkpoint", "path": "x"}, kept, {"kind": "default"}):
+            assert quant_bounds(recipe, source) == QUANT_BOUNDS[recipe]
 
 
 def test_float32_bundle_passes_check(bundles, capsys):
