@@ -12,16 +12,18 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
-from linkvla.core.embedded import DEFAULT_MODEL_DIR, TINY_TOKENIZER, default_weights_id
+from linkvla.core.embedded import DEFAULT_MODEL_DIR, TINY_TEXT_VOCAB, TINY_TOKENIZER, default_weights_id
 from linkvla.runtime.cache import bundle_problem, cached_bundle, default_bundle_dir
 
 from .bundle import write_bundle
 from .check import check_golden_into_manifest
 from .checkpoint import load_checkpoint
-from .config import preset
+from .config import LinkVLAConfig, preset
 from .model import LinkVLA, init_weights
+from .qwen2_tokenizer import qwen2_vocabulary, tokenizer_from_slow_files
 
 
 def default_source() -> dict:
@@ -53,15 +55,32 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
             path.rename(broken)  # aside first: a crash while deleting must not leave a half bundle under the name
             shutil.rmtree(broken)
         print(f"linkvla: exporting the {model} model ({recipe}) to {path} (once)", file=sys.stderr)
-        if model == "default":
-            net, tokenizer = default_model()
-            source, cases = default_source(), 6
-        else:
-            net, tokenizer = init_weights(LinkVLA(preset(model)), seed=0).eval(), TINY_TOKENIZER
-            source, cases = {"kind": "random", "preset": model, "seed": 0}, 1
-        write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases)
+        with tempfile.TemporaryDirectory(prefix="linkvla-vocab-") as workdir:
+            if model == "default":
+                net, tokenizer = default_model()
+                source, cases = default_source(), 6
+            else:
+                tokenizer = preset_tokenizer(preset(model), Path(workdir))
+                net = init_weights(LinkVLA(preset(model)), seed=0).eval()
+                source, cases = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}, 1
+            write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases)
         check_golden_into_manifest(path)
     return path
+
+
+def preset_tokenizer(cfg: LinkVLAConfig, workdir: Path) -> Path:
+    """The tokenizer file a preset's random-weight bundle is exported with: the tiny tokenizer for the tiny
+    vocabulary; otherwise Qwen2's with InternVL2's added tokens (export/qwen2_tokenizer.py), written into
+    workdir, so real-size prompts have the lengths a real checkpoint gives them."""
+    if cfg.language.text_vocab == TINY_TEXT_VOCAB:
+        return TINY_TOKENIZER
+    tok = tokenizer_from_slow_files(qwen2_vocabulary(workdir))
+    if tok.get_vocab_size(with_added_tokens=True) != cfg.language.text_vocab:
+        raise ValueError(f"preset {cfg.name!r}: Qwen2's tokenizer has {tok.get_vocab_size(with_added_tokens=True)} "
+                         f"tokens, the preset's text vocabulary {cfg.language.text_vocab}")
+    out = workdir / "qwen2-internvl2-tokenizer.json"
+    tok.save(str(out))
+    return out
 
 
 @contextlib.contextmanager

@@ -21,12 +21,19 @@ def cache_dir() -> Path:
     return Path(os.environ.get("LINKVLA_CACHE", Path.home() / ".cache" / "linkvla-edge"))
 
 
+# How a preset's stand-in bundle is made (random weights from seed 0, the preset's tokenizer); a new value
+# when that changes. 2: the real-size presets tokenize with Qwen2's vocabulary (before: the tiny tokenizer).
+PRESET_BUNDLE_REVISION = 2
+
+
 def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
     """The cache folder of an exported default (or preset) bundle. It is named by the bundle format version,
-    and the default's also by its weights' hash, so neither a newer toolkit nor a retrained default ever
-    meets a stale bundle."""
+    and the default's also by its weights' hash (a preset's by PRESET_BUNDLE_REVISION), so neither a newer
+    toolkit nor a retrained default ever meets a stale bundle."""
     name = f"{model}-{linkvla.__version__}-b{BUNDLE_VERSION}-{recipe}"
-    if model == "default":
+    if model != "default":
+        name += f"-r{PRESET_BUNDLE_REVISION}"
+    else:
         try:
             name += f"-{default_weights_id()}"
         except MissingAssetError as e:
