@@ -88,7 +88,10 @@ def checkpoint_tokenizer(ckpt: CheckpointDir, cfg: LinkVLAConfig) -> Tokenizer:
     """The checkpoint's tokenizer (its tokenizer.json, else built from Qwen2's slow-tokenizer files),
     checked against the model: the prompt's special tokens present, every id inside the text vocabulary."""
     if ckpt.tokenizer == "tokenizer.json":
-        tok = Tokenizer.from_file(str(ckpt.path / "tokenizer.json"))
+        try:
+            tok = Tokenizer.from_file(str(ckpt.path / "tokenizer.json"))
+        except Exception as e:  # noqa: BLE001 - `tokenizers` raises plain Exception for a file it cannot parse
+            raise CheckpointError(f"{ckpt.path / 'tokenizer.json'} is not a `tokenizers` file: {e}") from None
     else:
         try:
             tok = tokenizer_from_slow_files(ckpt.path)
@@ -135,6 +138,10 @@ class Tensors:
         lost = sorted(set(self.pairs) - set(self.shapes))
         if lost:
             raise CheckpointError(f"LoRA pairs for weights the checkpoint does not have: {lost[:5]}")
+        misfit = [f"{k}: B A is {(p.b.shape[0], p.a.shape[1])}, the weight {self.shapes[k]}"
+                  for k, p in sorted(self.pairs.items()) if (p.b.shape[0], p.a.shape[1]) != self.shapes[k]]
+        if misfit:
+            raise CheckpointError(f"LoRA pairs that do not fit their weights (an adapter of another model?): {misfit[:5]}")
 
     def _add(self, key: str, f: Path | None, shape: tuple, lora_keys: dict) -> None:
         if ".lora_" in key:

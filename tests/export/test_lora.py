@@ -113,6 +113,16 @@ def test_adapters_that_cannot_be_merged_exactly_are_refused(base, tmp_path, caps
         _config(tmp_path / "b", **changes)
         with pytest.raises(AdapterError, match=message):
             read_adapter(tmp_path / "b")
+    from linkvla.export.checkpoint import CheckpointError
+    from safetensors.torch import load_file, save_file
+
+    weights = load_file(str(tmp_path / "a" / "adapter_model.safetensors"))
+    key = next(k for k in weights if k.endswith("layers.0.self_attn.q_proj.lora_B.weight"))
+    weights[key.replace("layers.0.self_attn.q_proj", "layers.0.self_attn.k_proj")] = weights.pop(key)  # B of q on k
+    weights[key.replace("lora_B", "lora_A").replace("q_proj", "k_proj")] = weights.pop(key.replace("lora_B", "lora_A"))
+    save_file(weights, str(tmp_path / "a" / "adapter_model.safetensors"))
+    with pytest.raises(CheckpointError, match="do not fit their weights"):
+        import_internvl(ckpt, name="tiny", lora=tmp_path / "a")
     (tmp_path / "a" / "adapter_config.json").unlink()
     with pytest.raises(AdapterError, match="no adapter_config.json; expected a PEFT adapter directory"):
         read_adapter(tmp_path / "a")

@@ -106,3 +106,10 @@ def test_tokenizer_files_of_another_model_are_refused_before_any_graph(published
     (ckpt / "tokenizer_config.json").write_text("{}")
     assert export_main([str(ckpt), "-o", str(tmp_path / "out")]) == 1
     assert "lacks the chat-template special tokens" in capsys.readouterr().err
+
+
+def test_an_unreadable_tokenizer_json_is_named(published, tmp_path, capsys):
+    ckpt = shutil.copytree(published, tmp_path / "ckpt")
+    (ckpt / "tokenizer.json").write_text('{"version": "1.0", "model": ')
+    assert export_main([str(ckpt), "-o", str(tmp_path / "out")]) == 1
+    assert "tokenizer.json is not a `tokenizers` file" in capsys.readouterr().err
