@@ -13,6 +13,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from linkvla.core.embedded import DEFAULT_MODEL_DIR, TINY_TEXT_VOCAB, TINY_TOKENIZER, default_weights_id
@@ -55,6 +56,11 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
             path.rename(broken)  # aside first: a crash while deleting must not leave a half bundle under the name
             shutil.rmtree(broken)
         print(f"linkvla: exporting the {model} model ({recipe}) to {path} (once)", file=sys.stderr)
+        t0 = time.perf_counter()
+
+        def progress(step: str) -> None:  # minutes at real size: say where it is
+            print(f"linkvla:   [{time.perf_counter() - t0:5.0f} s] {step}", file=sys.stderr, flush=True)
+
         with tempfile.TemporaryDirectory(prefix="linkvla-vocab-") as workdir:
             if model == "default":
                 net, tokenizer = default_model()
@@ -63,7 +69,8 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
                 tokenizer = preset_tokenizer(preset(model), Path(workdir))
                 net = init_weights(LinkVLA(preset(model)), seed=0).eval()
                 source, cases = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}, 1
-            write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases)
+            write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases, progress=progress)
+        progress("golden check")
         check_golden_into_manifest(path)
     return path
 

@@ -215,7 +215,8 @@ def main() -> None:
     p.add_argument("bundle", nargs="?", type=Path, help="a real-size bundle (default: the cached internvl2-1b int8)")
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--prompt-tokens", type=int, default=560, help="prefill length (the 2-tile planning prompt)")
+    p.add_argument("--prompt-tokens", type=int, default=548,
+                   help="prefill length (the 2-tile planning prompt in Qwen2's tokens, docs/performance.md)")
     p.add_argument("--skip-vision", action="store_true", help="leave out the vision peers (the slowest part of the run)")
     args = p.parse_args()
     os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.threads])

@@ -15,6 +15,7 @@ from linkvla.export.qwen2_tokenizer import (
     bytes_to_unicode,
     qwen2_ranks,
     ranks_to_vocab_merges,
+    read_tiktoken,
     tokenizer_from_slow_files,
     write_vocab_merges,
 )
@@ -130,3 +131,28 @@ def test_a_malformed_merges_line_names_file_and_line(tmp_path, qwen2_vocab):
         f.write("a b c\n")
     with pytest.raises(TokenizerFilesError, match=r"merges.txt:151389: expected two space-separated symbols"):
         tokenizer_from_slow_files(bad)
+
+
+def test_a_malformed_tiktoken_line_names_file_and_line(tmp_path):
+    (tmp_path / "r.tiktoken").write_bytes(b"YQ== 0\nYg== 1\nnot-base64! 2\n")
+    with pytest.raises(TokenizerFilesError, match=r"r.tiktoken:3: expected `base64-token rank`"):
+        read_tiktoken(tmp_path / "r.tiktoken")
+
+
+def test_the_real_size_preset_prompt_has_qwen2_lengths(tmp_path):
+    import numpy as np
+    from linkvla.core.embedded import TINY_TOKENIZER
+    from linkvla.core.prompt import build_prompt, load_tokenizer
+    from linkvla.export.config import preset
+    from linkvla.export.default import preset_tokenizer
+
+    assert preset_tokenizer(preset("tiny"), tmp_path) == TINY_TOKENIZER
+    cfg = preset("internvl2-1b")
+    tok = load_tokenizer(preset_tokenizer(cfg, tmp_path))
+    assert tok.get_vocab_size(with_added_tokens=True) == cfg.language.text_vocab == 151_655
+    prompt = build_prompt(tok, cfg.layout, cfg.action.codebook(), n_image_tokens=512, speed=6.0,
+                          target=np.array([[30.0, -2.0]]), instruction="go faster")
+    # By hand, in Qwen2's pieces: <|im_start|> user \n | <img> 512 x <IMG_CONTEXT> </img> |
+    # \n Current ␣speed : ␣ 6 . 0 ␣m /s . | ␣Target ␣waypoints : | 1 action token | ␣Instruction : ␣go ␣faster . |
+    # ␣Predict ␣the ␣waypoints . <|im_end|> \n | <|im_start|> assistant \n | 2 goal tokens
+    assert len(prompt.ids) == 3 + 514 + 11 + 3 + 1 + 5 + 6 + 3 + 2 == 548
