@@ -90,6 +90,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
             "threads": profile.threads, "backends": engine.phases.backends,
-            "prefill_chunk": profile.prefill_chunk, "frames": frames, "warmup": warmup, "phases_ms": stats,
+            "prefill_chunk": profile.prefill_chunk, "prompt_tokens": prompt_tokens, "frames": frames, "warmup": warmup,
+            "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
             "throughput_gops": throughput, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}

@@ -84,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         if phase in report["phases_ms"]:
             s = report["phases_ms"][phase]
             print(f"  {phase:<14} p50 {s['p50']:9.2f}  p90 {s['p90']:9.2f}  p99 {s['p99']:9.2f} ms")
-    print(f"  peak RSS {report['peak_rss_mb']:.0f} MB (bundle {report['bundle_mb']:.0f} MB); throughput GOPS "
-          f"{report['throughput_gops']}")
+    print(f"  prompt {report['prompt_tokens']} tokens; peak RSS {report['peak_rss_mb']:.0f} MB (bundle "
+          f"{report['bundle_mb']:.0f} MB); throughput GOPS {report['throughput_gops']}")
     print(f"report: {out}" + (f" and {png}" if png else ""))
     if failures:
         for f in failures:

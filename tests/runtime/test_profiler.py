@@ -90,6 +90,14 @@ def test_tiny_profile_runs_and_reports(bundles, tmp_path):
     assert r["frames"] == 50 and len(r["cores"]) == 2
     assert {"p50", "p90", "p99"} == set(r["phases_ms"]["total"]) and r["phases_ms"]["action"]["p50"] > 0
     assert r["throughput_gops"]["prefill"] > 0 and report.with_suffix(".png").stat().st_size > 10_000
+    # the prompt it planned with, counted: the image tokens, then the text of FRAME_INPUTS in the bundle's tokens
+    from linkvla.runtime import Engine
+    from linkvla.runtime.profile_run import FRAME_INPUTS
+
+    engine = Engine.load(bundles["int8"], threads=1)
+    text = engine.tokenizer.encode(f"Instruction: {FRAME_INPUTS['instruction']}.", add_special_tokens=False).ids
+    assert engine.n_image_tokens + len(text) < r["prompt_tokens"] < engine.n_image_tokens + 60
+    assert f"prompt {r['prompt_tokens']} tokens" in out.stdout
 
 
 def test_an_impossible_budget_fails_naming_the_phase(bundles, tmp_path):
