@@ -38,18 +38,25 @@ from linkvla.core.can_layout import (
 )
 
 DBC_FILE = Path(__file__).parent / "assets" / "linkvla.dbc"
+LOG_ONLY_CHANNEL = "linkvla"  # the channel name a --can-log without --can writes (no bus is named)
 
 
 def load_dbc() -> cantools.database.can.Database:
     return cantools.database.load_file(str(DBC_FILE))
 
 
-def parse_bus(spec: str, fd: bool = False) -> can.BusABC:
-    """'INTERFACE:CHANNEL' (socketcan:can0, virtual:test, udp_multicast:239.74.163.2) -> an open python-can bus."""
+def bus_channel(spec: str) -> str:
+    """The channel of 'INTERFACE:CHANNEL' (socketcan:can0 -> can0), or ValueError saying what was expected."""
     interface, sep, channel = spec.partition(":")
     if not sep or not interface or not channel:
         raise ValueError(f"--can expects INTERFACE:CHANNEL, for example socketcan:can0 or virtual:vcan0; got {spec!r}")
-    return can.Bus(interface=interface, channel=channel, fd=fd)
+    return channel
+
+
+def parse_bus(spec: str, fd: bool = False) -> can.BusABC:
+    """'INTERFACE:CHANNEL' (socketcan:can0, virtual:test, udp_multicast:239.74.163.2) -> an open python-can bus."""
+    channel = bus_channel(spec)
+    return can.Bus(interface=spec.partition(":")[0], channel=channel, fd=fd)
 
 
 def protect(frame_id: int, data: bytearray, counter: int) -> bytes:
@@ -134,8 +141,9 @@ class CanSender:
 
     def __init__(self, bus: can.BusABC, *, fd: bool = False, heartbeat_s: float = HEARTBEAT_MS / 1000,
                  deadline_s: float = DEADLINE_MS / 1000,
-                 counters=None, logger: can.Listener | None = None):
+                 counters=None, logger: can.Listener | None = None, channel: str | None = None):
         self.bus, self.encoder = bus, Encoder(fd=fd)
+        self.channel = channel  # the bus's channel name (can0), written into the log with each frame
         self.heartbeat_s, self.deadline_s = heartbeat_s, deadline_s
         self.counters = counters  # the service's counters: dropped / malformed for the heartbeat
         self.logger = logger
@@ -163,7 +171,9 @@ class CanSender:
         """One frame on the bus, then in the log. A frame the bus refuses is counted and lost: sent later it
         would carry a stale plan, and the receiver's E2E counter check sees the gap. The next heartbeat
         goes out on time whether or not the bus has come back."""
-        msg.timestamp = time.time()
+        msg.timestamp = time.time()  # epoch seconds: log readers (log2asc, candump -r) take 0 for "no time"
+        msg.is_rx = False  # python-can's default is received; a log of what this node sent must say transmitted
+        msg.channel = self.channel
         try:
             self.bus.send(msg)
         except (can.CanError, OSError) as e:

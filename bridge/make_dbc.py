@@ -13,6 +13,7 @@ from pathlib import Path
 from linkvla.core.can_layout import (
     FD_POINTS,
     HEADER,
+    HEARTBEAT_MS,
     MESSAGE_NAMES,
     PATH_POINT,
     PLAN_FD,
@@ -68,8 +69,16 @@ def build() -> str:
         f'CM_ BO_ {STATUS} "Heartbeat at a fixed rate, sent also while the model computes; State says whether the last plan is still fresh.";',
         f'CM_ BO_ {PLAN_FD} "CAN FD: {FD_POINTS} waypoints per frame, frame FrameIndex of NumFrames, points in the order of {MESSAGE_NAMES[POINT]}.";',
         'BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","StandardCAN_FD","ExtendedCAN_FD";',
+        # BusType "CAN FD": the network may carry FD frames (LINKVLA_PLAN_FD); the classic messages keep
+        # VFrameFormat StandardCAN and go out unchanged on a classic bus. GenMsgCycleTime: the heartbeat's period.
+        'BA_DEF_ "BusType" STRING ;',
+        'BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;',
         'BA_DEF_DEF_ "VFrameFormat" "StandardCAN";',
+        'BA_DEF_DEF_ "BusType" "CAN";',
+        'BA_DEF_DEF_ "GenMsgCycleTime" 0;',
+        'BA_ "BusType" "CAN FD";',
         f'BA_ "VFrameFormat" BO_ {PLAN_FD} 14;',
+        f'BA_ "GenMsgCycleTime" BO_ {STATUS} {HEARTBEAT_MS};',
         f"VAL_ {HEADER} Status {status_values} ;",
         f"VAL_ {PLAN_FD} Status {status_values} ;",
         f'VAL_ {POINT} Kind {PATH_POINT} "PATH" {SPEED_POINT} "SPEED" ;',

@@ -258,7 +258,7 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
 
     import zenoh
 
-    from .canbus import parse_bus
+    from .canbus import LOG_ONLY_CHANNEL, bus_channel, parse_bus
 
     keys = Keys.under(config.prefix, camera=config.camera_key)
     try:
@@ -281,11 +281,12 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
                 bus.shutdown()
             return 2
         if bus is None:  # no bus named: a private virtual bus, so the frames go to the log only
-            bus = can.Bus(interface="virtual", channel=f"linkvla-log-{id(logger)}", fd=can_opts.fd)
+            bus = can.Bus(interface="virtual", channel=f"{LOG_ONLY_CHANNEL}-{id(logger)}", fd=can_opts.fd)
     sender = None
     if bus is not None:
         sender = CanSender(bus, fd=can_opts.fd, heartbeat_s=config.heartbeat_ms / 1000,
-                           deadline_s=config.deadline_ms / 1000, logger=logger)
+                           deadline_s=config.deadline_ms / 1000, logger=logger,
+                           channel=bus_channel(can_opts.bus) if can_opts.bus else LOG_ONLY_CHANNEL)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -43,7 +43,7 @@ FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
 
 def source_model(bundle: Bundle):
     """The PyTorch model the bundle was exported from: the peers run on the same weights."""
-    from linkvla.export.checkpoint import load_checkpoint
+    from linkvla.export.checkpoint import import_internvl, load_checkpoint
     from linkvla.export.config import preset
     from linkvla.export.default import default_model, default_source
     from linkvla.export.model import LinkVLA, init_weights
@@ -53,6 +53,8 @@ def source_model(bundle: Bundle):
         return init_weights(LinkVLA(preset(source["preset"])), seed=source["seed"]).eval()
     if source.get("kind") == "checkpoint":
         return load_checkpoint(source["path"])
+    if source.get("kind") == "internvl":  # a published checkpoint directory, with the LoRA it was exported with
+        return import_internvl(source["path"], lora=source.get("lora", {}).get("path")).model
     if source == default_source():
         return default_model()[0]
     raise SystemExit(f"bench_peers: the bundle's source {source} cannot be rebuilt here")

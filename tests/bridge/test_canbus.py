@@ -203,3 +203,30 @@ def test_a_full_disk_stops_the_log_not_the_bus(capsys):
     assert log.written == 3 and "No space left on device" in sender.log_error and sender.logger is None
     assert len(msgs) >= 10 and sender.frames_sent == len(msgs)  # the bus went on after the log stopped
     assert "CAN log stopped after 3 frames" in capsys.readouterr().err
+
+
+def test_the_log_says_transmitted_on_the_bus_channel_at_epoch_times(tmp_path):
+    bus = can.Bus(interface="virtual", channel="logged")
+    path = tmp_path / "plans.log"
+    logger = can.Logger(str(path))
+    t0 = time.time()
+    sender = canbus.CanSender(bus, heartbeat_s=0.02, logger=logger, channel="can7").start()
+    sender.submit(_plan(tid=3))
+    time.sleep(0.2)
+    sender.stop()
+    logger.stop()
+    bus.shutdown()
+    lines = path.read_text().splitlines()
+    assert lines and all(line.split()[1] == "can7" and line.endswith(" T") for line in lines), lines[:3]
+    msgs = list(can.LogReader(str(path)))
+    assert len(msgs) == len(lines) and not any(m.is_rx for m in msgs)
+    assert all(t0 <= m.timestamp <= time.time() for m in msgs)  # epoch seconds, not seconds since start
+    checker = Checker()  # and the logged frames still decode to the plan
+    assert [t["trajectory_id"] for m in msgs for t in checker.feed(m)] == [3]
+
+
+def test_the_dbc_declares_an_fd_network_and_the_heartbeat_period():
+    db = canbus.load_dbc()
+    assert db.dbc.attributes["BusType"].value == "CAN FD"
+    assert db.get_message_by_frame_id(layout.STATUS).cycle_time == layout.HEARTBEAT_MS
+    assert [m.name for m in db.messages if m.is_fd] == [db.get_message_by_frame_id(layout.PLAN_FD).name]
