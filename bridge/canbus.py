@@ -141,7 +141,8 @@ class CanSender:
 
     def __init__(self, bus: can.BusABC, *, fd: bool = False, heartbeat_s: float = HEARTBEAT_MS / 1000,
                  deadline_s: float = DEADLINE_MS / 1000,
-                 counters=None, logger: can.Listener | None = None, channel: str | None = None):
+                 counters=None, logger: can.Listener | None = None, channel: str | None = None,
+                 recorder: can.Listener | None = None):
         self.bus, self.encoder = bus, Encoder(fd=fd)
         self.channel = channel  # the bus's channel name (can0), written into the log with each frame
         self.heartbeat_s, self.deadline_s = heartbeat_s, deadline_s
@@ -159,6 +160,7 @@ class CanSender:
         self.send_errors = 0  # frames the bus refused (buffer full, interface down): lost, not retried
         self.last_send_error: str | None = None
         self.log_error: str | None = None  # set when the log stopped (a full disk): the bus goes on without it
+        self.recorder = recorder  # bridge/recording.Recorder: the frames sent, into the drive's recording
 
     def start(self) -> "CanSender":
         self._thread.start()
@@ -187,6 +189,13 @@ class CanSender:
             except OSError as e:  # a full disk, a removed medium: stop logging, keep driving the bus
                 self.log_error = f"CAN log stopped after {self.frames_sent - 1} frames: {e}"
                 self.logger = None
+                print(f"linkvla-run: {self.log_error}; plans still go out on CAN and zenoh", file=sys.stderr)
+        if self.recorder is not None:
+            try:
+                self.recorder.on_message_received(msg)
+            except OSError as e:  # as for the log: the bus goes on without the recording
+                self.log_error = f"recording of CAN frames stopped after {self.frames_sent - 1} frames: {e}"
+                self.recorder = None
                 print(f"linkvla-run: {self.log_error}; plans still go out on CAN and zenoh", file=sys.stderr)
 
     def _heartbeat(self, now: float) -> None:

@@ -46,6 +46,7 @@ class ServiceConfig:
     initial: InitialState = field(default_factory=InitialState)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     can: CanOptions = field(default_factory=CanOptions)
+    record: Path | None = None  # a rosbag2 MCAP recording of frames, inputs, plans and CAN frames (bridge/recording.py)
 
     def __post_init__(self) -> None:
         if not self.prefix.strip("/"):
@@ -88,4 +89,5 @@ def service_config(args: argparse.Namespace, *, plan: str, cot: bool, initial: I
         deadline = DEADLINE_MS
     return ServiceConfig(prefix=args.prefix or f"linkvla/{args.vehicle_id}", camera_key=args.camera_key,
                          deadline_ms=deadline, heartbeat_ms=args.heartbeat_ms, plan=plan, cot=cot,
-                         initial=initial, zenoh=zenoh_options(args), can=can_options(args))
+                         initial=initial, zenoh=zenoh_options(args), can=can_options(args),
+                         record=getattr(args, "record", None))

@@ -88,9 +88,10 @@ def apply_input(state: dict, name: str, value) -> dict:
 
 class PlanService:
     def __init__(self, engine: Engine, session, keys: Keys, *, sender: CanSender | None = None, plan: str = "c2f",
-                 cot: bool = False, initial: InitialState = NO_INPUTS_YET):
+                 cot: bool = False, initial: InitialState = NO_INPUTS_YET, recorder=None):
         self.engine, self.session, self.keys, self.sender, self.plan_kind = engine, session, keys, sender, plan
         self.cot = cot
+        self.recorder = recorder  # bridge/recording.Recorder: each planned frame, its inputs and its plan
         self.counters = Counters()
         if sender is not None:
             sender.counters = self.counters
@@ -243,6 +244,10 @@ class PlanService:
         self._pub["json"].put(payloads.plan_json(record))
         self._pub["bin"].put(payloads.plan_binary(record))
         self._pub["ros"].put(payloads.plan_ros_path(record))
+        if self.recorder is not None:  # after publishing: recording never delays a plan
+            stamp = record["frame_stamp_ns"]
+            self.recorder.frame(stamp, frame.image, payload if frame.kind in ("jpeg", "png") else None, inputs)
+            self.recorder.plan(stamp, record)
         if self.sender is not None:
             self._trajectory_id = (self._trajectory_id + 1) % 256
             self.sender.submit(PlanFrameInput(
@@ -282,17 +287,28 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
             return 2
         if bus is None:  # no bus named: a private virtual bus, so the frames go to the log only
             bus = can.Bus(interface="virtual", channel=f"{LOG_ONLY_CHANNEL}-{id(logger)}", fd=can_opts.fd)
+    recorder = None
+    if config.record is not None:
+        from .recording import Recorder, RecordingError
+
+        try:
+            recorder = Recorder(config.record)
+        except RecordingError as e:
+            print(f"linkvla-run: {e}", file=sys.stderr)
+            if bus is not None:
+                bus.shutdown()
+            return 2
     sender = None
     if bus is not None:
         sender = CanSender(bus, fd=can_opts.fd, heartbeat_s=config.heartbeat_ms / 1000,
-                           deadline_s=config.deadline_ms / 1000, logger=logger,
+                           deadline_s=config.deadline_ms / 1000, logger=logger, recorder=recorder,
                            channel=bus_channel(can_opts.bus) if can_opts.bus else LOG_ONLY_CHANNEL)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     session = zenoh.open(config.zenoh.config())
     service = PlanService(engine, session, keys, sender=sender, plan=config.plan, cot=config.cot,
-                          initial=config.initial).start()
+                          initial=config.initial, recorder=recorder).start()
     if sender is not None:
         sender.start()
     print(json.dumps({"serving": config.prefix, "keys": asdict(keys), "can": can_opts.bus, "can_log": can_opts.log,
@@ -308,5 +324,8 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
             bus.shutdown()
         if logger is not None:
             logger.stop()
+        if recorder is not None:
+            recorder.close()
+            final["recorded"] = recorder.counts
         print(json.dumps({"stopped": final}), flush=True)
     return 0

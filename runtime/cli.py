@@ -5,6 +5,8 @@
     linkvla-run BUNDLE --video drive.mp4 --plan ar --json plans.jsonl
     linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --explain plan.json   # caption a trajectory
     linkvla-run BUNDLE --zenoh --listen tcp/127.0.0.1:7447 --can socketcan:can0     # the service (docs/bridge.md)
+    linkvla-run BUNDLE --images frames/ --record drive          # a rosbag2 MCAP recording of inputs and plans
+    linkvla-run BUNDLE --replay drive --rate max                 # re-plan a recording, compared with its plans
 """
 
 from __future__ import annotations
@@ -12,7 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -50,15 +54,27 @@ def default_bundle(recipe: str = "int8", model: str = "default") -> Path:
     return ensure_default_bundle(recipe, model)
 
 
-def _frames(args) -> Iterator[tuple[str, np.ndarray | Exception]]:
+@dataclass
+class FrameIn:
+    name: str
+    image: np.ndarray | Exception
+    encoded: bytes | None = None  # the file's bytes (JPEG, PNG), recorded as they are
+    stamp_ns: int | None = None  # the recording's time of a replayed frame
+    inputs: dict | None = None  # a replayed frame's recorded inputs
+    recorded: dict | None = None  # a replayed frame's recorded plan
+
+
+def _frames(args) -> Iterator[FrameIn]:
     if args.image:
-        yield Path(args.image).name, _read(args.image)
+        yield FrameIn(Path(args.image).name, _read(args.image), _bytes(args.image))
     elif args.images:
         files = sorted(p for p in Path(args.images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
             raise InputError(f"no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in {args.images}")
         for f in files:
-            yield f.name, _read(f)
+            yield FrameIn(f.name, _read(f), _bytes(f))
+    elif args.replay:
+        yield from _replayed(args)
     else:
         cap = cv2.VideoCapture(str(args.video))
         if not cap.isOpened():
@@ -68,9 +84,31 @@ def _frames(args) -> Iterator[tuple[str, np.ndarray | Exception]]:
             ok, frame = cap.read()
             if not ok:
                 break
-            yield f"{Path(args.video).name}#{i}", frame
+            yield FrameIn(f"{Path(args.video).name}#{i}", frame)
             i += 1
         cap.release()
+
+
+def _replayed(args) -> Iterator[FrameIn]:
+    """A recording's frames, paced at --rate times the recorded speed (max: as fast as they plan)."""
+    from linkvla.bridge.recording import TOPICS, RecordingError, read_recording
+
+    try:
+        start = first = None
+        for i, f in enumerate(read_recording(args.replay, args.camera_topic or TOPICS["camera"][0])):
+            if args.rate != "max":
+                start, first = (start or time.monotonic()), (first if first is not None else f.stamp_ns)
+                time.sleep(max(0.0, start + (f.stamp_ns - first) / 1e9 / args.rate - time.monotonic()))
+            yield FrameIn(f"{args.replay.name}#{i}", f.image, stamp_ns=f.stamp_ns, inputs=f.inputs, recorded=f.plan)
+    except RecordingError as e:
+        raise InputError(str(e)) from None
+
+
+def _bytes(path: Path) -> bytes | None:
+    try:
+        return Path(path).read_bytes()
+    except OSError:
+        return None
 
 
 def _read(path) -> np.ndarray | Exception:
@@ -110,6 +148,9 @@ def _parser() -> argparse.ArgumentParser:
     src.add_argument("--image", type=Path, help="one image file")
     src.add_argument("--images", type=Path, help="a directory of image files, in name order")
     src.add_argument("--video", type=Path, help="a video file")
+    src.add_argument("--replay", type=Path, metavar="BAG",
+                     help="re-plan the frames of a rosbag2 recording (this toolkit's --record, or any with a "
+                          "sensor_msgs/CompressedImage topic), compared with the plans it recorded")
     p.add_argument("--speed", type=float, default=0.0, help="ego speed in m/s (default 0)")
     nav = p.add_mutually_exclusive_group()
     nav.add_argument("--target", type=_point, help="navigation target X,Y in metres, ego frame (x forward, y right)")
@@ -121,6 +162,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="instead of planning, caption this trajectory: a JSON object (or the first line of a JSON-lines "
                         "file, as --json writes) with 'path' (20 x 2) and 'speed_waypoints' (10 x 2) in metres")
     p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
+    p.add_argument("--record", type=Path, metavar="DIR",
+                   help="record every frame, its inputs and its plan (and with --zenoh the CAN frames sent) as a "
+                        "rosbag2 bag in MCAP storage: DIR/metadata.yaml + DIR/DIR_0.mcap (docs/bridge.md, Recording)")
+    p.add_argument("--rate", type=_rate, default=1.0, metavar="R|max",
+                   help="--replay at R times the recorded speed (default 1.0), or max: as fast as it plans")
+    p.add_argument("--camera-topic", default=None, metavar="TOPIC",
+                   help="--replay: the CompressedImage topic (default this toolkit's /linkvla/camera/image/compressed)")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
     p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime",
@@ -130,6 +178,18 @@ def _parser() -> argparse.ArgumentParser:
                         f"(default {DEFAULT_PREFILL_CHUNK}; faster at real size, docs/runtime.md)")
     add_service_args(p)
     return p
+
+
+def _rate(text: str) -> float | str:
+    if text == "max":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive factor (1.0: the recorded speed) or max, got {text!r}")
+    return value
 
 
 def _prefill_chunk(text: str) -> int | None:
@@ -170,8 +230,8 @@ def _serve(engine: Engine, config: ServiceConfig) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.zenoh == bool(args.image or args.images or args.video):
-        parser.error("give one of --image, --images, --video, or --zenoh to run as a service")
+    if args.zenoh == bool(args.image or args.images or args.video or args.replay):
+        parser.error("give one of --image, --images, --video, --replay, or --zenoh to run as a service")
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
@@ -192,26 +252,43 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     if args.overlay:
         args.overlay.mkdir(parents=True, exist_ok=True)
-    sink = open(args.json, "w") if args.json else None
-    failed = 0
     try:
-        frames = _frames(args)
-        for i, (name, frame) in enumerate(frames):
+        recorder = _recorder(args.record)
+    except ValueError as e:
+        print(f"linkvla-run: {e}", file=sys.stderr)
+        return 2
+    sink = open(args.json, "w") if args.json else None
+    failed: list[str] = []
+    compared: list[dict] = []
+    started, count = time.monotonic(), 0
+    try:
+        for i, f in enumerate(_frames(args)):
+            name, frame, count = f.name, f.image, i + 1
+            stamp = f.stamp_ns if f.stamp_ns is not None else time.time_ns()
+            inputs = _inputs(args, target, f.inputs)
             try:
                 if isinstance(frame, Exception):
                     raise frame
-                nav = {"target": target if not args.command else None, "command": args.command}
+                nav = {"target": inputs["target"], "command": inputs["command"]}
                 if trajectory is not None:
-                    explained = engine.explain(frame, speed=args.speed, path=trajectory[0], speed_waypoints=trajectory[1], **nav)
+                    explained = engine.explain(frame, speed=inputs["speed"], path=trajectory[0], speed_waypoints=trajectory[1], **nav)
                     record = {"frame": i, "source": name, **explained.to_dict()}
                 else:
-                    plan = engine.plan(frame, speed=args.speed, instruction=args.instruction, plan=args.plan, cot=args.cot, **nav)
-                    record = {"frame": i, "source": name, **plan.to_dict()}
+                    plan = engine.plan(frame, speed=inputs["speed"], instruction=inputs["instruction"], plan=args.plan,
+                                       cot=args.cot, **nav)
+                    record = {"frame": i, "source": name, **({"stamp_ns": stamp} if recorder or args.replay else {}),
+                              **plan.to_dict()}
+                    if f.recorded is not None:
+                        record["replay"] = compare_plans(record, f.recorded)
+                        compared.append(record["replay"])
+                    if recorder is not None:
+                        recorder.frame(stamp, frame, f.encoded, inputs)
+                        recorder.plan(stamp, record)
                 if args.overlay and trajectory is None:
                     cv2.imwrite(str(args.overlay / f"{Path(name).stem.replace('#', '_')}.png"),
                                 draw(frame, plan, engine.bundle.image["camera"]))
             except (InputError, PromptError) as e:
-                failed += 1
+                failed.append(name)
                 record = {"frame": i, "source": name, "valid": False, "error": str(e)}
                 print(f"linkvla-run: {name}: {e}", file=sys.stderr)
             line = json.dumps(record)
@@ -223,13 +300,58 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr, flush=True)
         if not args.image:
             print(file=sys.stderr)
+        if args.replay:
+            _replay_summary(count, time.monotonic() - started, compared, args.rate)
     except InputError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
     finally:
         if sink:
             sink.close()
+        if recorder is not None:
+            recorder.close()
+            print(f"linkvla-run: recorded {args.record} ({recorder.counts['camera']} frames)", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _inputs(args, target, recorded: dict | None) -> dict:
+    """What a frame is planned with: a replayed frame's recorded inputs where the recording has them, else the flags."""
+    flags = {"speed": args.speed, "target": target if not args.command else None, "command": args.command,
+             "instruction": args.instruction}
+    if recorded is None:
+        return flags
+    if recorded["target"] is None and recorded["command"] is None:  # no navigation recorded: the flags'
+        recorded = {**recorded, "target": flags["target"], "command": flags["command"]}
+    return {k: recorded[k] if recorded.get(k) is not None else (flags[k] if k in ("speed", "instruction") else None)
+            for k in flags}
+
+
+def _recorder(path: Path | None):
+    if path is None:
+        return None
+    try:
+        from linkvla.bridge.recording import Recorder
+    except ImportError as e:
+        raise ValueError(f"--record needs the bridge extra ({e}); pip install 'linkvla-edge[bridge]'") from None
+    return Recorder(path)
+
+
+def compare_plans(plan: dict, recorded: dict) -> dict:
+    from linkvla.bridge.recording import compare
+
+    return compare(plan, recorded)
+
+
+def _replay_summary(frames: int, seconds: float, compared: list[dict], rate) -> None:
+    same = sum(c["tokens_equal"] for c in compared)
+    text = f"linkvla-run: replayed {frames} frames in {seconds:.1f} s"
+    if rate == "max" and seconds > 0:
+        text += f" ({frames / seconds:.2f} frames/s)"
+    if compared:
+        text += (f"; against the recorded plans: {same} of {len(compared)} with identical tokens, token agreement "
+                 f"{np.mean([c['token_agreement'] for c in compared]):.3f}, mean waypoint deviation "
+                 f"{np.mean([c['deviation_m']['mean'] for c in compared]):.3f} m")
+    print(text, file=sys.stderr)
 
 
 if __name__ == "__main__":
