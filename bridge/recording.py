@@ -1,7 +1,7 @@
 """Recordings of drives: rosbag2 bags in MCAP storage, written and read with rosbags (docs/bridge.md, "Recording").
 
-A recording is what `ros2 bag record -s mcap -o DRIVE` writes: the directory DRIVE with `metadata.yaml` and
-`DRIVE_0.mcap` (rosbag2 bag format 8: ROS 2 Iron and later read it). Foxglove opens the .mcap file; rosbag2
+A recording is a rosbag2 bag as `ros2 bag record -s mcap -o DRIVE` lays it out: the directory DRIVE with
+`metadata.yaml` and the MCAP file `DRIVE.mcap` (rosbag2 bag format 8: ROS 2 Iron and later read it). Foxglove opens the .mcap file; rosbag2
 and rosbags open the directory. Messages are CDR with ROS 2 Humble's definitions embedded in the file, so a
 reader needs no ROS installation. Replaying reads this toolkit's recordings and any rosbag2 recording with
 a sensor_msgs/CompressedImage topic.

@@ -16,7 +16,6 @@ import json
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -30,9 +29,9 @@ from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
 from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
-from .preprocess import InputError, load_image
+from .preprocess import InputError
+from .sources import FrameIn, frames
 
-IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"}
 FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; the service (--zenoh) refuses them
 
 
@@ -54,42 +53,7 @@ def default_bundle(recipe: str = "int8", model: str = "default") -> Path:
     return ensure_default_bundle(recipe, model)
 
 
-@dataclass
-class FrameIn:
-    name: str
-    image: np.ndarray | Exception
-    encoded: bytes | None = None  # the file's bytes (JPEG, PNG), recorded as they are
-    stamp_ns: int | None = None  # the recording's time of a replayed frame
-    inputs: dict | None = None  # a replayed frame's recorded inputs
-    recorded: dict | None = None  # a replayed frame's recorded plan
-
-
-def _frames(args) -> Iterator[FrameIn]:
-    if args.image:
-        yield FrameIn(Path(args.image).name, _read(args.image), _bytes(args.image))
-    elif args.images:
-        files = sorted(p for p in Path(args.images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        if not files:
-            raise InputError(f"no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in {args.images}")
-        for f in files:
-            yield FrameIn(f.name, _read(f), _bytes(f))
-    elif args.replay:
-        yield from _replayed(args)
-    else:
-        cap = cv2.VideoCapture(str(args.video))
-        if not cap.isOpened():
-            raise InputError(f"cannot open video {args.video}")
-        i = 0
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            yield FrameIn(f"{Path(args.video).name}#{i}", frame)
-            i += 1
-        cap.release()
-
-
-def _replayed(args) -> Iterator[FrameIn]:
+def replayed(args) -> Iterator[FrameIn]:
     """A recording's frames, paced at --rate times the recorded speed (max: as fast as they plan)."""
     from linkvla.bridge.recording import TOPICS, RecordingError, read_recording
 
@@ -102,20 +66,6 @@ def _replayed(args) -> Iterator[FrameIn]:
             yield FrameIn(f"{args.replay.name}#{i}", f.image, stamp_ns=f.stamp_ns, inputs=f.inputs, recorded=f.plan)
     except RecordingError as e:
         raise InputError(str(e)) from None
-
-
-def _bytes(path: Path) -> bytes | None:
-    try:
-        return Path(path).read_bytes()
-    except OSError:
-        return None
-
-
-def _read(path) -> np.ndarray | Exception:
-    try:
-        return load_image(path)
-    except InputError as e:
-        return e
 
 
 def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -164,7 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the JSON lines to this file")
     p.add_argument("--record", type=Path, metavar="DIR",
                    help="record every frame, its inputs and its plan (and with --zenoh the CAN frames sent) as a "
-                        "rosbag2 bag in MCAP storage: DIR/metadata.yaml + DIR/DIR_0.mcap (docs/bridge.md, Recording)")
+                        "rosbag2 bag in MCAP storage: DIR/metadata.yaml + DIR/DIR.mcap (docs/bridge.md, Recording and replay)")
     p.add_argument("--rate", type=_rate, default=1.0, metavar="R|max",
                    help="--replay at R times the recorded speed (default 1.0), or max: as fast as it plans")
     p.add_argument("--camera-topic", default=None, metavar="TOPIC",
@@ -262,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     compared: list[dict] = []
     started, count = time.monotonic(), 0
     try:
-        for i, f in enumerate(_frames(args)):
+        for i, f in enumerate(replayed(args) if args.replay else frames(args)):
             name, frame, count = f.name, f.image, i + 1
             stamp = f.stamp_ns if f.stamp_ns is not None else time.time_ns()
             inputs = _inputs(args, target, f.inputs)
