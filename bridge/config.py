@@ -8,6 +8,7 @@ plans with until zenoh brings others (the frame-mode flags --speed, --target, --
 from __future__ import annotations
 
 import argparse
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +37,20 @@ NO_INPUTS_YET = InitialState()
 
 
 @dataclass(frozen=True)
+class Ros2Options:
+    """--ros2: the service also appears as a ROS 2 node under rmw_zenoh (bridge/ros2.py)."""
+
+    domain: int = 0  # ROS_DOMAIN_ID
+    namespace: str = "/"
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.domain <= 232:
+            raise ValueError(f"--ros-domain must be a ROS domain id in 0..232, got {self.domain}")
+        if not self.namespace.startswith("/") or "//" in self.namespace or " " in self.namespace:
+            raise ValueError(f"--ros-namespace must be an absolute ROS namespace like /car0, got {self.namespace!r}")
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     prefix: str = "linkvla/car0"  # key prefix: linkvla/<vehicle id>
     camera_key: str | None = None  # default <prefix>/camera
@@ -47,6 +62,7 @@ class ServiceConfig:
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     can: CanOptions = field(default_factory=CanOptions)
     record: Path | None = None  # a rosbag2 MCAP recording of frames, inputs, plans and CAN frames (bridge/recording.py)
+    ros2: Ros2Options | None = None  # also a ROS 2 node under rmw_zenoh
 
     def __post_init__(self) -> None:
         if not self.prefix.strip("/"):
@@ -72,6 +88,12 @@ def add_service_args(parser: argparse.ArgumentParser) -> None:
                           "else its p99 end-to-end budget")
     svc.add_argument("--heartbeat-ms", type=float, default=ServiceConfig.heartbeat_ms,
                      help=f"CAN status message period (default {ServiceConfig.heartbeat_ms:g})")
+    svc.add_argument("--ros2", action="store_true",
+                     help="also be a ROS 2 node under rmw_zenoh: plan as nav_msgs/Path, diagnostics, camera and inputs "
+                          "on ROS topics (docs/bridge.md, ROS 2)")
+    svc.add_argument("--ros-domain", type=int,
+                     help="ROS domain id with --ros2 (default $ROS_DOMAIN_ID, else 0)")
+    svc.add_argument("--ros-namespace", default="/", help="the node's namespace with --ros2 (default /)")
     add_zenoh_args(parser)
     add_can_args(parser)
 
@@ -90,4 +112,15 @@ def service_config(args: argparse.Namespace, *, plan: str, cot: bool, initial: I
     return ServiceConfig(prefix=args.prefix or f"linkvla/{args.vehicle_id}", camera_key=args.camera_key,
                          deadline_ms=deadline, heartbeat_ms=args.heartbeat_ms, plan=plan, cot=cot,
                          initial=initial, zenoh=zenoh_options(args), can=can_options(args),
-                         record=getattr(args, "record", None))
+                         record=getattr(args, "record", None),
+                         ros2=Ros2Options(_ros_domain(args.ros_domain), args.ros_namespace) if args.ros2 else None)
+
+
+def _ros_domain(flag: int | None) -> int:
+    if flag is not None:
+        return flag
+    env = os.environ.get("ROS_DOMAIN_ID", "") or "0"
+    try:
+        return int(env)
+    except ValueError:
+        raise ValueError(f"ROS_DOMAIN_ID must be a number, got {env!r}; set it or pass --ros-domain") from None

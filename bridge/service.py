@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field
 
 from linkvla.core.can_layout import INVALID_PLAN, VALID
 from linkvla.core.prompt import PromptError
+from linkvla.core.schedule import SPEED_INTERVAL_S
 from linkvla.runtime.engine import Engine
 from linkvla.runtime.preprocess import InputError
 
@@ -88,10 +89,12 @@ def apply_input(state: dict, name: str, value) -> dict:
 
 class PlanService:
     def __init__(self, engine: Engine, session, keys: Keys, *, sender: CanSender | None = None, plan: str = "c2f",
-                 cot: bool = False, initial: InitialState = NO_INPUTS_YET, recorder=None):
+                 cot: bool = False, initial: InitialState = NO_INPUTS_YET, recorder=None, ros2=None):
         self.engine, self.session, self.keys, self.sender, self.plan_kind = engine, session, keys, sender, plan
         self.cot = cot
         self.recorder = recorder  # bridge/recording.Recorder: each planned frame, its inputs and its plan
+        self.ros2_options = ros2  # bridge/config.Ros2Options: also a ROS 2 node under rmw_zenoh
+        self.ros = None
         self.counters = Counters()
         if sender is not None:
             sender.counters = self.counters
@@ -128,8 +131,65 @@ class PlanService:
         self._pub = {name: s.declare_publisher(key, **out) for name, key in
                      (("json", k.plan), ("bin", k.plan_bin), ("ros", k.plan_ros))}
         self._token = s.liveliness().declare_token(k.alive)
+        if self.ros2_options is not None:
+            self._start_ros2()
         self._worker.start()
         return self
+
+    def _start_ros2(self) -> None:
+        """The node, its publishers and its subscriptions (bridge/ros2.py); inputs from ROS go through the same
+        checks, and frames into the same mailbox, as the plain keys'."""
+        from . import ros2
+
+        o = self.ros2_options
+        node = self.ros = ros2.Ros2Node(self.session, domain=o.domain, namespace=o.namespace)
+        t = node.topics
+        node.advertise("plan", t.plan, "nav_msgs/msg/Path")
+        node.advertise("speed_profile", t.speed_profile, "nav_msgs/msg/Path")
+        node.advertise("diagnostics", t.diagnostics, "diagnostic_msgs/msg/DiagnosticArray")
+
+        def on_compressed(msg, payload, error):
+            if error:
+                self._malformed(error)
+            else:
+                self._deliver(payload, None)  # decode_frame reads the CDR CompressedImage itself
+
+        def on_image(msg, payload, error):
+            try:
+                if error:
+                    raise payloads.MalformedPayload(error)
+                stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+                self._deliver(payloads.encode_raw(ros2.image_to_bgr(msg), 0, stamp), None)
+            except payloads.MalformedPayload as e:
+                self._malformed(f"{t.camera_raw}: {e}")
+
+        def on_input(name, convert):
+            def callback(msg, payload, error):
+                if error:
+                    self._malformed(error)
+                    return
+                try:
+                    self._apply(name, convert(msg), f"ROS {getattr(t, name)}")
+                except payloads.MalformedPayload as e:
+                    self._malformed(f"ROS {getattr(t, name)}: {e}")
+            return callback
+
+        def text(msg):
+            return payloads.decode_text(msg.data.encode(), "text") or None
+
+        node.subscribe(t.camera, "sensor_msgs/msg/CompressedImage", on_compressed, ros2.SENSOR_QOS)
+        node.subscribe(t.camera_raw, "sensor_msgs/msg/Image", on_image, ros2.SENSOR_QOS)
+        node.subscribe(t.speed, "geometry_msgs/msg/TwistStamped", on_input("speed", lambda m: float(m.twist.linear.x)))
+        node.subscribe(t.target, "nav_msgs/msg/Path", on_input(
+            "target", lambda m: [[p.pose.position.x, -p.pose.position.y] for p in m.poses] or None))
+        node.subscribe(t.command, "std_msgs/msg/String", on_input("command", text))
+        node.subscribe(t.instruction, "std_msgs/msg/String", on_input("instruction", text))
+        self._diag = threading.Thread(target=self._diagnostics, name="linkvla-ros-diag", daemon=True)
+        self._diag.start()
+
+    def _diagnostics(self) -> None:
+        while not self._stop.wait(1.0):
+            self.ros.publish("diagnostics", self.ros.diagnostics(self.status()))
 
     def stop(self) -> dict:
         """Undeclare everything, stop the worker and the CAN sender; returns the final counters."""
@@ -140,6 +200,9 @@ class PlanService:
         self._token.undeclare()
         for e in self._entities + list(self._pub.values()):
             e.undeclare()
+        if self.ros is not None:
+            self.ros.publish("diagnostics", self.ros.diagnostics({**self.status(), "health": "stopping"}))
+            self.ros.close()
         if self.sender is not None:
             self.sender.stop()
             self.counters.deadline_misses = self.sender.deadline_misses
@@ -147,12 +210,15 @@ class PlanService:
 
     # ---- zenoh callbacks (zenoh's threads: keep them short) ------------------------------------------
     def _on_frame(self, sample) -> None:
-        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        self._deliver(sample.payload.to_bytes(), sample.attachment.to_bytes() if sample.attachment is not None else None)
+
+    def _deliver(self, payload: bytes, attachment: bytes | None) -> None:
+        """A frame into the one-slot mailbox: a frame still waiting there is replaced and counted as dropped."""
         with self._cond:
             self.counters.frames_in += 1
             if self._mailbox is not None:
                 self.counters.frames_dropped += 1
-            self._mailbox = (sample.payload.to_bytes(), attachment, time.monotonic(), time.time_ns())
+            self._mailbox = (payload, attachment, time.monotonic(), time.time_ns())
             self._cond.notify()
 
     def _on_sample(self, sample) -> None:
@@ -172,13 +238,17 @@ class PlanService:
         except payloads.MalformedPayload as e:
             self._malformed(f"{key}: {e}")
             return
+        self._apply(name, value, key)
+
+    def _apply(self, name: str, value, where: str) -> None:
+        """One input update, taken only if the whole state still makes a prompt; else counted, the previous kept."""
         with self._cond:
             state = apply_input(self._inputs, name, value)
             try:
                 self.engine.check_inputs(**state)
             except PromptError as e:
                 self.counters.malformed += 1
-                self.counters.last_error = f"{key}: {e}; the previous {name} is kept"
+                self.counters.last_error = f"{where}: {e}; the previous {name} is kept"
                 return
             self._inputs = state
 
@@ -244,6 +314,10 @@ class PlanService:
         self._pub["json"].put(payloads.plan_json(record))
         self._pub["bin"].put(payloads.plan_binary(record))
         self._pub["ros"].put(payloads.plan_ros_path(record))
+        if self.ros is not None:
+            stamp = record["frame_stamp_ns"]
+            self.ros.publish("plan", self.ros.path(stamp, record["path"]))
+            self.ros.publish("speed_profile", self.ros.path(stamp, record["speed_waypoints"], dt_ns=int(SPEED_INTERVAL_S * 1e9)))
         if self.recorder is not None:  # after publishing: recording never delays a plan
             stamp = record["frame_stamp_ns"]
             self.recorder.frame(stamp, frame.image, payload if frame.kind in ("jpeg", "png") else None, inputs)
@@ -308,7 +382,7 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
         signal.signal(sig, lambda *_: stop.set())
     session = zenoh.open(config.zenoh.config())
     service = PlanService(engine, session, keys, sender=sender, plan=config.plan, cot=config.cot,
-                          initial=config.initial, recorder=recorder).start()
+                          initial=config.initial, recorder=recorder, ros2=config.ros2).start()
     if sender is not None:
         sender.start()
     print(json.dumps({"serving": config.prefix, "keys": asdict(keys), "can": can_opts.bus, "can_log": can_opts.log,
