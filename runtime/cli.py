@@ -115,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--record", type=Path, metavar="DIR",
                    help="record every frame, its inputs and its plan (and with --zenoh the CAN frames sent) as a "
                         "rosbag2 bag in MCAP storage: DIR/metadata.yaml + DIR/DIR.mcap (docs/bridge.md, Recording and replay)")
-    p.add_argument("--rate", type=_rate, default=1.0, metavar="R|max",
+    p.add_argument("--rate", type=_rate, default=None, metavar="R|max",
                    help="--replay at R times the recorded speed (default 1.0), or max: as fast as it plans")
     p.add_argument("--camera-topic", default=None, metavar="TOPIC",
                    help="--replay: the CompressedImage topic (default this toolkit's /linkvla/camera/image/compressed)")
@@ -182,6 +182,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.zenoh == bool(args.image or args.images or args.video or args.replay):
         parser.error("give one of --image, --images, --video, --replay, or --zenoh to run as a service")
+    misplaced = [flag for flag, given, needs in (("--rate", args.rate is not None, args.replay),
+                                                 ("--camera-topic", args.camera_topic, args.replay),
+                                                 ("--ros2", args.ros2, args.zenoh)) if given and not needs]
+    if misplaced:
+        parser.error(f"{', '.join(misplaced)}: --rate and --camera-topic apply to --replay, --ros2 to the service "
+                     "(--zenoh)")
+    args.rate = 1.0 if args.rate is None else args.rate
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:

@@ -166,3 +166,10 @@ def test_the_service_records_frames_plans_and_can_frames(bundles, tmp_path, loop
     replayed, err = _lines(capsys)
     assert [r["tokens"] for r in replayed] == [p["tokens"] for p in plans]
     assert "2 of 2 with identical tokens" in err
+
+
+def test_replay_and_ros_flags_outside_their_mode_are_refused(bundles, frames, capsys):
+    for flags, named in ((["--rate", "max"], "--rate"), (["--camera-topic", "/c"], "--camera-topic"), (["--ros2"], "--ros2")):
+        with pytest.raises(SystemExit):
+            run_main([str(bundles["int8"]), "--images", str(frames), *flags])
+        assert f"{named}: --rate and --camera-topic apply to --replay" in capsys.readouterr().err
