@@ -4,6 +4,7 @@
     linkvla-train -o runs/default --resume         # continue an interrupted run
     linkvla-train -o runs/quick --steps 50 --scenes 64
     linkvla-export runs/default/checkpoint --quantize -o bundle
+    torchrun --nproc-per-node 2 -m linkvla.train.cli -o runs/ddp --threads 1   # data-parallel, same weights
 """
 
 from __future__ import annotations
@@ -68,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"linkvla-train: {e}", file=sys.stderr)
         return 1
     state = "finished" if trainer.step >= cfg.steps else f"stopped at step {trainer.step} of {cfg.steps} (--resume continues)"
-    print(f"{state}; checkpoint: {args.out / 'checkpoint'} (loss log: {args.out / 'loss.jsonl'})")
+    if trainer.ranks.main:
+        print(f"{state}; checkpoint: {args.out / 'checkpoint'} (loss log: {args.out / 'loss.jsonl'})")
     return 0
 
 

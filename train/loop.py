@@ -7,12 +7,19 @@ A run directory holds
                    linkvla-export reads; written at the end and every `save_every` steps
 Each step draws its scenes and sequences from a generator seeded by (seed, step), so a resumed run takes
 the same batches as an uninterrupted one.
+
+Data-parallel under torchrun (`torchrun --nproc-per-node N -m linkvla.train.cli ...`; docs/training.md):
+every rank draws the same whole batch and trains on its 1/N share of the rows, in DistributedDataParallel
+over gloo (the loop runs on CPUs). Each loss term is the share's sum over the whole batch's count of positions,
+so the averaged gradient is the whole batch's, and N ranks give the weights one process gives with the
+same --batch. Rank 0 writes the run directory.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -26,8 +33,35 @@ from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
 
 from .data import ScenePool, build_pool
-from .objectives import LossConfig, SoftLabel, hidden_states, losses
+from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
 from .sequences import SequenceOptions, Vocabulary, collate, make_sequence
+
+
+@dataclass(frozen=True)
+class Ranks:
+    """This process's place in a torchrun job (RANK, WORLD_SIZE); one process: rank 0 of 1."""
+
+    rank: int = 0
+    world: int = 1
+
+    @classmethod
+    def from_env(cls) -> "Ranks":
+        return cls(int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")))
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+class LossModule(torch.nn.Module):
+    """The model and its objectives as one forward, the unit DistributedDataParallel wraps."""
+
+    def __init__(self, model: LinkVLA, loss: LossConfig, soft: SoftLabel | None):
+        super().__init__()
+        self.model, self.loss, self.soft = model, loss, soft
+
+    def forward(self, batch, pixels: torch.Tensor, counts: dict[str, int] | None) -> dict[str, torch.Tensor]:
+        return losses(self.model, hidden_states(self.model, batch, pixels), batch, self.loss, self.soft, counts)
 
 
 @dataclass(frozen=True)
@@ -88,6 +122,8 @@ class Trainer:
     step: int = 0
     soft: SoftLabel | None = None
     last: dict = field(default_factory=dict)  # the latest logged loss terms
+    ranks: Ranks = field(default_factory=Ranks)
+    forward: torch.nn.Module | None = None  # LossModule, wrapped in DistributedDataParallel across ranks
 
     @classmethod
     def create(cls, cfg: TrainConfig, tokenizer_file: Path, model_cfg: LinkVLAConfig | None = None,
@@ -112,19 +148,36 @@ class Trainer:
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft)
 
     def batch(self, step: int):
+        """(this rank's rows of the step's batch, their tiles, the whole batch's position counts or None)."""
         rng = np.random.default_rng((self.cfg.seed, step))
         idx = rng.integers(len(self.pool.scenes), size=self.cfg.batch)
         seqs = [make_sequence(self.pool.scenes[i], self.vocab, rng, self.cfg.sequences) for i in idx]
+        pad, counts = self.vocab.special.endoftext, None
+        if self.ranks.world > 1:
+            counts = position_counts(collate(seqs, pad_id=pad))
+            share = self.cfg.batch // self.ranks.world
+            rows = slice(self.ranks.rank * share, (self.ranks.rank + 1) * share)
+            idx, seqs = idx[rows], seqs[rows]
         pixels = torch.from_numpy(self.pool.tiles[idx].astype(np.float32)).flatten(0, 1)  # (B*N, 3, S, S)
-        return collate(seqs, pad_id=self.vocab.special.endoftext), pixels
+        return collate(seqs, pad_id=pad), pixels, counts
 
     def train_step(self) -> dict[str, float]:
-        batch, pixels = self.batch(self.step)
+        batch, pixels, counts = self.batch(self.step)
         for group in self.optimizer.param_groups:
             group["lr"] = learning_rate(self.cfg, self.step) * group["lr_scale"]
-        out = losses(self.model, hidden_states(self.model, batch, pixels), batch, self.cfg.loss, self.soft)
+        if self.forward is None:
+            self.forward = LossModule(self.model, self.cfg.loss, self.soft)
+        out = self.forward(batch, pixels, counts)
         self.optimizer.zero_grad(set_to_none=True)
-        out["total"].backward()
+        # DistributedDataParallel averages the ranks' gradients; their terms add up to the batch's mean
+        (out["total"] * self.ranks.world).backward()
+        if self.ranks.world > 1:  # the logged terms: the whole batch's, summed over the ranks
+            import torch.distributed as dist
+
+            names = sorted(out)
+            summed = torch.stack([out[k].detach() for k in names])
+            dist.all_reduce(summed)
+            out = dict(zip(names, summed, strict=True))
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
         self.optimizer.step()
         self.step += 1
@@ -132,6 +185,9 @@ class Trainer:
 
     # ---- run directory -----------------------------------------------------------------------------
     def save(self, run: Path) -> Path:
+        if not self.ranks.main:  # every rank holds the same weights; one writes them
+            self._barrier()
+            return run / "checkpoint"
         run.mkdir(parents=True, exist_ok=True)
         tmp = run / "state.pt.tmp"
         torch.save({"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -140,7 +196,15 @@ class Trainer:
         training = {"summary": f"linkvla-train: {self.step} of {self.cfg.steps} steps of batch {self.cfg.batch} on "
                                f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})",
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
-        return save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
+        path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
+        self._barrier()
+        return path
+
+    def _barrier(self) -> None:
+        if self.ranks.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
 
     def load(self, run: Path) -> None:
         state = torch.load(run / "state.pt", map_location="cpu", weights_only=True)
@@ -154,22 +218,58 @@ class Trainer:
 
 def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = False, model_cfg: LinkVLAConfig | None = None,
           bar: Callable[..., object] | None = None) -> Trainer:
-    """Train (or continue) a run; returns the trainer after its last step. `bar`: a tqdm-like factory."""
+    """Train (or continue) a run; returns the trainer after its last step. `bar`: a tqdm-like factory.
+    Under torchrun each rank calls this; see the module docstring."""
     torch.set_num_threads(cfg.threads)
     run = Path(run)
+    ranks = Ranks.from_env()
+    if ranks.world > 1 and cfg.batch % ranks.world:
+        raise ValueError(f"--batch {cfg.batch} must split evenly over the {ranks.world} ranks")
     if (run / "state.pt").exists() and not resume:
         raise FileExistsError(f"{run} already holds a run; pass --resume to continue it or choose another directory")
+    if ranks.world > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("gloo")  # the loop keeps its tensors on the CPU (docs/training.md: GPUs need nccl and placement)
+    try:
+        return _train(cfg, run, tokenizer_file, ranks, resume=resume, model_cfg=model_cfg, bar=bar if ranks.main else None)
+    finally:
+        if ranks.world > 1:
+            dist.destroy_process_group()
+
+
+def _out_of_time(cfg: TrainConfig, start: float, ranks: Ranks) -> bool:
+    """Past --minutes; across ranks, as soon as any rank is (they must stop at the same step)."""
+    late = bool(cfg.time_limit_s) and time.perf_counter() - start > cfg.time_limit_s
+    if ranks.world > 1 and cfg.time_limit_s:
+        import torch.distributed as dist
+
+        flag = torch.tensor([float(late)])
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        late = bool(flag.item())
+    return late
+
+
+def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, resume: bool, model_cfg, bar) -> Trainer:
     start = time.perf_counter()
     pool_bar = bar(total=cfg.scenes, desc="scenes", unit="scene") if bar else None
     trainer = Trainer.create(cfg, tokenizer_file, model_cfg, progress=pool_bar.update if pool_bar else None)
     if pool_bar:
         pool_bar.close()
+    trainer.ranks = ranks
     if resume and (run / "state.pt").exists():
         trainer.load(run)
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "train.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    if ranks.world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        # find_unused_parameters: a share without text positions leaves the text head out of its graph
+        trainer.forward = DistributedDataParallel(LossModule(trainer.model, cfg.loss, trainer.soft),
+                                                  find_unused_parameters=True)
+    if ranks.main:
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world}, indent=2) + "\n")
     step_bar = bar(total=cfg.steps, initial=trainer.step, desc="train", unit="step") if bar else None
-    with (run / "loss.jsonl").open("a") as log:
+    with open(run / "loss.jsonl" if ranks.main else os.devnull, "a") as log:
         while trainer.step < cfg.steps:
             trainer.model.train()
             terms = trainer.train_step()
@@ -184,7 +284,7 @@ def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = F
                 step_bar.update(1)
             if trainer.step % cfg.save_every == 0:
                 trainer.save(run)
-            if cfg.time_limit_s and time.perf_counter() - start > cfg.time_limit_s:
+            if _out_of_time(cfg, start, ranks):
                 break
     if step_bar:
         step_bar.close()

@@ -62,13 +62,14 @@ class SoftLabel:
         return (bx.clamp(0, self.nx - 1) * self.ny + by.clamp(0, self.ny - 1)), q
 
 
-def soft_label_ce(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | None) -> torch.Tensor:
-    """logits (Na, K), target (Na,) -> mean soft-label cross-entropy (one-hot when soft is None)."""
+def soft_label_ce(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | None, reduction: str = "mean") -> torch.Tensor:
+    """logits (Na, K), target (Na,) -> mean (or summed) soft-label cross-entropy (one-hot when soft is None)."""
     if soft is None:
-        return F.cross_entropy(logits, target)
+        return F.cross_entropy(logits, target, reduction=reduction)
     neighbours, q = soft(target)
     logp = logits.log_softmax(-1).gather(1, neighbours)  # (Na, J)
-    return -(q * logp).sum(-1).mean()
+    per = -(q * logp).sum(-1)  # (Na,)
+    return per.mean() if reduction == "mean" else per.sum()
 
 
 def hidden_states(model: LinkVLA, batch: Batch, pixels: torch.Tensor) -> torch.Tensor:
@@ -79,16 +80,33 @@ def hidden_states(model: LinkVLA, batch: Batch, pixels: torch.Tensor) -> torch.T
     return hidden
 
 
-def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, soft: SoftLabel | None) -> dict[str, torch.Tensor]:
-    """{"total", "action", "commentary", "understanding"}; a term with no positions in the batch is 0."""
+def position_counts(batch: Batch) -> dict[str, int]:
+    """How many positions each term averages over: what a data-parallel shard divides its sums by."""
+    return {"action": len(batch.action_target), "commentary": int((~batch.text_understanding).sum()),
+            "understanding": int(batch.text_understanding.sum())}
+
+
+def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, soft: SoftLabel | None,
+           counts: dict[str, int] | None = None) -> dict[str, torch.Tensor]:
+    """{"total", "action", "commentary", "understanding"}; a term with no positions in the batch is 0.
+
+    counts: the positions of the whole batch when `batch` is one shard of it (data-parallel training): each
+    term is then the shard's sum over the whole batch's count, so the shards' terms add up to the whole
+    batch's mean. None: the batch's own means, as one process trains."""
     zero = hidden.new_zeros(())
     out = {"action": zero, "commentary": zero, "understanding": zero}
+    reduction = "mean" if counts is None else "sum"
+
+    def scaled(name: str, value: torch.Tensor) -> torch.Tensor:
+        return value if counts is None else value / counts[name]
+
     if len(batch.action_target):
         h = hidden[batch.action_at[:, 0], batch.action_at[:, 1]]  # (Na, A)
-        out["action"] = soft_label_ce(model.action_logits(h), batch.action_target, soft)
+        out["action"] = scaled("action", soft_label_ce(model.action_logits(h), batch.action_target, soft, reduction))
     for name, rows in (("commentary", ~batch.text_understanding), ("understanding", batch.text_understanding)):
         if rows.any():
             at = batch.text_at[rows]
-            out[name] = F.cross_entropy(model.text_logits(hidden[at[:, 0], at[:, 1]]), batch.text_target[rows])
+            out[name] = scaled(name, F.cross_entropy(model.text_logits(hidden[at[:, 0], at[:, 1]]), batch.text_target[rows],
+                                                     reduction=reduction))
     out["total"] = out["action"] + out["commentary"] + cfg.understanding_weight * out["understanding"]
     return out
