@@ -2,10 +2,13 @@
 
     linkvla-eval BUNDLE [BUNDLE ...]                 # every bundle x C2F and AR, 50 scenes per mode
     linkvla-eval BUNDLE --per-mode 100 --json eval.json --explain
+    linkvla-eval BUNDLE --per-hazard 0               # instruction families only, no scene reaction
 
 Scenes come from the held-out evaluation block of linkvla.sim.seeds (training stays below it). For each Action Dreaming mode the
 instruction is a paraphrase drawn per scene; success follows sim.metrics; ADE / FDE (metres) compare the
 path and the speed waypoints with the ground truth, over the dream modes and over "none" (the expert).
+Scene reaction is its own column, outside the mean: scenes without instruction whose stop line or slow
+lead car constant speed would fail (seeds.reaction_scenes), scored by sim.metrics.reaction.
 --explain also captions each held-out dreamer trajectory through the understanding path
 (Engine.explain) and counts how often the caption names the instruction's family (and, for lane
 changes, the side). Torch-free: it runs where the runtime runs.
@@ -26,10 +29,10 @@ from linkvla.runtime.engine import PLANS, Engine
 from linkvla.runtime.openvino_vision import BACKENDS
 
 from .language import family_of, instruction, lane_side
-from .metrics import ade, fde, success
+from .metrics import ade, fde, reaction, reaction_needed, success
 from .render import render
 from .scene import DREAM_MODES, Scene, Trajectory
-from .seeds import HELD_OUT_SEED, held_out
+from .seeds import HELD_OUT_SEED, REACTIONS, held_out, reaction_scenes
 
 
 @dataclass
@@ -38,6 +41,7 @@ class Cell:
 
     wins: dict[str, list[bool]] = field(default_factory=dict)
     errors: dict[str, list[tuple[float, float, float, float]]] = field(default_factory=dict)  # path ADE, FDE, speed ADE, FDE
+    reacts: dict[str, list[bool]] = field(default_factory=dict)  # scene reaction, per hazard
     ms: list[float] = field(default_factory=list)
     invalid: int = 0
 
@@ -46,6 +50,7 @@ class Cell:
         err = {m: np.mean(v, axis=0).round(3).tolist() for m, v in self.errors.items()}
         dream = np.concatenate([np.asarray(self.errors[m]) for m in self.errors if m != "none"])
         return {"success": rates, "mean_success": float(np.mean(list(rates.values()))),
+                "reaction": {h: 100.0 * float(np.mean(v)) for h, v in self.reacts.items()},
                 "ade_fde": err, "dream_ade_fde": dream.mean(axis=0).round(3).tolist(),
                 "median_ms": float(np.median(self.ms)), "invalid": self.invalid}
 
@@ -54,8 +59,16 @@ def _errors(pred: Trajectory, truth: Trajectory) -> tuple[float, float, float, f
     return ade(pred.path, truth.path), fde(pred.path, truth.path), ade(pred.speed, truth.speed), fde(pred.speed, truth.speed)
 
 
-def evaluate(engine: Engine, scenes: list[Scene], frames: list[np.ndarray], plan: str) -> Cell:
+def evaluate(engine: Engine, scenes: list[Scene], frames: list[np.ndarray], plan: str,
+             hazards: tuple[list[Scene], list[np.ndarray]] = ([], [])) -> Cell:
+    """Instruction following on `scenes`; scene reaction on `hazards` (scenes, frames), which are not counted
+    in the families' errors."""
     cell = Cell()
+    for scene, frame in zip(*hazards, strict=True):
+        p = engine.plan(frame, speed=scene.speed, target=scene.targets, plan=plan)
+        verdicts = reaction(scene, Trajectory(path=p.path, speed=p.speed))
+        for h in reaction_needed(scene):
+            cell.reacts.setdefault(h, []).append(verdicts[h])
     for scene, frame in zip(scenes, frames, strict=True):
         said = instruction(scene, np.random.default_rng(scene.seed))
         p = engine.plan(frame, speed=scene.speed, target=scene.targets, instruction=said, plan=plan)
@@ -86,15 +99,20 @@ def explain_accuracy(engine: Engine, scenes: list[Scene], frames: list[np.ndarra
 
 def table(results: dict) -> str:
     """Markdown: one row per (bundle, plan), success per mode, the mean, dream-mode ADE / FDE."""
-    head = "| bundle | plan | " + " | ".join(DREAM_MODES) + " | mean | path ADE / FDE (m) | speed ADE / FDE (m) |"
-    rows = [head, "|" + "---|" * (len(DREAM_MODES) + 5)]
+    """Markdown: one row per (bundle, plan), success per mode, the mean, scene reaction per hazard (when
+    measured), dream-mode ADE / FDE."""
+    hazards = [h for h in REACTIONS if any(h in r.get("reaction", {}) for p in results.values() for r in p.values())]
+    head = ("| bundle | plan | " + " | ".join(DREAM_MODES) + " | mean | "
+            + "".join(f"{h.replace('_', ' ')} | " for h in hazards) + "path ADE / FDE (m) | speed ADE / FDE (m) |")
+    rows = [head, "|" + "---|" * (len(DREAM_MODES) + 5 + len(hazards))]
     for name, plans in results.items():
         for plan, r in plans.items():
             if plan == "explain":
                 continue
             s, e = r["success"], r["dream_ade_fde"]
+            react = "".join(f"{r['reaction'][h]:.0f} | " if h in r["reaction"] else "- | " for h in hazards)
             rows.append(f"| {name} | {plan} | " + " | ".join(f"{s[m]:.0f}" for m in DREAM_MODES)
-                        + f" | **{r['mean_success']:.1f}** | {e[0]:.2f} / {e[1]:.2f} | {e[2]:.2f} / {e[3]:.2f} |")
+                        + f" | **{r['mean_success']:.1f}** | {react}{e[0]:.2f} / {e[1]:.2f} | {e[2]:.2f} / {e[3]:.2f} |")
     return "\n".join(rows)
 
 
@@ -103,6 +121,8 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     p.add_argument("bundles", nargs="+", type=Path, help="bundle directories (linkvla-export -o)")
     p.add_argument("--per-mode", type=int, default=50, help="held-out scenes per mode (default 50)")
+    p.add_argument("--per-hazard", type=int, default=50,
+                   help="scenes per scene-reaction hazard, stop line and lead car (default 50; 0: none)")
     p.add_argument("--plans", nargs="+", choices=PLANS, default=list(PLANS), help="plans to run (default: c2f ar)")
     p.add_argument("--explain", action="store_true", help="also score captions of the dreamer trajectories")
     p.add_argument("--json", type=Path, help="write all numbers to this JSON file")
@@ -114,12 +134,18 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.per_mode < 1:
-        print("linkvla-eval: --per-mode must be >= 1", file=sys.stderr)
+    if args.per_mode < 1 or args.per_hazard < 0:
+        print("linkvla-eval: --per-mode must be >= 1 and --per-hazard >= 0", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    scenes = held_out(args.per_mode)
+    try:
+        scenes = held_out(args.per_mode)
+        hazard_scenes = reaction_scenes(args.per_hazard) if args.per_hazard else []
+    except ValueError as e:
+        print(f"linkvla-eval: {e}", file=sys.stderr)
+        return 2
     frames = [render(s) for s in scenes]
+    hazards = (hazard_scenes, [render(s) for s in hazard_scenes])
     results: dict = {}
     for path in args.bundles:
         try:
@@ -129,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         vision = "" if args.vision_backend == "onnxruntime" else f", vision on {engine.phases.backends['vision']}"
         name = f"{path.name} ({engine.bundle.manifest['quantization']['recipe']}{vision})"
-        results[name] = {plan: evaluate(engine, scenes, frames, plan).summary() for plan in args.plans}
+        results[name] = {plan: evaluate(engine, scenes, frames, plan, hazards).summary() for plan in args.plans}
         if args.explain:
             results[name]["explain"] = explain_accuracy(engine, scenes, frames)
         print(f"linkvla-eval: {name} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
@@ -140,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n{name} explain: mean {ex['mean_accuracy']:.1f} % "
                   + ", ".join(f"{m} {v:.0f}" for m, v in ex["accuracy"].items()))
     if args.json:
-        args.json.write_text(json.dumps({"per_mode": args.per_mode, "held_out_seed": HELD_OUT_SEED,
+        args.json.write_text(json.dumps({"per_mode": args.per_mode, "per_hazard": args.per_hazard, "held_out_seed": HELD_OUT_SEED,
                                          "results": results}, indent=2) + "\n")
     return 0
 

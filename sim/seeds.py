@@ -4,17 +4,21 @@ own block above it, so the evaluation set, the bundles' golden cases and the dem
     0 .. HELD_OUT_SEED - 1                                   training (linkvla-train asserts it stays below)
     0 .. n - 1 of those                                      the frames that calibrate a bundle's int8 vision
                                                              graph (training data: no held-out scene is seen)
-    HELD_OUT_SEED + EVAL_BLOCK * mode index + i              linkvla-eval, i < EVAL_BLOCK per mode
+    HELD_OUT_SEED + EVAL_BLOCK * mode index + i              linkvla-eval, i < REACTION_OFFSET per mode
+    eval_seed("none", REACTION_OFFSET + j)                   linkvla-eval's scene reaction: the scenes among
+                                                             these that hold a hazard constant speed fails
     HELD_OUT_SEED + GOLDEN_OFFSET + i                        golden cases of every exported bundle
     HELD_OUT_SEED + DEMO_OFFSET + i                          linkvla-demo
 """
 
 from __future__ import annotations
 
+from .metrics import reaction_needed
 from .scene import MODES, Scene, sample_scene
 
 HELD_OUT_SEED = 1_000_000
 EVAL_BLOCK = 100_000  # seeds per mode of the evaluation set: 7 modes fill 0 .. 699,999 above HELD_OUT_SEED
+REACTION_OFFSET = 50_000  # the second half of the "none" block, scanned for scenes a hazard makes a test
 GOLDEN_OFFSET = 900_000
 DEMO_OFFSET = 950_000
 
@@ -27,7 +31,28 @@ def eval_seed(mode: str, i: int) -> int:
 
 def held_out(per_mode: int, modes: tuple[str, ...] = MODES) -> list[Scene]:
     """per_mode evaluation scenes of each mode."""
+    if not 0 < per_mode <= REACTION_OFFSET:
+        raise ValueError(f"held_out: per_mode must be 1 .. {REACTION_OFFSET} (the reaction scenes start there), got {per_mode}")
     return [sample_scene(eval_seed(m, i), m) for m in modes for i in range(per_mode)]
+
+
+REACTIONS = ("stop_line", "lead_car")
+
+
+def reaction_scenes(per_hazard: int) -> list[Scene]:
+    """per_hazard scenes without instruction for each of REACTIONS where driving on at constant speed fails
+    the reaction criterion (sim.metrics), first come first taken along the reaction block."""
+    found: dict[str, list[Scene]] = {h: [] for h in REACTIONS}
+    for j in range(EVAL_BLOCK - REACTION_OFFSET):
+        if all(len(v) >= per_hazard for v in found.values()):
+            break
+        scene = sample_scene(eval_seed("none", REACTION_OFFSET + j), "none")
+        for h in reaction_needed(scene):
+            if len(found[h]) < per_hazard:
+                found[h].append(scene)
+    else:
+        raise ValueError(f"reaction_scenes: the block holds fewer than {per_hazard} scenes per hazard; ask for fewer")
+    return [s for h in REACTIONS for s in found[h]]
 
 
 def calibration_scenes(n: int) -> list[Scene]:

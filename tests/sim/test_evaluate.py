@@ -6,7 +6,7 @@ import json
 import numpy as np
 from linkvla.sim.evaluate import main, table
 from linkvla.sim.scene import DREAM_MODES, MODES
-from linkvla.sim.seeds import HELD_OUT_SEED, held_out
+from linkvla.sim.seeds import HELD_OUT_SEED, REACTIONS, held_out
 
 
 def test_held_out_seeds_and_modes():
@@ -18,17 +18,21 @@ def test_held_out_seeds_and_modes():
 
 def test_eval_cli_reports_every_mode_plan_and_the_explanation(bundles, tmp_path, capsys):
     out = tmp_path / "eval.json"
-    assert main([str(bundles["float32"]), str(bundles["int8"]), "--per-mode", "8", "--explain", "--json", str(out)]) == 0
+    assert main([str(bundles["float32"]), str(bundles["int8"]), "--per-mode", "8", "--per-hazard", "4", "--explain",
+                 "--json", str(out)]) == 0
     text = capsys.readouterr().out
     report = json.loads(out.read_text())
-    assert report["per_mode"] == 8
+    assert report["per_mode"] == 8 and report["per_hazard"] == 4
     assert text.splitlines()[0].startswith("| bundle | plan | faster")
+    assert "| mean | stop line | lead car |" in text.splitlines()[0]
     assert text.count("| c2f |") == 2 and text.count("| ar |") == 2
     for name, plans in report["results"].items():
         for plan in ("c2f", "ar"):
             r = plans[plan]
             assert set(r["success"]) == set(DREAM_MODES)
             assert np.isclose(r["mean_success"], np.mean(list(r["success"].values())))
+            assert set(r["reaction"]) == set(REACTIONS)
+            assert all(v in (0, 25, 50, 75, 100) for v in r["reaction"].values())  # 4 scenes each
             assert len(r["dream_ade_fde"]) == 4 and set(r["ade_fde"]) == set(MODES)
             # the trained default follows most instructions even on this small sample; random weights of the
             # same preset score 35 % (C2F) and 40 % (AR) on 30 scenes per mode
@@ -41,3 +45,6 @@ def test_eval_cli_errors(tmp_path, capsys):
     assert main([str(tmp_path / "nowhere")]) == 2
     assert "no bundle directory" in capsys.readouterr().err
     assert main([str(tmp_path), "--per-mode", "0"]) == 2
+    assert main([str(tmp_path), "--per-hazard", "-1"]) == 2
+    assert main([str(tmp_path), "--per-mode", "50001"]) == 2
+    assert "per_mode must be 1 .. 50000" in capsys.readouterr().err

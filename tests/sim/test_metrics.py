@@ -4,8 +4,23 @@ import dataclasses
 
 import numpy as np
 import pytest
-from linkvla.sim.metrics import ade, end_speed, fde, speed_slope, speeds, success
+from linkvla.core.codebook import ActionCodebook
+from linkvla.sim.metrics import (
+    GAP_MIN_M,
+    STOP_MARGIN_M,
+    ade,
+    constant_speed,
+    end_speed,
+    fde,
+    reaction,
+    reaction_needed,
+    speed_slope,
+    speeds,
+    success,
+    travelled,
+)
 from linkvla.sim.scene import Trajectory, sample_scene
+from linkvla.sim.seeds import REACTION_OFFSET, REACTIONS, eval_seed, held_out, reaction_scenes
 
 T = 0.25 * np.arange(1, 11)
 STRAIGHT = np.stack([np.arange(1.0, 21.0), np.zeros(20)], axis=1)
@@ -75,3 +90,56 @@ def test_objects_both_branches():
 def test_none_has_no_criterion():
     with pytest.raises(ValueError, match="no Action Dreaming criterion"):
         success(sample_scene(0, "none"), sample_scene(0, "none").expert)
+
+
+def test_travelled_is_arc_length_along_the_waypoints():
+    # a quarter circle of radius 4 in 10 chords: each chord 2 * 4 * sin(pi / 40)
+    th = np.linspace(0, np.pi / 2, 11)[1:]
+    wps = np.stack([4 * np.sin(th), 4 * (1 - np.cos(th))], axis=1)
+    np.testing.assert_allclose(travelled(wps), 8 * np.sin(np.pi / 40) * np.arange(1, 11))
+
+
+def test_stop_line_criterion_by_hand():
+    s = dataclasses.replace(sample_scene(5, "none"), lead=None, stop_line=10.0)
+    assert reaction(s, Trajectory(STRAIGHT, straight(4.0 * T))) == {"stop_line": True}  # 10 m at 2.5 s: at the line
+    assert reaction(s, Trajectory(STRAIGHT, straight((10.0 + STOP_MARGIN_M) / 2.5 * T)))["stop_line"]
+    assert not reaction(s, Trajectory(STRAIGHT, straight((10.0 + STOP_MARGIN_M + 0.1) / 2.5 * T)))["stop_line"]
+    halt = straight(np.minimum(6.0 * T, 9.0))  # fast, then standing 1 m before the line
+    assert reaction(s, Trajectory(STRAIGHT, halt))["stop_line"]
+
+
+def test_lead_car_criterion_by_hand():
+    s = dataclasses.replace(sample_scene(5, "none"), lead=(10.0, 2.0), stop_line=None)
+    # at 5 m/s the gap 10 + 2 t - 5 t is smallest at 2.5 s: 2.5 m; at 6 m/s it is 0 m there
+    assert reaction(s, Trajectory(STRAIGHT, straight(5.0 * T))) == {"lead_car": True}
+    assert not reaction(s, Trajectory(STRAIGHT, straight(6.0 * T)))["lead_car"]
+    # the gap counts at every waypoint: closing in to exactly GAP_MIN_M at 1 s passes, 1 cm closer does not
+    lunge = straight(np.where(T <= 1.0, 10.0 * T, 10.0))  # gap at 1 s: 10 + 2 - 10 = 2 m, then wider
+    assert GAP_MIN_M == 2.0
+    assert reaction(s, Trajectory(STRAIGHT, lunge))["lead_car"]
+    assert not reaction(s, Trajectory(STRAIGHT, lunge + [0.01, 0.0]))["lead_car"]
+
+
+def test_reaction_needed_only_where_constant_speed_fails():
+    base = sample_scene(5, "none")
+    near = dataclasses.replace(base, speed=8.0, lead=None, stop_line=12.0)  # constant speed: 20 m in 2.5 s
+    far = dataclasses.replace(near, stop_line=25.0)
+    assert reaction_needed(near) == ("stop_line",) and reaction_needed(far) == ()
+    assert reaction_needed(dataclasses.replace(near, mode="faster")) == ()  # an instruction overrides the scene
+    np.testing.assert_allclose(travelled(constant_speed(near).speed), 8.0 * T, atol=2e-3)  # chords of the curved lane
+
+
+def test_reaction_scenes_test_the_hazard_the_expert_passes():
+    scenes = reaction_scenes(6)
+    assert len(scenes) == 12 and all(s.mode == "none" for s in scenes)
+    assert [reaction_needed(s) for s in scenes] == [(h,) for h in REACTIONS for _ in range(6)]
+    assert min(s.seed for s in scenes) >= eval_seed("none", REACTION_OFFSET)
+    assert not {s.seed for s in scenes} & {s.seed for s in held_out(50)}
+    cb = ActionCodebook()
+    for s in scenes:
+        (h,) = reaction_needed(s)
+        tokenised = Trajectory(cb.decode(cb.encode(s.expert.path)), cb.decode(cb.encode(s.expert.speed)))
+        assert reaction(s, s.expert)[h] and reaction(s, tokenised)[h], s.seed
+        assert not reaction(s, constant_speed(s))[h]
+    with pytest.raises(ValueError, match="per_mode must be"):
+        held_out(REACTION_OFFSET + 1)
