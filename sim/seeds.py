@@ -4,6 +4,8 @@ own block above it, so the evaluation set, the bundles' golden cases and the dem
     0 .. HELD_OUT_SEED - 1                                   training (linkvla-train asserts it stays below)
     0 .. n - 1 of those                                      the frames that calibrate a bundle's int8 vision
                                                              graph (training data: no held-out scene is seen)
+    HAZARD_TRAIN_SEED .. HELD_OUT_SEED - 1                   scanned for training scenes without instruction
+                                                             that need a reaction (linkvla-train --hazards)
     HELD_OUT_SEED + EVAL_BLOCK * mode index + i              linkvla-eval, i < REACTION_OFFSET per mode
     eval_seed("none", REACTION_OFFSET + j)                   linkvla-eval's scene reaction: the scenes among
                                                              these that hold a hazard constant speed fails
@@ -18,6 +20,7 @@ from .scene import MODES, Scene, sample_scene
 
 HELD_OUT_SEED = 1_000_000
 EVAL_BLOCK = 100_000  # seeds per mode of the evaluation set: 7 modes fill 0 .. 699,999 above HELD_OUT_SEED
+HAZARD_TRAIN_SEED = 500_000
 REACTION_OFFSET = 50_000  # the second half of the "none" block, scanned for scenes a hazard makes a test
 GOLDEN_OFFSET = 900_000
 DEMO_OFFSET = 950_000
@@ -39,20 +42,32 @@ def held_out(per_mode: int, modes: tuple[str, ...] = MODES) -> list[Scene]:
 REACTIONS = ("stop_line", "lead_car")
 
 
-def reaction_scenes(per_hazard: int) -> list[Scene]:
+def _needing_reaction(seeds: range, per_hazard: int, where: str) -> list[Scene]:
     """per_hazard scenes without instruction for each of REACTIONS where driving on at constant speed fails
-    the reaction criterion (sim.metrics), first come first taken along the reaction block."""
+    the reaction criterion (sim.metrics), first come first taken along `seeds`; hazards in REACTIONS order."""
     found: dict[str, list[Scene]] = {h: [] for h in REACTIONS}
-    for j in range(EVAL_BLOCK - REACTION_OFFSET):
+    for seed in seeds:
         if all(len(v) >= per_hazard for v in found.values()):
             break
-        scene = sample_scene(eval_seed("none", REACTION_OFFSET + j), "none")
-        for h in reaction_needed(scene):
+        scene = sample_scene(seed, "none")
+        for h in reaction_needed(scene):  # a scene holds a stop line or a lead car, never both
             if len(found[h]) < per_hazard:
                 found[h].append(scene)
-    else:
-        raise ValueError(f"reaction_scenes: the block holds fewer than {per_hazard} scenes per hazard; ask for fewer")
+    if any(len(v) < per_hazard for v in found.values()):
+        raise ValueError(f"{where}: seeds {seeds.start}..{seeds.stop - 1} hold fewer than {per_hazard} scenes per "
+                         "hazard; ask for fewer")
     return [s for h in REACTIONS for s in found[h]]
+
+
+def reaction_scenes(per_hazard: int) -> list[Scene]:
+    """linkvla-eval's scene-reaction set: per_hazard held-out scenes of each of REACTIONS."""
+    block = range(eval_seed("none", REACTION_OFFSET), eval_seed("none", EVAL_BLOCK - 1) + 1)
+    return _needing_reaction(block, per_hazard, "reaction_scenes")
+
+
+def hazard_training_scenes(per_hazard: int) -> list[Scene]:
+    """Training scenes of the same kind, from training seeds above any ordinary pool."""
+    return _needing_reaction(range(HAZARD_TRAIN_SEED, HELD_OUT_SEED), per_hazard, "hazard_training_scenes")
 
 
 def calibration_scenes(n: int) -> list[Scene]:

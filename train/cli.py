@@ -29,6 +29,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last saved step")
     p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
     p.add_argument("--scenes", type=int, default=d.scenes, help=f"training scenes, seeds 0..N-1 (default {d.scenes})")
+    p.add_argument("--hazards", type=int, default=d.hazards,
+                   help=f"extra scenes without instruction per stop-line / lead-car hazard (default {d.hazards})")
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
     p.add_argument("--seed", type=int, default=d.seed, help="initialisation and batch-order seed")
@@ -49,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         cfg = TrainConfig(
-            steps=args.steps, scenes=args.scenes, batch=args.batch, lr=args.lr, seed=args.seed, threads=args.threads,
+            steps=args.steps, scenes=args.scenes, hazards=args.hazards, batch=args.batch, lr=args.lr, seed=args.seed,
+            threads=args.threads,
             warmup=min(TrainConfig.warmup, max(1, args.steps // 10)), time_limit_s=args.minutes * 60.0,
             loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam),
             sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,

@@ -8,7 +8,7 @@ commentary or not, understanding or generation, coarse jitter).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,16 +31,18 @@ class ScenePool:
     tiles: np.ndarray  # (N, tiles, 3, S, S) float16
 
 
-def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None) -> ScenePool:
-    if seeds.stop > HELD_OUT_SEED:
+def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None,
+               extra: Sequence[Scene] = ()) -> ScenePool:
+    """The scenes of `seeds` (each its drawn family), then the `extra` scenes, rendered and preprocessed."""
+    if seeds.stop > HELD_OUT_SEED or any(s.seed >= HELD_OUT_SEED for s in extra):
         raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
     spec = image_spec(cfg)
-    scenes, tiles = [], np.empty((len(seeds), spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
-    for i, seed in enumerate(seeds):
-        scene = sample_scene(seed)
+    chosen = [*(sample_scene(seed) for seed in seeds), *extra]
+    scenes, tiles = [], np.empty((len(chosen), spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
+    for i, scene in enumerate(chosen):
         px = preprocess(render(scene), spec)
         if px.shape[0] != spec.tiles:
-            raise ValueError(f"scene {seed}: {px.shape[0]} tiles, the config expects {spec.tiles}")
+            raise ValueError(f"scene {scene.seed}: {px.shape[0]} tiles, the config expects {spec.tiles}")
         scenes.append(scene)
         tiles[i] = px
         if progress:

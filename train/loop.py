@@ -31,6 +31,7 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
+from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, hazard_training_scenes
 
 from .data import ScenePool, build_pool
 from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
@@ -68,6 +69,10 @@ class LossModule(torch.nn.Module):
 class TrainConfig:
     preset: str = "tiny"
     scenes: int = 12000  # training scenes (seeds 0 .. scenes-1)
+    # Besides them, this many scenes without instruction per scene-reaction hazard (stop line, slow lead car)
+    # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
+    # of the pool, too few for the model to learn that the picture, not the words, decides to brake.
+    hazards: int = 1000
     steps: int = 6000
     batch: int = 32
     lr: float = 2e-3
@@ -89,6 +94,13 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.steps < 1 or self.batch < 1 or self.lr <= 0:
             raise ValueError(f"TrainConfig: scenes, steps, batch must be >= 1 and lr > 0, got {self}")
+        if not 0 <= self.hazards or self.scenes > HAZARD_TRAIN_SEED:
+            raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
+                             f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
+
+    @property
+    def pool_size(self) -> int:
+        return self.scenes + len(REACTIONS) * self.hazards
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -143,7 +155,8 @@ class Trainer:
         opt = torch.optim.AdamW([{"params": ps, "weight_decay": cfg.weight_decay if decays else 0.0,
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
                                  for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95))
-        pool = build_pool(mcfg, range(cfg.scenes), progress)
+        extra = hazard_training_scenes(cfg.hazards) if cfg.hazards else []
+        pool = build_pool(mcfg, range(cfg.scenes), progress, extra)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft)
 
@@ -194,7 +207,9 @@ class Trainer:
                     "config": self.cfg.to_dict()}, tmp)
         tmp.replace(run / "state.pt")  # a kill mid-save leaves the previous state whole
         training = {"summary": f"linkvla-train: {self.step} of {self.cfg.steps} steps of batch {self.cfg.batch} on "
-                               f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})",
+                               f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})"
+                               + (f" and {self.cfg.hazards} per scene-reaction hazard from seed {HAZARD_TRAIN_SEED} on"
+                                  if self.cfg.hazards else ""),
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
         path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
         self._barrier()
@@ -252,7 +267,7 @@ def _out_of_time(cfg: TrainConfig, start: float, ranks: Ranks) -> bool:
 
 def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, resume: bool, model_cfg, bar) -> Trainer:
     start = time.perf_counter()
-    pool_bar = bar(total=cfg.scenes, desc="scenes", unit="scene") if bar else None
+    pool_bar = bar(total=cfg.pool_size, desc="scenes", unit="scene") if bar else None
     trainer = Trainer.create(cfg, tokenizer_file, model_cfg, progress=pool_bar.update if pool_bar else None)
     if pool_bar:
         pool_bar.close()

@@ -4,7 +4,8 @@
 
 Top row: the camera frame the model saw (cropped as the model crops it). Bottom row: bird's-eye view with
 the expert (grey) and dreamer (green) ground truth and the C2F and AR predictions of the first bundle (and
-C2F of the second). Writes docs/figures/eval-trajectories.png.
+C2F of the second). The last two columns are scene-reaction scenes (no instruction; a stop line, a slow
+lead car: the red line is where the plan must stay behind at 2.5 s). Writes docs/figures/eval-trajectories.png.
 """
 
 import sys
@@ -19,28 +20,29 @@ import matplotlib.pyplot as plt  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
 from linkvla.sim.evaluate import held_out  # noqa: E402
 from linkvla.sim.language import instruction  # noqa: E402
-from linkvla.sim.metrics import success  # noqa: E402
+from linkvla.sim.metrics import GAP_MIN_M, STOP_MARGIN_M, reaction, reaction_needed, success  # noqa: E402
 from linkvla.sim.render import render  # noqa: E402
 from linkvla.sim.scene import MODES, Trajectory  # noqa: E402
+from linkvla.sim.seeds import REACTIONS, reaction_scenes  # noqa: E402
 
 OUT = Path(__file__).with_name("eval-trajectories.png")
 
 
 def main(argv: list[str]) -> int:
     engines = [Engine.load(b) for b in argv[:2]]
-    scenes = {s.mode: s for s in held_out(3)[2::3]}  # the third held-out scene of each mode
-    fig, axes = plt.subplots(2, len(MODES), figsize=(3.0 * len(MODES), 6.6), gridspec_kw={"height_ratios": [1, 2.2]})
-    for col, mode in enumerate(MODES):
-        scene = scenes[mode]
+    columns = [(m, s) for m, s in zip(MODES, held_out(3)[2::3], strict=True)]  # the third held-out scene of each mode
+    columns += [(reaction_needed(s)[0], s) for s in reaction_scenes(1)]
+    fig, axes = plt.subplots(2, len(columns), figsize=(3.0 * len(columns), 6.6), gridspec_kw={"height_ratios": [1, 2.2]})
+    for col, (mode, scene) in enumerate(columns):
         frame = render(scene)
         said = instruction(scene, np.random.default_rng(scene.seed))
         axes[0, col].imshow(cv2.cvtColor(frame[:359], cv2.COLOR_BGR2RGB))
-        axes[0, col].set_title(f"{mode}\n{said or '(no instruction)'}", fontsize=8)
+        axes[0, col].set_title(f"{mode.replace('_', ' ')}\n{said or '(no instruction)'}", fontsize=8)
         axes[0, col].axis("off")
         ax = axes[1, col]
         for traj, style, label in ((scene.expert, dict(color="0.6", lw=4), "expert"),
                                    (scene.dreamer, dict(color="tab:green", lw=4, alpha=0.6), "dreamer (truth)")):
-            if mode == "none" and label.startswith("dreamer"):
+            if scene.mode == "none" and label.startswith("dreamer"):
                 continue
             ax.plot(traj.path[:, 1], traj.path[:, 0], **style, label=label)
             ax.plot(traj.speed[:, 1], traj.speed[:, 0], "o", color=style["color"], ms=5, alpha=0.6)
@@ -48,11 +50,19 @@ def main(argv: list[str]) -> int:
         for i, engine in enumerate(engines):
             for plan in ("c2f", "ar") if i == 0 else ("c2f",):
                 p = engine.plan(frame, speed=scene.speed, target=scene.targets, instruction=said, plan=plan)
-                ok = "" if mode == "none" else (" ok" if success(scene, Trajectory(p.path, p.speed)) else " miss")
+                pred = Trajectory(p.path, p.speed)
+                if mode in REACTIONS:
+                    ok = " ok" if reaction(scene, pred)[mode] else " miss"
+                else:
+                    ok = "" if mode == "none" else (" ok" if success(scene, pred) else " miss")
                 color = {("c2f", 0): "tab:blue", ("ar", 0): "tab:orange", ("c2f", 1): "tab:purple"}[(plan, i)]
                 ax.plot(p.path[:, 1], p.path[:, 0], "-", color=color, lw=1.5, label=f"{plan} {engine.bundle.manifest['quantization']['recipe']}")
                 ax.plot(p.speed[:, 1], p.speed[:, 0], "x", color=color, ms=5)
                 marks.append(f"{plan}/{engine.bundle.manifest['quantization']['recipe']}{ok}")
+        if mode == "stop_line":
+            ax.axhline(scene.stop_line + STOP_MARGIN_M, color="tab:red", lw=1)
+        elif mode == "lead_car":
+            ax.axhline(scene.lead[0] + scene.lead[1] * 2.5 - GAP_MIN_M, color="tab:red", lw=1)
         ax.set_xlabel("y (m, right)   " + ", ".join(marks), fontsize=7)
         ax.set_ylabel("x (m, forward)" if col == 0 else "")
         ax.set_xlim(-12, 12)

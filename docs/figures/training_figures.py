@@ -28,7 +28,7 @@ def mask_figure() -> None:
     model, tok_file = default_model()
     cfg = model.cfg
     vocab = Vocabulary(tokenizer=load_tokenizer(tok_file), layout=model.layout, codebook=model.codebook,
-                       n_path=cfg.action.n_path, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
+                       schedule=model.schedule, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
     seq = make_sequence(sample_scene(3, "lane_change"), vocab, np.random.default_rng(0),
                         SequenceOptions(p_understanding=0.0, p_commentary=1.0, coarse_jitter=0.0))
     batch = collate([seq], pad_id=0)
@@ -67,7 +67,7 @@ def loss_figure(run: Path) -> None:
     ax.text(steps[-1], 2.3, "entropy of the soft label (2.67): the action term's floor", ha="right", fontsize=7, color="0.4")
     minutes = log[-1]["elapsed_s"] / 60
     ax.set_title(f"linkvla-train, tiny preset, 2 CPU cores: {steps[-1]} steps in {minutes:.1f} min wall clock "
-                 "(rendering included)", fontsize=9)
+                 "(rendering included; 2026-12-16, cores ~2.5x slower than on 2026-12-12)", fontsize=8)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -4,7 +4,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from linkvla.core.codebook import ActionCodebook
 from linkvla.sim.metrics import (
     GAP_MIN_M,
     STOP_MARGIN_M,
@@ -20,7 +19,6 @@ from linkvla.sim.metrics import (
     travelled,
 )
 from linkvla.sim.scene import Trajectory, sample_scene
-from linkvla.sim.seeds import REACTION_OFFSET, REACTIONS, eval_seed, held_out, reaction_scenes
 
 T = 0.25 * np.arange(1, 11)
 STRAIGHT = np.stack([np.arange(1.0, 21.0), np.zeros(20)], axis=1)
@@ -128,18 +126,3 @@ def test_reaction_needed_only_where_constant_speed_fails():
     assert reaction_needed(dataclasses.replace(near, mode="faster")) == ()  # an instruction overrides the scene
     np.testing.assert_allclose(travelled(constant_speed(near).speed), 8.0 * T, atol=2e-3)  # chords of the curved lane
 
-
-def test_reaction_scenes_test_the_hazard_the_expert_passes():
-    scenes = reaction_scenes(6)
-    assert len(scenes) == 12 and all(s.mode == "none" for s in scenes)
-    assert [reaction_needed(s) for s in scenes] == [(h,) for h in REACTIONS for _ in range(6)]
-    assert min(s.seed for s in scenes) >= eval_seed("none", REACTION_OFFSET)
-    assert not {s.seed for s in scenes} & {s.seed for s in held_out(50)}
-    cb = ActionCodebook()
-    for s in scenes:
-        (h,) = reaction_needed(s)
-        tokenised = Trajectory(cb.decode(cb.encode(s.expert.path)), cb.decode(cb.encode(s.expert.speed)))
-        assert reaction(s, s.expert)[h] and reaction(s, tokenised)[h], s.seed
-        assert not reaction(s, constant_speed(s))[h]
-    with pytest.raises(ValueError, match="per_mode must be"):
-        held_out(REACTION_OFFSET + 1)

@@ -56,9 +56,12 @@ def test_learning_rate_warms_up_then_decays_to_a_tenth():
 
 
 def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
-    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--batch", "2", "--no-progress", "--one-hot"]) == 0
+    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "1", "--batch", "2",
+                 "--no-progress", "--one-hot"]) == 0
     assert "finished; checkpoint:" in capsys.readouterr().out
     model = load_checkpoint(tmp_path / "r" / "checkpoint")
     assert model.cfg.name == "tiny"
+    training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
+    assert training["config"]["hazards"] == 1 and "and 1 per scene-reaction hazard from seed 500000" in training["summary"]
     assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--no-progress"]) == 1  # exists, no --resume
     assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2

@@ -1,0 +1,33 @@
+"""The training pool: ordinary scenes by seed, then extra scenes, each frame preprocessed as the runtime does."""
+
+import numpy as np
+import pytest
+from linkvla.export.config import preset
+from linkvla.runtime.preprocess import preprocess
+from linkvla.sim.render import render
+from linkvla.sim.scene import sample_scene
+from linkvla.sim.seeds import HELD_OUT_SEED, hazard_training_scenes
+from linkvla.train.data import build_pool, image_spec
+from linkvla.train.loop import TrainConfig
+
+
+def test_pool_holds_the_seeds_then_the_extra_scenes():
+    cfg = preset("tiny")
+    extra = hazard_training_scenes(1)
+    pool = build_pool(cfg, range(3), extra=extra)
+    assert [s.seed for s in pool.scenes] == [0, 1, 2, *(s.seed for s in extra)]
+    assert pool.scenes[0].mode == sample_scene(0).mode and pool.scenes[3].mode == "none"
+    want = preprocess(render(extra[-1]), image_spec(cfg)).astype(np.float16)
+    np.testing.assert_array_equal(pool.tiles[-1], want)
+
+
+def test_pool_refuses_held_out_scenes():
+    with pytest.raises(ValueError, match="below 1000000"):
+        build_pool(preset("tiny"), range(2), extra=[sample_scene(HELD_OUT_SEED, "none")])
+
+
+def test_hazards_are_part_of_the_recipe():
+    assert TrainConfig(scenes=10, hazards=3).pool_size == 16
+    assert TrainConfig(hazards=3).recipe()["hazards"] == 3
+    with pytest.raises(ValueError, match="hazards must be >= 0"):
+        TrainConfig(hazards=-1)
