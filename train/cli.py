@@ -1,8 +1,8 @@
-"""linkvla-train: train the tiny LinkVLA on the synthetic world (2 CPU cores, at most 30 minutes).
+"""linkvla-train: train the tiny LinkVLA on the synthetic world (2 CPU cores; docs/model-card.md says how long).
 
     linkvla-train -o runs/default                  # the recipe of the committed default model
     linkvla-train -o runs/default --resume         # continue an interrupted run
-    linkvla-train -o runs/quick --steps 50 --scenes 64
+    linkvla-train -o runs/quick --steps 50 --scenes 64 --hazards 4
     linkvla-export runs/default/checkpoint --quantize -o bundle
     torchrun --nproc-per-node 2 -m linkvla.train.cli -o runs/ddp --threads 1   # data-parallel, same weights
 """

@@ -10,7 +10,8 @@ from linkvla.export.checkpoint import load_checkpoint
 from linkvla.train.cli import main
 from linkvla.train.loop import TrainConfig, learning_rate, train
 
-SMALL = TrainConfig(scenes=12, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
+# hazards=0: the loop's behaviour, not the default recipe's 2,000 extra scenes (a minute to find and draw)
+SMALL = TrainConfig(scenes=12, hazards=0, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
 
 
 def _log(run):
@@ -30,7 +31,7 @@ def test_a_short_run_lowers_the_loss(tmp_path):
 
 
 def test_resume_equals_an_uninterrupted_run(tmp_path):
-    cfg = TrainConfig(scenes=6, steps=5, batch=3, warmup=2, log_every=1, save_every=1000)
+    cfg = TrainConfig(scenes=6, hazards=0, steps=5, batch=3, warmup=2, log_every=1, save_every=1000)
     straight = train(cfg, tmp_path / "straight", TINY_TOKENIZER)
     half = TrainConfig(**{**cfg.__dict__, "time_limit_s": 1e-9})  # stops after each first step; not part of the recipe
     stopped = train(half, tmp_path / "resumed", TINY_TOKENIZER)
@@ -63,5 +64,5 @@ def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
     assert model.cfg.name == "tiny"
     training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
     assert training["config"]["hazards"] == 1 and "and 1 per scene-reaction hazard from seed 500000" in training["summary"]
-    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--no-progress"]) == 1  # exists, no --resume
+    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "0", "--no-progress"]) == 1  # exists, no --resume
     assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2
