@@ -98,7 +98,6 @@ def explain_accuracy(engine: Engine, scenes: list[Scene], frames: list[np.ndarra
 
 
 def table(results: dict) -> str:
-    """Markdown: one row per (bundle, plan), success per mode, the mean, dream-mode ADE / FDE."""
     """Markdown: one row per (bundle, plan), success per mode, the mean, scene reaction per hazard (when
     measured), dream-mode ADE / FDE."""
     hazards = [h for h in REACTIONS if any(h in r.get("reaction", {}) for p in results.values() for r in p.values())]
@@ -166,8 +165,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n{name} explain: mean {ex['mean_accuracy']:.1f} % "
                   + ", ".join(f"{m} {v:.0f}" for m, v in ex["accuracy"].items()))
     if args.json:
-        args.json.write_text(json.dumps({"per_mode": args.per_mode, "per_hazard": args.per_hazard, "held_out_seed": HELD_OUT_SEED,
-                                         "results": results}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"per_mode": args.per_mode, "per_hazard": args.per_hazard,
+                                         "held_out_seed": HELD_OUT_SEED, "results": results}, indent=2) + "\n")
     return 0
 
 

@@ -7,7 +7,7 @@ last two waypoints", taken here over the last second instead: |s_10 - s_6| / 1 s
 at 20-30 m are 2-3 m long, as long as a whole 0.25 s step, so two waypoints give the speed only to within a
 cell: tokenised ground truth passes the target-speed test 53 % of the time that way, 97 % over one second.
 
-Scene reaction (issue 15; no instruction, so the scene alone must change the plan). Distances are along the
+Scene reaction (no instruction, so the picture alone must change the plan). Distances are along the
 plan: the arc length travelled by each speed waypoint, against arc lengths along the ego lane.
     stop line   the plan does not cross it within the 2.5 s horizon: travelled(2.5 s) <= line + STOP_MARGIN_M
     lead car    at every speed waypoint the plan stays GAP_MIN_M behind the lead's rear, which keeps its

@@ -94,7 +94,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.steps < 1 or self.batch < 1 or self.lr <= 0:
             raise ValueError(f"TrainConfig: scenes, steps, batch must be >= 1 and lr > 0, got {self}")
-        if not 0 <= self.hazards or self.scenes > HAZARD_TRAIN_SEED:
+        if self.hazards < 0 or self.scenes > HAZARD_TRAIN_SEED:
             raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
 
@@ -112,6 +112,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
+        d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
         return cls(loss=LossConfig(**d.pop("loss", {})), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
 
 

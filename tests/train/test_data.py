@@ -29,5 +29,7 @@ def test_pool_refuses_held_out_scenes():
 def test_hazards_are_part_of_the_recipe():
     assert TrainConfig(scenes=10, hazards=3).pool_size == 16
     assert TrainConfig(hazards=3).recipe()["hazards"] == 3
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k != "hazards"}  # a run saved before the field
+    assert TrainConfig.from_dict(old).hazards == 0 and TrainConfig.from_dict(TrainConfig().to_dict()).hazards == 1000
     with pytest.raises(ValueError, match="hazards must be >= 0"):
         TrainConfig(hazards=-1)
