@@ -38,6 +38,7 @@ import linkvla
 
 from .config import LinkVLAConfig
 from .generate import generate_ar, generate_c2f
+from .graph_cache import GraphCache, model_key
 from .graphs import PrefillGraph
 from .model import LinkVLA
 from .onnx_export import export_graph
@@ -158,10 +159,13 @@ def write_bundle(
     template: PromptTemplate | None = None,
     golden_cases: int = len(GOLDEN_MODES),
     calibration_images: list[np.ndarray] | None = None,
+    graph_cache: Path | None = None,
     progress: Callable[[str], None] = lambda s: None,
 ) -> Path:
     """Export `model` into the bundle directory `out`; returns `out`. calibration_images: camera frames that
-    calibrate a quantized vision graph (calibration_set); default, the synthetic world's."""
+    calibrate a quantized vision graph (calibration_set); default, the synthetic world's. graph_cache: a
+    folder that keeps the float32 graphs torch.onnx wrote, for the next export of the same weights
+    (export/graph_cache.py)."""
     if recipe not in RECIPES:
         raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
     out = Path(out)
@@ -184,10 +188,18 @@ def write_bundle(
         final = staging / "bundle"
         final.mkdir()
         reports, written = {}, []
+        cache = GraphCache(graph_cache) if graph_cache is not None else None
+        key = model_key(model, opset) if cache else ""
         with WeightStore(final / WEIGHTS_FILE) as store:
             for name in GRAPH_NAMES:
-                progress(f"{name}: export")
-                raw = export_graph(model, name, staging / "raw" / f"{name}.onnx", opset=opset)
+                raw = staging / "raw" / f"{name}.onnx"
+                if cache and cache.fetch(key, name, raw):
+                    progress(f"{name}: from the graph cache")
+                else:
+                    progress(f"{name}: export")
+                    export_graph(model, name, raw, opset=opset)
+                    if cache:
+                        cache.store(key, name, raw)
                 progress(f"{name}: {recipe}")
                 heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == "vision" else (lc.heads, lc.hidden)
                 done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths,

@@ -41,6 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--tiles", type=int, help="image tiles per frame (default: the model's, 2 for SimLingo's camera)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for export and for the parity run (default 2)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bundle directory")
+    p.add_argument("--graph-cache", type=Path, metavar="DIR",
+                   help="keep the float32 graphs torch.onnx writes in DIR and reuse them when the same weights are "
+                        "exported again, in any recipe (docs/export.md, \"Graph cache\")")
     p.add_argument("--check", type=Path, metavar="BUNDLE", help="validate a bundle instead of writing one")
     return p
 
@@ -122,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.tiles:
                 model.cfg = dataclasses.replace(model.cfg, tiles_per_frame=args.tiles)
             write_bundle(model, tokenizer, args.output, recipe=args.quantize, opset=args.opset, source=source,
-                         overwrite=args.overwrite, calibration_images=calibration,
+                         overwrite=args.overwrite, calibration_images=calibration, graph_cache=args.graph_cache,
                          progress=lambda s: print(f"  {s}", flush=True))
     except (ExportError, CheckpointError, ValueError) as e:
         print(f"linkvla-export: {e}", file=sys.stderr)

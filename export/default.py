@@ -69,7 +69,10 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
                 tokenizer = preset_tokenizer(preset(model), Path(workdir))
                 net = init_weights(LinkVLA(preset(model)), seed=0).eval()
                 source, cases = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}, 1
-            write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases, progress=progress)
+            # the default's float32 graphs (4 MB) are kept for its other recipes; a real-size preset's (GBs) are not
+            graphs = path.parent / "graphs" if model == "default" else None
+            write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases, graph_cache=graphs,
+                         progress=progress)
         progress("golden check")
         check_golden_into_manifest(path)
     return path

@@ -23,7 +23,13 @@ def tiny_model():
 
 
 @pytest.fixture(scope="session")
-def bundles(tmp_path_factory):
+def graph_cache(tmp_path_factory):
+    """One graph cache (export/graph_cache.py) for the session: the default model's graphs are traced once."""
+    return tmp_path_factory.mktemp("graph-cache")
+
+
+@pytest.fixture(scope="session")
+def bundles(tmp_path_factory, graph_cache):
     """Bundles of the embedded default model, float32, int8 and int4, built once per test session."""
     from linkvla.export.bundle import write_bundle
     from linkvla.export.check import check_golden_into_manifest
@@ -32,7 +38,8 @@ def bundles(tmp_path_factory):
     model, tok = default_model()
     out = {}
     for recipe in ("float32", "int8", "int4"):
-        path = write_bundle(model, tok, tmp_path_factory.mktemp("bundle") / recipe, recipe=recipe, source=default_source())
+        path = write_bundle(model, tok, tmp_path_factory.mktemp("bundle") / recipe, recipe=recipe, source=default_source(),
+                            graph_cache=graph_cache)
         check_golden_into_manifest(path)
         out[recipe] = path
     return out

@@ -158,9 +158,13 @@ def test_the_service_is_a_ros2_node_that_plans_on_ros_frames(bundles, tmp_path, 
             step=rgb.shape[1] * 3, data=rgb.reshape(-1)))
         assert _until(lambda: len(plans) >= 2)
         assert plans[1][0][0] == 2 and plans[1][0][2] == gid  # the next sequence number, the same publisher
-        assert _until(lambda: diags)
-        status = {kv.key: kv.value for kv in diags[-1][1].status[0].values}
-        assert status["health"] == "ok" and int(status["plans_out"]) >= 2
+        # /diagnostics is periodic (1 Hz) and on another key than the plans: the one received last may have been
+        # sent before the second plan, so wait for one that counts it
+        def status():
+            return {kv.key: kv.value for kv in diags[-1][1].status[0].values} if diags else {}
+
+        assert _until(lambda: int(status().get("plans_out", 0)) >= 2)
+        assert status()["health"] == "ok"
         query = list(session.get("linkvla/ros/status", timeout=2.0))
         assert json.loads(query[0].ok.payload.to_bytes())["inputs"]["speed"] == 7.5  # the ROS speed was applied
         proc.send_signal(signal.SIGTERM)

@@ -235,9 +235,9 @@ def test_check_rejects_a_corrupt_truncated_or_mismatched_bundle(bundles, tmp_pat
     assert "FAILED" in err and message in err, err
 
 
-def test_cli_bare_quantize_means_int8_and_refuses_to_clobber(tmp_path, capsys):
+def test_cli_bare_quantize_means_int8_and_refuses_to_clobber(tmp_path, capsys, bundles, graph_cache):
     out = tmp_path / "bundle"
-    assert export_main(["--quantize", "-o", str(out)]) == 0
+    assert export_main(["--quantize", "-o", str(out), "--graph-cache", str(graph_cache)]) == 0
     assert Bundle.open(out).manifest["quantization"]["recipe"] == "int8"
     assert "int8 against PyTorch float32" in capsys.readouterr().out
     assert export_main(["-o", str(out)]) == 1

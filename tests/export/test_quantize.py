@@ -73,7 +73,7 @@ def _scales(bundle_dir) -> dict[str, np.ndarray]:
             for n in model.graph.node if n.op_type == "QuantizeLinear"}
 
 
-def test_export_calibrates_on_the_users_frames(bundles, tmp_path, capsys):
+def test_export_calibrates_on_the_users_frames(bundles, graph_cache, tmp_path, capsys):
     import cv2
     from linkvla.export.cli import main as export_main
     from linkvla.sim.render import road_frame
@@ -84,7 +84,8 @@ def test_export_calibrates_on_the_users_frames(bundles, tmp_path, capsys):
         cv2.imwrite(str(frames / f"{i}.png"), road_frame(curvature))
     (frames / "notes.txt").write_text("not a frame")  # other files in the folder are not frames
     out = tmp_path / "bundle"
-    assert export_main(["--quantize", "--calibration", str(frames), "-o", str(out)]) == 0, capsys.readouterr().err
+    assert export_main(["--quantize", "--calibration", str(frames), "-o", str(out), "--graph-cache", str(graph_cache)]) == 0, \
+        capsys.readouterr().err
     b = Bundle.open(out)
     calibration = b.manifest["quantization"]["calibration"]
     assert calibration["frames"] == 3 and calibration["tiles"] == 3 * b.manifest["image"]["tiles_per_frame"]

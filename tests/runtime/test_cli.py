@@ -73,16 +73,25 @@ def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
     assert e.value.code == 2 and "expected 0 (one call) or >= 16 tokens" in capsys.readouterr().err
 
 
-def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, capsys, monkeypatch):
+def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, capsys, monkeypatch, bundles, graph_cache):
+    import shutil
+
     monkeypatch.setenv("LINKVLA_CACHE", str(tmp_path / "cache"))
+    # the default's traced graphs, as a first export leaves them in the cache: this run skips the tracing
+    shutil.copytree(graph_cache, tmp_path / "cache" / "graphs")
     img = tmp_path / "f.png"
     cv2.imwrite(str(img), road_frame(0.0))
     assert run_main(["--image", str(img)]) == 0
-    assert "exporting the default model" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "exporting the default model" in err and "decoder: from the graph cache" in err
     assert run_main(["--image", str(img)]) == 0
     out = capsys.readouterr()
     assert "exporting" not in out.err and json.loads(out.out)["tokens"]
-    (bundle,) = [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".")]  # beside it: its lock file
+
+    def bundles_in_cache():  # beside them: lock files and the graph cache
+        return [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".") and p.name != "graphs"]
+
+    (bundle,) = bundles_in_cache()
     # a cached bundle that fails its check is exported again, not used
     weights = bundle / "weights.bin"
     weights.write_bytes(weights.read_bytes()[:-100])
@@ -90,7 +99,7 @@ def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, 
     out = capsys.readouterr()
     assert f"the cached bundle {bundle} fails its check" in out.err and "exporting it again" in out.err
     assert json.loads(out.out)["tokens"]
-    assert [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".")] == [bundle]
+    assert bundles_in_cache() == [bundle]
 
 
 @pytest.mark.parametrize("damage, message", [
