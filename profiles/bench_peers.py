@@ -11,10 +11,13 @@ runs them; the vision rows interleaved round by round, so that a drifting machin
   prefill / refine / decode step
                     onnxruntime on the split prefill / refine / decode graphs (one session each) and on the
                     decoder graph (one session for all three, what the runtime runs), the prompt in one call;
-                    and the runtime's default, the decoder graph with the prompt in causal chunks
+                    the runtime's default, the decoder graph with the prompt in causal chunks; OpenVINO's
+                    recipes on the same decoder graph exported afresh (profiles/openvino_decoder.py); with
+                    --genai, onnxruntime-genai's builder models under genai's own runtime
+                    (profiles/bench_genai_native.py, run by --genai-python)
   whole frame       Engine.plan, C2F, vision on onnxruntime and on OpenVINO; peak RSS of each in a fresh process
-Needs the export and openvino extras. Prints a JSON report; docs/performance.md quotes it. The
-onnxruntime-genai peer is profiles/bench_genai.py.
+Needs the export and openvino extras. Prints a JSON report, then the issue's rows as a table with the
+ratios; docs/performance.md quotes both.
 """
 
 from __future__ import annotations
@@ -140,13 +143,62 @@ def _decoder_phases(bundle: Bundle, mode: str, chunk: int | None, runs: int, thr
             "decode_step_ms": median_ms(lambda: ph.decode_step(5, len(ids), cache), runs)}
 
 
-def decoder_rows(bundle: Bundle, runs: int, threads: int, prompt_tokens: int) -> dict:
+OURS_DECODER = f"ours: onnxruntime unified, prefill in {DEFAULT_PREFILL_CHUNK}-token chunks"
+
+
+def decoder_rows(bundle: Bundle, runs: int, threads: int, prompt_tokens: int, openvino: bool) -> dict:
     rng = np.random.default_rng(0)
     ids = rng.integers(0, bundle.layout.text_vocab, prompt_tokens)
     coarse = rng.integers(0, bundle.layout.n_action, 30)
     rows = {f"onnxruntime {mode}, prefill in one call": (mode, None) for mode in ("split", "unified")}
-    rows[f"ours: onnxruntime unified, prefill in {DEFAULT_PREFILL_CHUNK}-token chunks"] = ("unified", DEFAULT_PREFILL_CHUNK)
-    return {name: _decoder_phases(bundle, mode, chunk, runs, threads, ids, coarse) for name, (mode, chunk) in rows.items()}
+    rows[OURS_DECODER] = ("unified", DEFAULT_PREFILL_CHUNK)
+    out = {name: _decoder_phases(bundle, mode, chunk, runs, threads, ids, coarse) for name, (mode, chunk) in rows.items()}
+    if openvino:
+        from openvino_decoder import decoder_peers  # profiles/openvino_decoder.py, beside this script
+
+        with tempfile.TemporaryDirectory() as tmp:
+            out.update(decoder_peers(source_model(bundle), Path(tmp), threads, ids, bundle.layout.action_ids(coarse), runs))
+    return out
+
+
+def genai_rows(python: str, models: list[Path], prompt_tokens: int) -> dict:
+    """onnxruntime-genai's models timed by genai's own runtime, in its own venv (it brings its onnxruntime)."""
+    script = Path(__file__).with_name("bench_genai_native.py")
+    done = subprocess.run([python, str(script), "--prompt-tokens", str(prompt_tokens), *map(str, models)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"bench_peers: {script.name} failed: {done.stderr.strip()[-2000:]}")
+    return {f"onnxruntime-genai {name}": {"prefill_ms": r["prefill_300"], "refine_ms": r["chunk_30_on_300"],
+                                          "decode_step_ms": r["decode_on_330"]}
+            for name, r in json.loads(done.stdout.strip().splitlines()[-1]).items()}
+
+
+def summary(report: dict) -> list[str]:
+    """The issue's rows: ours, the best peer, their ratio, the target (a markdown table)."""
+    lines = ["| measure | ours | best peer | ratio | target |", "|---|---|---|---|---|"]
+    vision = report["vision_2_tiles"]
+    if vision:
+        best = vision["best_openvino_peer"]
+        lines.append(f"| vision, 2 tiles | {vision['rows'][vision['fastest_ours']]['ms']} ms | {best}: "
+                     f"{vision['rows'][best]['ms']} ms | {vision['ours_over_best_openvino_peer']} | <= 0.8 |")
+    dec = report["decoder"]
+    ours = dec[OURS_DECODER]
+    for phase, target in (("prefill_ms", "<= 0.8 (OpenVINO), <= 0.3 (genai)"), ("refine_ms", ""),
+                          ("decode_step_ms", "<= 1.0 (genai int4)")):
+        for family in ("openvino", "onnxruntime-genai"):
+            peers = {n: r[phase] for n, r in dec.items() if n.startswith(family)}
+            if peers:
+                best = min(peers, key=peers.get)
+                lines.append(f"| {phase[:-3]} ({report['prompt_tokens']}-token prompt) | {ours[phase]:.1f} ms | {best}: "
+                             f"{peers[best]:.1f} ms | {ours[phase] / peers[best]:.2f} | {target} |")
+    for backend, frame in report["frame"].items():
+        if "ms" in frame:
+            ms = frame["ms"]
+            lines.append(f"| C2F action, vision on {backend} | {ms['action']} ms | | | <= 20 ms |")
+            lines.append(f"| whole C2F frame, vision on {backend} | {ms['total']} ms | | | <= 1,300 ms |")
+            lines.append(f"| peak RSS, vision on {backend} | {frame['peak_rss_mb']} MB | bundle {report['bundle_mb']} MB | "
+                         f"{frame['peak_rss_mb'] / report['bundle_mb']:.2f} | <= 1.3 |")
+    return lines
 
 
 def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -> dict:
@@ -220,6 +272,11 @@ def main() -> None:
     p.add_argument("--prompt-tokens", type=int, default=548,
                    help="prefill length (the 2-tile planning prompt in Qwen2's tokens, docs/performance.md)")
     p.add_argument("--skip-vision", action="store_true", help="leave out the vision peers (the slowest part of the run)")
+    p.add_argument("--skip-openvino-decoder", action="store_true", help="leave out OpenVINO's decoder recipes")
+    p.add_argument("--genai", type=Path, action="append", default=[], metavar="GENAI_DIR",
+                   help="an onnxruntime-genai builder model of the same decoder weights (repeatable; "
+                        "docs/performance.md, Commands)")
+    p.add_argument("--genai-python", default="python3", help="the python of the venv with onnxruntime-genai")
     args = p.parse_args()
     os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.threads])
     if args.bundle is None:
@@ -230,13 +287,18 @@ def main() -> None:
     if bundle.manifest["quantization"]["recipe"] == "float32":
         raise SystemExit("bench_peers: give a quantized bundle (its static-int8 vision graph is what is compared)")
     bundle_mb = sum(e["bytes"] for e in bundle.manifest["files"].values()) / 1e6
+    decoder = decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens, not args.skip_openvino_decoder)
+    if args.genai:
+        decoder.update(genai_rows(args.genai_python, args.genai, args.prompt_tokens))
     report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads,
+              "prompt_tokens": args.prompt_tokens,
               "vision_2_tiles": None if args.skip_vision else vision_rows(bundle, args.runs, args.threads),
-              "decoder": decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens),
+              "decoder": decoder,
               "op_profile": op_profile(bundle, args.threads, args.prompt_tokens),
               "frame": {b: frame_in_fresh_process(args.bundle, b, args.runs, args.threads) for b in ("onnxruntime", "openvino")},
               "this_process_peak_rss_mb": round(peak_rss_mb())}
     print(json.dumps(report, indent=1))
+    print("\n".join(summary(report)))
 
 
 if __name__ == "__main__":

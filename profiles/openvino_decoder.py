@@ -1,0 +1,95 @@
+"""OpenVINO's recipes for the decoder, on the bundle's source weights: the peer rows of bench_peers.py.
+
+The unified decoder graph (core/contract.py, `decoder`: prompt chunk, refinement block or one token, with
+the KV cache as explicit input and output) is exported afresh in float32 and run by OpenVINO's CPU plugin
+three ways, each timed on the phases the runtime runs:
+  bf16                      the float32 graph, bf16 on AMX (compile_cpu's precision hint)
+  int8 weight compression   nncf.compress_weights (per-channel int8 weights, bf16 activations): what
+                            optimum-intel applies to LLMs by default
+  static int8               nncf.quantize, transformer preset, the linear layers only (the attention
+                            MatMuls left float, as the bundle's vision graph does), calibrated on a few
+                            random prompts; on OpenVINO's own model, as nncf's ONNX backend refuses a
+                            2 GB+ graph
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
+from linkvla.core import contract as C
+from linkvla.runtime.openvino_vision import compile_cpu
+
+
+class OpenVinoDecoder:
+    """The decoder graph compiled by OpenVINO, fed as runtime/phases.py feeds onnxruntime's session."""
+
+    def __init__(self, model, threads: int, past_names: list[str], kv_heads: int, head_dim: int, width: int):
+        self.request = compile_cpu(model, threads)[0].create_infer_request()
+        self.past_names, self.kv_heads, self.head_dim, self.width = past_names, kv_heads, head_dim, width
+
+    def empty_cache(self) -> list[np.ndarray]:
+        return [np.zeros((1, self.kv_heads, 0, self.head_dim), np.float32) for _ in self.past_names]
+
+    def run(self, ids: np.ndarray, start: int, past: list[np.ndarray], *, block: bool, action_rows, text_rows):
+        t = len(ids)
+        feeds = {C.INPUT_IDS: ids.reshape(1, t).astype(np.int64),
+                 C.IMAGE_EMBEDS: np.zeros((0, self.width), np.float32), C.IMAGE_POSITIONS: np.zeros(0, np.int64),
+                 C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
+                 C.BLOCK: np.array([int(block)], np.int64), C.ACTION_ROWS: np.asarray(action_rows, np.int64),
+                 C.TEXT_ROWS: np.asarray(text_rows, np.int64), **dict(zip(self.past_names, past, strict=True))}
+        out = self.request.infer(feeds)
+        by_name = {k.get_any_name(): v for k, v in out.items()}
+        present = [by_name[n.replace(C.PAST, C.PRESENT, 1)].copy() for n in self.past_names]
+        return by_name[C.ACTION_LOGITS], present
+
+    def phases(self, ids: np.ndarray, coarse_ids: np.ndarray, runs: int) -> dict:
+        """prefill of `ids` in one call, the 30-token refinement block on its cache, one decode step: ms p50."""
+        p, n = len(ids), len(coarse_ids)
+        _, cache = self.run(ids, 0, self.empty_cache(), block=False, action_rows=[p - 2, p - 1], text_rows=[p - 1])
+        return {
+            "prefill_ms": median_ms(lambda: self.run(ids, 0, self.empty_cache(), block=False, action_rows=[p - 2, p - 1],
+                                                     text_rows=[p - 1]), runs),
+            "refine_ms": median_ms(lambda: self.run(coarse_ids, p, cache, block=True, action_rows=np.arange(n), text_rows=[]),
+                                   runs),
+            "decode_step_ms": median_ms(lambda: self.run(np.array([5]), p, cache, block=False, action_rows=[], text_rows=[0]),
+                                        runs),
+        }
+
+
+def decoder_peers(model, work: Path, threads: int, ids: np.ndarray, coarse_ids: np.ndarray, runs: int,
+                  calibration_prompts: int = 3) -> dict:
+    """name -> phases (ms) of each OpenVINO recipe on `model`'s decoder (model: the bundle's source LinkVLA)."""
+    import nncf
+    import onnx
+    import openvino as ov
+    from linkvla.export.onnx_export import export_graph
+    from linkvla.export.quantize import attention_matmuls
+
+    cfg, lc = model.cfg, model.cfg.language
+    raw = export_graph(model, C.DECODER, work / "decoder.onnx")
+    attention = attention_matmuls(onnx.load(str(raw), load_external_data=False))
+    past_names = [i.name for i in onnx.load(str(raw), load_external_data=False).graph.input if C.is_cache(i.name)]
+    dims = dict(past_names=past_names, kv_heads=lc.kv_heads, head_dim=lc.head_dim, width=lc.hidden)
+    core = ov.Core()
+    rng = np.random.default_rng(1)
+    empty = {n: np.zeros((1, lc.kv_heads, 0, lc.head_dim), np.float32) for n in past_names}
+    calibration = [{C.INPUT_IDS: rng.integers(0, cfg.layout.text_vocab, (1, len(ids))),
+                    C.IMAGE_EMBEDS: np.zeros((0, lc.hidden), np.float32), C.IMAGE_POSITIONS: np.zeros(0, np.int64),
+                    C.POSITION_IDS: np.arange(len(ids))[None], C.BLOCK: np.array([0]),
+                    C.ACTION_ROWS: np.array([len(ids) - 2, len(ids) - 1]), C.TEXT_ROWS: np.array([len(ids) - 1]), **empty}
+                   for _ in range(calibration_prompts)]
+    recipes = {
+        "openvino bf16 (float32 graph)": lambda: core.read_model(str(raw)),
+        "openvino + nncf int8 weight compression": lambda: nncf.compress_weights(core.read_model(str(raw))),
+        "openvino nncf static int8, linear layers (attention float)": lambda: nncf.quantize(
+            core.read_model(str(raw)), nncf.Dataset(calibration), model_type=nncf.ModelType.TRANSFORMER,
+            subset_size=calibration_prompts, ignored_scope=nncf.IgnoredScope(names=attention, validate=False)),
+    }
+    out = {}
+    for name, build in recipes.items():  # one compiled model at a time: each holds its own copy of the weights
+        decoder = OpenVinoDecoder(build(), threads, **dims)
+        out[name] = decoder.phases(ids, coarse_ids, runs)
+        del decoder
+    return out
