@@ -44,7 +44,7 @@ def model_key(model: LinkVLA, opset: int) -> str:
     h.update(json.dumps(meta, sort_keys=True).encode())
     for name, t in sorted(model.state_dict().items()):
         h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
-        h.update(t.detach().contiguous().view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        h.update(t.detach().contiguous().reshape(-1).view(torch.uint8).numpy())  # the tensor's bytes, not a copy
     return h.hexdigest()[:32]
 
 
