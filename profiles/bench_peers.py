@@ -39,7 +39,7 @@ from linkvla.core import contract as C
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases, session_options
-from linkvla.runtime.profile_run import peak_rss_mb
+from linkvla.runtime.profile_run import cpu, peak_rss_mb
 
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
 
@@ -245,7 +245,7 @@ def frame_in_fresh_process(bundle_dir: Path, backend: str, runs: int, threads: i
     """Engine.plan in a child process, so that each backend's peak RSS is its own."""
     code = f"""
 import json, os, statistics
-from linkvla.runtime.profile_run import peak_rss_mb
+from linkvla.runtime.profile_run import cpu, peak_rss_mb
 os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:{threads}])
 from linkvla.runtime import Engine
 from linkvla.sim.render import road_frame
@@ -290,7 +290,7 @@ def main() -> None:
     decoder = decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens, not args.skip_openvino_decoder)
     if args.genai:
         decoder.update(genai_rows(args.genai_python, args.genai, args.prompt_tokens))
-    report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads,
+    report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads, "cpu": cpu(),
               "prompt_tokens": args.prompt_tokens,
               "vision_2_tiles": None if args.skip_vision else vision_rows(bundle, args.runs, args.threads),
               "decoder": decoder,

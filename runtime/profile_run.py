@@ -43,6 +43,20 @@ def operations(manifest: dict, prompt_tokens: int) -> dict[str, float]:
     return {"encode_image": float(vision), "prefill": float(prefill), "refine": float(refine)}
 
 
+# The instruction sets that decide which int8 / bf16 kernels onnxruntime and OpenVINO can use
+ISA_FLAGS = ("avx2", "avx_vnni", "avx512f", "avx512_vnni", "avx512_bf16", "amx_int8", "amx_bf16")
+
+
+def cpu(info: Path = Path("/proc/cpuinfo")) -> dict:
+    """The CPU a profile ran on: its model name and which of ISA_FLAGS it has (Linux /proc/cpuinfo). Timings
+    from CPUs with different flags are not comparable: without VNNI or AMX, int8 GEMMs and bf16 run slower."""
+    if not info.is_file():
+        return {"model": "unknown (no /proc/cpuinfo)", "flags": []}
+    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in info.read_text().splitlines() if ":" in line)}
+    flags = set(fields.get("flags", "").split())  # the last core's; the cores of one machine share them
+    return {"model": fields.get("model name", "unknown"), "flags": [f for f in ISA_FLAGS if f in flags]}
+
+
 def peak_rss_mb() -> float:
     """This process's peak resident memory. Linux: VmHWM, which starts afresh at exec (ru_maxrss carries a
     parent's peak into a child started with fork and exec); elsewhere ru_maxrss (kB on Linux, bytes on macOS)."""
@@ -89,7 +103,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     peak_mb = peak_rss_mb()
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
-            "threads": profile.threads, "backends": engine.phases.backends,
+            "threads": profile.threads, "cpu": cpu(), "backends": engine.phases.backends,
             "prefill_chunk": profile.prefill_chunk, "prompt_tokens": prompt_tokens, "frames": frames, "warmup": warmup,
             "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},

@@ -26,7 +26,7 @@ from .bundle import BundleError
 from .cache import cached_bundle, default_bundle_dir
 from .openvino_vision import BACKENDS
 from .profile_budget import check
-from .profile_run import run
+from .profile_run import ISA_FLAGS, run
 from .profile_spec import PHASES, Profile, ProfileError
 
 PROFILE_FRAME_CURVATURE = 0.002  # the road every profile plans on: a gentle right bend
@@ -84,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         if phase in report["phases_ms"]:
             s = report["phases_ms"][phase]
             print(f"  {phase:<14} p50 {s['p50']:9.2f}  p90 {s['p90']:9.2f}  p99 {s['p99']:9.2f} ms")
+    print(f"  cpu {report['cpu']['model']} ({', '.join(report['cpu']['flags']) or 'none of ' + ', '.join(ISA_FLAGS)})")
     print(f"  prompt {report['prompt_tokens']} tokens; peak RSS {report['peak_rss_mb']:.0f} MB (bundle "
           f"{report['bundle_mb']:.0f} MB); throughput GOPS {report['throughput_gops']}")
     print(f"report: {out}" + (f" and {png}" if png else ""))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from linkvla.runtime.profile_budget import check
-from linkvla.runtime.profile_run import operations
+from linkvla.runtime.profile_run import cpu, operations
 from linkvla.runtime.profile_spec import Profile, ProfileError
 
 PROFILES = sorted((Path(__file__).resolve().parents[2] / "profiles").glob("*.toml"))
@@ -98,6 +98,15 @@ def test_tiny_profile_runs_and_reports(bundles, tmp_path):
     text = engine.tokenizer.encode(f"Instruction: {FRAME_INPUTS['instruction']}.", add_special_tokens=False).ids
     assert engine.n_image_tokens + len(text) < r["prompt_tokens"] < engine.n_image_tokens + 60
     assert f"prompt {r['prompt_tokens']} tokens" in out.stdout
+    assert r["cpu"] == cpu() and f"cpu {r['cpu']['model']}" in out.stdout
+
+
+def test_the_cpu_is_named_with_the_instruction_sets_that_decide_the_kernels(tmp_path):
+    info = tmp_path / "cpuinfo"
+    core = "processor\t: {i}\nmodel name\t: Example Xeon @ 2.0GHz\nflags\t\t: fpu sse2 avx2 avx512f amx_int8 avx512_vnni\n\n"
+    info.write_text(core.format(i=0) + core.format(i=1))
+    assert cpu(info) == {"model": "Example Xeon @ 2.0GHz", "flags": ["avx2", "avx512f", "avx512_vnni", "amx_int8"]}
+    assert cpu(tmp_path / "absent") == {"model": "unknown (no /proc/cpuinfo)", "flags": []}
 
 
 def test_an_impossible_budget_fails_naming_the_phase(bundles, tmp_path):
