@@ -3,8 +3,8 @@
 The unified decoder graph (core/contract.py, `decoder`: prompt chunk, refinement block or one token, with
 the KV cache as explicit input and output) is exported afresh in float32 and run by OpenVINO's CPU plugin
 three ways, each timed on the phases the runtime runs:
-  bf16                      the float32 graph, bf16 on AMX (compile_cpu's precision hint)
-  int8 weight compression   nncf.compress_weights (per-channel int8 weights, bf16 activations): what
+  bf16 / f32                 the float32 graph, bf16 where the CPU has it natively (compile_cpu's hint)
+  int8 weight compression   nncf.compress_weights (per-channel int8 weights, float activations): what
                             optimum-intel applies to LLMs by default
   static int8               nncf.quantize, transformer preset, the linear layers only (the attention
                             MatMuls left float, as the bundle's vision graph does), calibrated on a few
@@ -26,7 +26,8 @@ class OpenVinoDecoder:
     """The decoder graph compiled by OpenVINO, fed as runtime/phases.py feeds onnxruntime's session."""
 
     def __init__(self, model, threads: int, past_names: list[str], kv_heads: int, head_dim: int, width: int):
-        self.request = compile_cpu(model, threads)[0].create_infer_request()
+        compiled, self.precision = compile_cpu(model, threads)
+        self.request = compiled.create_infer_request()
         self.past_names, self.kv_heads, self.head_dim, self.width = past_names, kv_heads, head_dim, width
 
     def empty_cache(self) -> list[np.ndarray]:
@@ -80,16 +81,16 @@ def decoder_peers(model, work: Path, threads: int, ids: np.ndarray, coarse_ids: 
                     C.POSITION_IDS: np.arange(len(ids))[None], C.BLOCK: np.array([0]),
                     C.ACTION_ROWS: np.array([len(ids) - 2, len(ids) - 1]), C.TEXT_ROWS: np.array([len(ids) - 1]), **empty}
                    for _ in range(calibration_prompts)]
-    recipes = {
-        "openvino bf16 (float32 graph)": lambda: core.read_model(str(raw)),
-        "openvino + nncf int8 weight compression": lambda: nncf.compress_weights(core.read_model(str(raw))),
-        "openvino nncf static int8, linear layers (attention float)": lambda: nncf.quantize(
+    recipes = {  # {p}: the precision compile_cpu chose, bf16 where the CPU has it natively, else f32
+        "openvino {p} (float32 graph)": lambda: core.read_model(str(raw)),
+        "openvino {p} + nncf int8 weight compression": lambda: nncf.compress_weights(core.read_model(str(raw))),
+        "openvino nncf static int8, linear layers ({p} attention)": lambda: nncf.quantize(
             core.read_model(str(raw)), nncf.Dataset(calibration), model_type=nncf.ModelType.TRANSFORMER,
             subset_size=calibration_prompts, ignored_scope=nncf.IgnoredScope(names=attention, validate=False)),
     }
     out = {}
     for name, build in recipes.items():  # one compiled model at a time: each holds its own copy of the weights
         decoder = OpenVinoDecoder(build(), threads, **dims)
-        out[name] = decoder.phases(ids, coarse_ids, runs)
+        out[name.format(p=decoder.precision)] = decoder.phases(ids, coarse_ids, runs)
         del decoder
     return out
