@@ -14,6 +14,7 @@ three ways, each timed on the phases the runtime runs:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,36 +23,55 @@ from linkvla.core import contract as C
 from linkvla.runtime.openvino_vision import compile_cpu
 
 
-class OpenVinoDecoder:
-    """The decoder graph compiled by OpenVINO, fed as runtime/phases.py feeds onnxruntime's session."""
+@dataclass(frozen=True)
+class DecoderFeeds:
+    """The decoder graph's inputs for a text-only call, named as runtime/phases.py feeds onnxruntime's session."""
 
-    def __init__(self, model, threads: int, past_names: list[str], kv_heads: int, head_dim: int, width: int):
-        compiled, self.precision = compile_cpu(model, threads)
-        self.request = compiled.create_infer_request()
-        self.past_names, self.kv_heads, self.head_dim, self.width = past_names, kv_heads, head_dim, width
+    past_names: list[str]
+    kv_heads: int
+    head_dim: int
+    width: int
 
     def empty_cache(self) -> list[np.ndarray]:
         return [np.zeros((1, self.kv_heads, 0, self.head_dim), np.float32) for _ in self.past_names]
 
-    def run(self, ids: np.ndarray, start: int, past: list[np.ndarray], *, block: bool, action_rows, text_rows):
+    def __call__(self, ids: np.ndarray, start: int, past: list[np.ndarray], *, block: bool, action_rows, text_rows) -> dict:
         t = len(ids)
-        feeds = {C.INPUT_IDS: ids.reshape(1, t).astype(np.int64),
-                 C.IMAGE_EMBEDS: np.zeros((0, self.width), np.float32), C.IMAGE_POSITIONS: np.zeros(0, np.int64),
-                 C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
-                 C.BLOCK: np.array([int(block)], np.int64), C.ACTION_ROWS: np.asarray(action_rows, np.int64),
-                 C.TEXT_ROWS: np.asarray(text_rows, np.int64), **dict(zip(self.past_names, past, strict=True))}
+        return {C.INPUT_IDS: ids.reshape(1, t).astype(np.int64),
+                C.IMAGE_EMBEDS: np.zeros((0, self.width), np.float32), C.IMAGE_POSITIONS: np.zeros(0, np.int64),
+                C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
+                C.BLOCK: np.array([int(block)], np.int64), C.ACTION_ROWS: np.asarray(action_rows, np.int64),
+                C.TEXT_ROWS: np.asarray(text_rows, np.int64), **dict(zip(self.past_names, past, strict=True))}
+
+    def prompt(self, ids: np.ndarray) -> dict:
+        """A prompt from an empty cache, its last two rows read as the goal tokens are."""
+        p = len(ids)
+        return self(ids, 0, self.empty_cache(), block=False, action_rows=[p - 2, p - 1], text_rows=[p - 1])
+
+
+class OpenVinoDecoder:
+    """The decoder graph compiled by OpenVINO."""
+
+    def __init__(self, model, threads: int, feeds: DecoderFeeds):
+        compiled, self.precision = compile_cpu(model, threads)
+        self.request, self.feeds = compiled.create_infer_request(), feeds
+
+    def run(self, ids: np.ndarray, start: int, past: list[np.ndarray], *, block: bool, action_rows, text_rows):
+        return self.infer(self.feeds(ids, start, past, block=block, action_rows=action_rows, text_rows=text_rows))
+
+    def infer(self, feeds: dict) -> tuple[np.ndarray, list[np.ndarray]]:
+        """-> (action logits, present cache)"""
         out = self.request.infer(feeds)
         by_name = {k.get_any_name(): v for k, v in out.items()}
-        present = [by_name[n.replace(C.PAST, C.PRESENT, 1)].copy() for n in self.past_names]
+        present = [by_name[n.replace(C.PAST, C.PRESENT, 1)].copy() for n in self.feeds.past_names]
         return by_name[C.ACTION_LOGITS], present
 
     def phases(self, ids: np.ndarray, coarse_ids: np.ndarray, runs: int) -> dict:
         """prefill of `ids` in one call, the 30-token refinement block on its cache, one decode step: ms p50."""
         p, n = len(ids), len(coarse_ids)
-        _, cache = self.run(ids, 0, self.empty_cache(), block=False, action_rows=[p - 2, p - 1], text_rows=[p - 1])
+        _, cache = self.infer(self.feeds.prompt(ids))
         return {
-            "prefill_ms": median_ms(lambda: self.run(ids, 0, self.empty_cache(), block=False, action_rows=[p - 2, p - 1],
-                                                     text_rows=[p - 1]), runs),
+            "prefill_ms": median_ms(lambda: self.infer(self.feeds.prompt(ids)), runs),
             "refine_ms": median_ms(lambda: self.run(coarse_ids, p, cache, block=True, action_rows=np.arange(n), text_rows=[]),
                                    runs),
             "decode_step_ms": median_ms(lambda: self.run(np.array([5]), p, cache, block=False, action_rows=[], text_rows=[0]),
@@ -70,17 +90,13 @@ def decoder_peers(model, work: Path, threads: int, ids: np.ndarray, coarse_ids: 
 
     cfg, lc = model.cfg, model.cfg.language
     raw = export_graph(model, C.DECODER, work / "decoder.onnx")
-    attention = attention_matmuls(onnx.load(str(raw), load_external_data=False))
-    past_names = [i.name for i in onnx.load(str(raw), load_external_data=False).graph.input if C.is_cache(i.name)]
-    dims = dict(past_names=past_names, kv_heads=lc.kv_heads, head_dim=lc.head_dim, width=lc.hidden)
+    proto = onnx.load(str(raw), load_external_data=False)
+    attention = attention_matmuls(proto)
+    past_names = [i.name for i in proto.graph.input if C.is_cache(i.name)]
+    feeds = DecoderFeeds(past_names=past_names, kv_heads=lc.kv_heads, head_dim=lc.head_dim, width=lc.hidden)
     core = ov.Core()
     rng = np.random.default_rng(1)
-    empty = {n: np.zeros((1, lc.kv_heads, 0, lc.head_dim), np.float32) for n in past_names}
-    calibration = [{C.INPUT_IDS: rng.integers(0, cfg.layout.text_vocab, (1, len(ids))),
-                    C.IMAGE_EMBEDS: np.zeros((0, lc.hidden), np.float32), C.IMAGE_POSITIONS: np.zeros(0, np.int64),
-                    C.POSITION_IDS: np.arange(len(ids))[None], C.BLOCK: np.array([0]),
-                    C.ACTION_ROWS: np.array([len(ids) - 2, len(ids) - 1]), C.TEXT_ROWS: np.array([len(ids) - 1]), **empty}
-                   for _ in range(calibration_prompts)]
+    calibration = [feeds.prompt(rng.integers(0, cfg.layout.text_vocab, len(ids))) for _ in range(calibration_prompts)]
     recipes = {  # {p}: the precision compile_cpu chose, bf16 where the CPU has it natively, else f32
         "openvino {p} (float32 graph)": lambda: core.read_model(str(raw)),
         "openvino {p} + nncf int8 weight compression": lambda: nncf.compress_weights(core.read_model(str(raw))),
@@ -90,7 +106,7 @@ def decoder_peers(model, work: Path, threads: int, ids: np.ndarray, coarse_ids: 
     }
     out = {}
     for name, build in recipes.items():  # one compiled model at a time: each holds its own copy of the weights
-        decoder = OpenVinoDecoder(build(), threads, **dims)
+        decoder = OpenVinoDecoder(build(), threads, feeds)
         out[name.format(p=decoder.precision)] = decoder.phases(ids, coarse_ids, runs)
         del decoder
     return out
