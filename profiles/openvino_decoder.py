@@ -21,11 +21,13 @@ import numpy as np
 from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.openvino_vision import compile_cpu
+from linkvla.runtime.phases import decoder_feeds
 
 
 @dataclass(frozen=True)
 class DecoderFeeds:
-    """The decoder graph's inputs for a text-only call, named as runtime/phases.py feeds onnxruntime's session."""
+    """The decoder graph's inputs for a text-only call, with the cache as numpy arrays (runtime/phases.py binds
+    onnxruntime's OrtValues instead)."""
 
     past_names: list[str]
     kv_heads: int
@@ -36,12 +38,8 @@ class DecoderFeeds:
         return [np.zeros((1, self.kv_heads, 0, self.head_dim), np.float32) for _ in self.past_names]
 
     def __call__(self, ids: np.ndarray, start: int, past: list[np.ndarray], *, block: bool, action_rows, text_rows) -> dict:
-        t = len(ids)
-        return {C.INPUT_IDS: ids.reshape(1, t).astype(np.int64),
-                C.IMAGE_EMBEDS: np.zeros((0, self.width), np.float32), C.IMAGE_POSITIONS: np.zeros(0, np.int64),
-                C.POSITION_IDS: np.arange(start, start + t, dtype=np.int64)[None],
-                C.BLOCK: np.array([int(block)], np.int64), C.ACTION_ROWS: np.asarray(action_rows, np.int64),
-                C.TEXT_ROWS: np.asarray(text_rows, np.int64), **dict(zip(self.past_names, past, strict=True))}
+        return {**decoder_feeds(ids, np.arange(start, start + len(ids)), block=block, action_rows=action_rows,
+                                text_rows=text_rows, width=self.width), **dict(zip(self.past_names, past, strict=True))}
 
     def prompt(self, ids: np.ndarray) -> dict:
         """A prompt from an empty cache, its last two rows read as the goal tokens are."""

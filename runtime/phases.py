@@ -34,6 +34,21 @@ from .openvino_vision import BACKENDS, OpenVinoVision
 Cache = list[ort.OrtValue]  # past/present tensors in graph order: key.0, value.0, key.1, ...
 
 
+def decoder_feeds(ids, positions, *, block: bool, action_rows, text_rows, width: int, image_embeds=None,
+                  image_positions=None) -> dict[str, np.ndarray]:
+    """The decoder graph's inputs but the cache, for one call of T tokens (no image: zero image rows)."""
+    t = len(ids)
+    return {
+        C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
+        C.IMAGE_EMBEDS: np.ascontiguousarray(np.zeros((0, width)) if image_embeds is None else image_embeds, np.float32),
+        C.IMAGE_POSITIONS: np.ascontiguousarray(np.zeros(0) if image_positions is None else image_positions, np.int64),
+        C.POSITION_IDS: np.ascontiguousarray(positions, np.int64).reshape(1, t),
+        C.BLOCK: np.array([int(block)], np.int64),
+        C.ACTION_ROWS: np.asarray(action_rows, np.int64),
+        C.TEXT_ROWS: np.asarray(text_rows, np.int64),
+    }
+
+
 def session_options(threads: int) -> ort.SessionOptions:
     """One pool of `threads` per session, not spinning.
 
@@ -193,17 +208,9 @@ class Phases:
     def _decoder(self, ids: np.ndarray, positions: np.ndarray, past: Cache, *, block: bool, action_rows, text_rows,
                  image_embeds: np.ndarray | None = None, image_positions: np.ndarray | None = None, release: bool = False):
         """One call of the decoder graph -> (action logits (R, K), unified logits (S, V), present cache)."""
-        t = len(ids)
-        no_embeds, no_positions = self._no_image()
-        out, present = self._run(C.DECODER, {
-            C.INPUT_IDS: np.ascontiguousarray(ids, np.int64).reshape(1, t),
-            C.IMAGE_EMBEDS: np.ascontiguousarray(no_embeds if image_embeds is None else image_embeds, np.float32),
-            C.IMAGE_POSITIONS: np.ascontiguousarray(no_positions if image_positions is None else image_positions, np.int64),
-            C.POSITION_IDS: np.ascontiguousarray(positions, np.int64).reshape(1, t),
-            C.BLOCK: np.array([int(block)], np.int64),
-            C.ACTION_ROWS: np.asarray(action_rows, np.int64),
-            C.TEXT_ROWS: np.asarray(text_rows, np.int64),
-        }, past, release)
+        feeds = decoder_feeds(ids, positions, block=block, action_rows=action_rows, text_rows=text_rows, width=self.width,
+                              image_embeds=image_embeds, image_positions=image_positions)
+        out, present = self._run(C.DECODER, feeds, past, release)
         return out[C.ACTION_LOGITS][0], out[C.TEXT_LOGITS][0], present
 
     # ---- phases ------------------------------------------------------------------------------------
