@@ -38,6 +38,9 @@ def default_model() -> tuple[LinkVLA, Path]:
     return load_checkpoint(DEFAULT_MODEL_DIR), DEFAULT_MODEL_DIR / "tokenizer.json"
 
 
+GRAPH_CACHE = "graphs"  # beside the cached bundles: the default model's traced graphs (export/graph_cache.py)
+
+
 def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
     """A bundle exported into the cache on first use, and exported again if the cached one fails its check
     (a file missing, truncated or changed since export).
@@ -70,7 +73,7 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
                 net = init_weights(LinkVLA(preset(model)), seed=0).eval()
                 source, cases = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}, 1
             # the default's float32 graphs (4 MB) are kept for its other recipes; a real-size preset's (GBs) are not
-            graphs = path.parent / "graphs" if model == "default" else None
+            graphs = path.parent / GRAPH_CACHE if model == "default" else None
             write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases, graph_cache=graphs,
                          progress=progress)
         progress("golden check")

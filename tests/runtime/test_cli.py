@@ -76,9 +76,11 @@ def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
 def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, capsys, monkeypatch, bundles, graph_cache):
     import shutil
 
+    from linkvla.export.default import GRAPH_CACHE
+
     monkeypatch.setenv("LINKVLA_CACHE", str(tmp_path / "cache"))
     # the default's traced graphs, as a first export leaves them in the cache: this run skips the tracing
-    shutil.copytree(graph_cache, tmp_path / "cache" / "graphs")
+    shutil.copytree(graph_cache, tmp_path / "cache" / GRAPH_CACHE)
     img = tmp_path / "f.png"
     cv2.imwrite(str(img), road_frame(0.0))
     assert run_main(["--image", str(img)]) == 0
@@ -89,7 +91,7 @@ def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, 
     assert "exporting" not in out.err and json.loads(out.out)["tokens"]
 
     def bundles_in_cache():  # beside them: lock files and the graph cache
-        return [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".") and p.name != "graphs"]
+        return [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".") and p.name != GRAPH_CACHE]
 
     (bundle,) = bundles_in_cache()
     # a cached bundle that fails its check is exported again, not used
