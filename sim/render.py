@@ -61,6 +61,25 @@ def _car(img: np.ndarray, s: float, curvature: float, camera: dict, rng: np.rand
         cv2.rectangle(img, (x0, ly), (x0 + lw, ly + lh), (30, 30, 230), -1)
 
 
+def _stop_line(img: np.ndarray, scene: Scene, camera: dict) -> None:
+    band = np.array([scene.stop_line, scene.stop_line + 0.6])
+    cb, nb = lane_centre(scene.curvature, band)
+    edges = _lane_edges(scene)
+    quad = np.vstack([cb + edges[0] * nb, (cb + edges[-1] * nb)[::-1]])
+    cv2.fillPoly(img, [_pixels(quad, camera)], (245, 245, 245), cv2.LINE_AA)
+
+
+def _lane_edges(scene: Scene) -> list[float]:
+    """Lateral offsets of the lane boundaries, m: (j - ego - 1/2) lane widths, j = 0..n_lanes."""
+    return [(j - scene.ego_lane - 0.5) * LANE_WIDTH for j in range(scene.n_lanes + 1)]
+
+
+def _far_to_near(scene: Scene) -> list[tuple[float, RoadObject | None]]:
+    """The scene's objects and lead car (None) in painter's order."""
+    things = [(o.s, o) for o in scene.objects] + ([(scene.lead[0], None)] if scene.lead is not None else [])
+    return sorted(things, key=lambda t: -t[0])
+
+
 def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
     """(H, W, 3) uint8 BGR frame of the scene, as the front camera would deliver it (before the crop)."""
     rng = np.random.default_rng(scene.seed + 7919)  # appearance noise, independent of the ground truth
@@ -70,11 +89,11 @@ def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
     sky = np.linspace(0.0, 1.0, h // 2)[:, None, None]
     img[: h // 2] = (np.array(lk.sky) * (1.0 - 0.25 * sky)).astype(np.uint8)
     img[h // 2 :] = lk.grass
-    # the road: lane boundaries at (j - ego - 1/2) lane widths, j = 0..n_lanes, out to 90 m or a quarter turn
+    # the road out to 90 m or a quarter turn
     s_max = min(90.0, 0.45 * math.pi / max(abs(scene.curvature), 1e-6))
     s = np.linspace(0.3, s_max, 240)
     c, n = lane_centre(scene.curvature, s)
-    edges = [(j - scene.ego_lane - 0.5) * LANE_WIDTH for j in range(scene.n_lanes + 1)]
+    edges = _lane_edges(scene)
     left, right = _pixels(c + edges[0] * n, camera), _pixels(c + edges[-1] * n, camera)
     a = lk.asphalt
     cv2.fillPoly(img, [np.vstack([left, right[::-1]])], (a, a, a + 5), cv2.LINE_AA)
@@ -87,15 +106,9 @@ def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
             if dash[i] and dash[i + 1]:
                 cv2.line(img, tuple(int(v) for v in pts[i]), tuple(int(v) for v in pts[i + 1]), lk.marking, 2, cv2.LINE_AA)
     if scene.stop_line is not None:
-        band = np.array([scene.stop_line, scene.stop_line + 0.6])
-        cb, nb = lane_centre(scene.curvature, band)
-        quad = np.vstack([cb + edges[0] * nb, (cb + edges[-1] * nb)[::-1]])
-        cv2.fillPoly(img, [_pixels(quad, camera)], (245, 245, 245), cv2.LINE_AA)
-    things = [(o.s, "object", o) for o in scene.objects]
-    if scene.lead is not None:
-        things.append((scene.lead[0], "car", None))
-    for _, kind, obj in sorted(things, key=lambda t: -t[0]):
-        if kind == "car":
+        _stop_line(img, scene, camera)
+    for _, obj in _far_to_near(scene):
+        if obj is None:
             _car(img, scene.lead[0], scene.curvature, camera, rng)
         else:
             _object(img, obj, scene.curvature, camera)
@@ -104,6 +117,34 @@ def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
         grain = cv2.resize(grain, (w, h), interpolation=cv2.INTER_NEAREST)
         img = cv2.add(img, grain, dtype=cv2.CV_8U)
     return img
+
+
+# label_map's classes: what the plan must react to, by pixel; an object's class is its side of the ego lane
+LABELS = ("background", "object left", "object right", "lead car", "stop line")
+
+
+def label_map(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
+    """(H, W) uint8 index into LABELS of the element each pixel of render(scene) shows, the road and sky
+    being background: the same drawing calls, each on a blank canvas, composited in render's order."""
+    h, w = camera["height"], camera["width"]
+    out = np.zeros((h, w), np.uint8)
+    canvas = np.zeros((h, w, 3), np.uint8)
+
+    def paint(draw, label: int) -> None:
+        canvas[:] = 0
+        draw(canvas)
+        # grey > 0 leaves out only the faintest anti-aliased rim; several times faster than any() over colour
+        out[cv2.cvtColor(canvas, cv2.COLOR_BGR2GRAY) > 0] = label
+
+    if scene.stop_line is not None:
+        paint(lambda c: _stop_line(c, scene, camera), LABELS.index("stop line"))
+    for _, obj in _far_to_near(scene):
+        if obj is None:  # the car's colour draw does not matter here
+            paint(lambda c: _car(c, scene.lead[0], scene.curvature, camera, np.random.default_rng(0)), LABELS.index("lead car"))
+        else:
+            side = "object left" if obj.offset < 0 else "object right"
+            paint(lambda c, o=obj: _object(c, o, scene.curvature, camera), LABELS.index(side))
+    return out
 
 
 def road_frame(curvature: float, width: int = SIMLINGO_CAMERA["width"], height: int = SIMLINGO_CAMERA["height"]) -> np.ndarray:

@@ -3,13 +3,14 @@
 test_contact_sheet writes docs/figures/sim-contact-sheet.png, the picture docs/model-card.md shows.
 """
 
+import dataclasses
 from pathlib import Path
 
 import cv2
 import numpy as np
 from linkvla.core.camera import SIMLINGO_CAMERA, project
 from linkvla.sim.language import instruction
-from linkvla.sim.render import CAR_HEIGHT, OBJECT_SIZE, render
+from linkvla.sim.render import CAR_HEIGHT, LABELS, OBJECT_SIZE, label_map, render
 from linkvla.sim.scene import MODES, lane_centre, sample_scene
 
 SHEET = Path(__file__).parents[2] / "docs" / "figures" / "sim-contact-sheet.png"
@@ -57,6 +58,38 @@ def test_objects_lead_car_and_stop_line_are_drawn_where_they_stand():
     line = next(sample_scene(i, "none") for i in range(300) if sample_scene(i, "none").stop_line is not None)
     c, _ = lane_centre(line.curvature, np.array([line.stop_line + 0.3]))
     assert pixel(render(line), c[0]).min() > 200  # white paint
+
+
+def test_label_map_marks_the_pixels_each_element_changes():
+    """An object's pixels are what render changes when the object is there, labelled with its lane side; the
+    lead car and the stop line are labelled where they stand; an empty road is all background."""
+    empty = next(sample_scene(i, "none") for i in range(300) if not sample_scene(i, "none").objects
+                 and sample_scene(i, "none").lead is None and sample_scene(i, "none").stop_line is None)
+    assert not label_map(empty).any()
+    sides = set()
+    for seed in range(20):
+        s = sample_scene(seed, "objects")
+        if s.lead is not None or s.stop_line is not None:  # the object alone (the car's colour is drawn
+            continue  # from the noise generator: no clean difference)
+        bare = dataclasses.replace(s, objects=(), target_object=None)
+        changed = (render(s) != render(bare)).any(-1)
+        labels = label_map(s)
+        side = LABELS.index("object left" if s.objects[0].offset < 0 else "object right")
+        sides.add(side)
+        assert set(np.unique(labels)) <= {0, side}, seed
+        marked = labels == side
+        iou = (marked & changed).sum() / (marked | changed).sum()
+        assert iou > 0.85, (seed, iou)  # the anti-aliased rim is all they differ by
+    assert sides == {1, 2}
+    lead = next(sample_scene(i) for i in range(300) if sample_scene(i).lead is not None and not sample_scene(i).objects)
+    c, _ = lane_centre(lead.curvature, np.array([lead.lead[0]]))
+    u, v = project(c, SIMLINGO_CAMERA, 1024, 512)[0]
+    v -= 0.25 * 512 / np.tan(np.radians(55)) * CAR_HEIGHT / (c[0, 0] + 1.5)
+    assert label_map(lead)[int(v), int(u)] == LABELS.index("lead car")
+    line = next(sample_scene(i, "none") for i in range(300) if sample_scene(i, "none").stop_line is not None)
+    c, _ = lane_centre(line.curvature, np.array([line.stop_line + 0.3]))
+    u, v = project(c, SIMLINGO_CAMERA, 1024, 512)[0]
+    assert label_map(line)[int(round(v)), int(round(u))] == LABELS.index("stop line")
 
 
 def test_contact_sheet():
