@@ -19,6 +19,8 @@ from linkvla.sim.render import render
 from linkvla.sim.scene import Scene, sample_scene
 from linkvla.sim.seeds import HELD_OUT_SEED
 
+from .grounding import token_labels
+
 
 def image_spec(cfg: LinkVLAConfig) -> ImageSpec:
     """The ImageSpec an exported bundle of this config carries, read as the runtime reads it."""
@@ -29,22 +31,26 @@ def image_spec(cfg: LinkVLAConfig) -> ImageSpec:
 class ScenePool:
     scenes: list[Scene]
     tiles: np.ndarray  # (N, tiles, 3, S, S) float16
+    labels: np.ndarray  # (N, M) int8: what each image token shows (train.grounding.token_labels)
 
 
 def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None,
                extra: Sequence[Scene] = ()) -> ScenePool:
-    """The scenes of `seeds` (each its drawn family), then the `extra` scenes, rendered and preprocessed."""
+    """The scenes of `seeds` (each its drawn family), then the `extra` scenes, rendered and preprocessed,
+    with their image tokens' grounding labels."""
     if seeds.stop > HELD_OUT_SEED or any(s.seed >= HELD_OUT_SEED for s in extra):
         raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
     spec = image_spec(cfg)
     chosen = [*(sample_scene(seed) for seed in seeds), *extra]
     scenes, tiles = [], np.empty((len(chosen), spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
+    labels = np.empty((len(chosen), cfg.tiles_per_frame * cfg.tokens_per_tile), np.int8)
     for i, scene in enumerate(chosen):
         px = preprocess(render(scene), spec)
         if px.shape[0] != spec.tiles:
             raise ValueError(f"scene {scene.seed}: {px.shape[0]} tiles, the config expects {spec.tiles}")
         scenes.append(scene)
         tiles[i] = px
+        labels[i] = token_labels(scene, spec, cfg.vision.patch_size)
         if progress:
             progress(1)
-    return ScenePool(scenes=scenes, tiles=tiles)
+    return ScenePool(scenes=scenes, tiles=tiles, labels=labels)

@@ -34,6 +34,7 @@ from linkvla.export.model import LinkVLA, init_weights
 from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, hazard_training_scenes
 
 from .data import ScenePool, build_pool
+from .grounding import GroundingHead
 from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
 from .sequences import SequenceOptions, Vocabulary, collate, make_sequence
 
@@ -57,12 +58,18 @@ class Ranks:
 class LossModule(torch.nn.Module):
     """The model and its objectives as one forward, the unit DistributedDataParallel wraps."""
 
-    def __init__(self, model: LinkVLA, loss: LossConfig, soft: SoftLabel | None):
+    def __init__(self, model: LinkVLA, loss: LossConfig, soft: SoftLabel | None, grounding: GroundingHead | None):
         super().__init__()
-        self.model, self.loss, self.soft = model, loss, soft
+        self.model, self.loss, self.soft, self.grounding = model, loss, soft, grounding
 
-    def forward(self, batch, pixels: torch.Tensor, counts: dict[str, int] | None) -> dict[str, torch.Tensor]:
-        return losses(self.model, hidden_states(self.model, batch, pixels), batch, self.loss, self.soft, counts)
+    def forward(self, batch, pixels: torch.Tensor, labels: torch.Tensor,
+                counts: dict[str, int] | None) -> dict[str, torch.Tensor]:
+        image = self.model.vision(pixels)  # (B*M, A)
+        out = losses(self.model, hidden_states(self.model, batch, image), batch, self.loss, self.soft, counts)
+        if self.grounding is not None:
+            out["grounding"] = self.grounding.loss(image, labels, counts["grounding"] if counts else labels.numel())
+            out["total"] = out["total"] + self.loss.grounding_weight * out["grounding"]
+        return out
 
 
 @dataclass(frozen=True)
@@ -113,7 +120,8 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
-        return cls(loss=LossConfig(**d.pop("loss", {})), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
+        loss = {"grounding_weight": 0.0, **d.pop("loss", {})}  # likewise: without the grounding term
+        return cls(loss=LossConfig(**loss), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -137,6 +145,7 @@ class Trainer:
     last: dict = field(default_factory=dict)  # the latest logged loss terms
     ranks: Ranks = field(default_factory=Ranks)
     forward: torch.nn.Module | None = None  # LossModule, wrapped in DistributedDataParallel across ranks
+    grounding: GroundingHead | None = None  # trained with the model, not part of its checkpoint
 
     @classmethod
     def create(cls, cfg: TrainConfig, tokenizer_file: Path, model_cfg: LinkVLAConfig | None = None,
@@ -150,8 +159,10 @@ class Trainer:
                              f"the {mcfg.name} preset expects text_vocab {mcfg.language.text_vocab}")
         vocab = Vocabulary(tokenizer=tokenizer, layout=model.layout, codebook=model.codebook, schedule=model.schedule,
                            n_image_tokens=mcfg.tiles_per_frame * mcfg.tokens_per_tile)
+        grounding = GroundingHead(mcfg.language.hidden, cfg.loss.grounding_class_weight) if cfg.loss.grounding_weight else None
+        named = [*model.named_parameters(), *(grounding.named_parameters(prefix="grounding") if grounding else ())]
         groups: dict[tuple[bool, bool], list] = {}
-        for n, p in model.named_parameters():  # (decays, vision): matrices but not embeddings decay
+        for n, p in named:  # (decays, vision): matrices but not embeddings decay
             groups.setdefault((p.ndim >= 2 and "embed" not in n, n.startswith("vision.")), []).append(p)
         opt = torch.optim.AdamW([{"params": ps, "weight_decay": cfg.weight_decay if decays else 0.0,
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
@@ -159,10 +170,12 @@ class Trainer:
         extra = hazard_training_scenes(cfg.hazards) if cfg.hazards else []
         pool = build_pool(mcfg, range(cfg.scenes), progress, extra)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
-        return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft)
+        return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
+                   grounding=grounding)
 
     def batch(self, step: int):
-        """(this rank's rows of the step's batch, their tiles, the whole batch's position counts or None)."""
+        """(this rank's rows of the step's batch, their tiles, their grounding labels, the whole batch's
+        position counts or None)."""
         rng = np.random.default_rng((self.cfg.seed, step))
         idx = rng.integers(len(self.pool.scenes), size=self.cfg.batch)
         seqs = [make_sequence(self.pool.scenes[i], self.vocab, rng, self.cfg.sequences) for i in idx]
@@ -173,15 +186,18 @@ class Trainer:
             rows = slice(self.ranks.rank * share, (self.ranks.rank + 1) * share)
             idx, seqs = idx[rows], seqs[rows]
         pixels = torch.from_numpy(self.pool.tiles[idx].astype(np.float32)).flatten(0, 1)  # (B*N, 3, S, S)
-        return collate(seqs, pad_id=pad), pixels, counts
+        return collate(seqs, pad_id=pad), pixels, torch.from_numpy(self.pool.labels[idx]), counts
+
+    def loss_module(self) -> LossModule:
+        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding)
 
     def train_step(self) -> dict[str, float]:
-        batch, pixels, counts = self.batch(self.step)
+        batch, pixels, labels, counts = self.batch(self.step)
         for group in self.optimizer.param_groups:
             group["lr"] = learning_rate(self.cfg, self.step) * group["lr_scale"]
         if self.forward is None:
-            self.forward = LossModule(self.model, self.cfg.loss, self.soft)
-        out = self.forward(batch, pixels, counts)
+            self.forward = self.loss_module()
+        out = self.forward(batch, pixels, labels, counts)
         self.optimizer.zero_grad(set_to_none=True)
         # DistributedDataParallel averages the ranks' gradients; their terms add up to the batch's mean
         (out["total"] * self.ranks.world).backward()
@@ -192,7 +208,7 @@ class Trainer:
             summed = torch.stack([out[k].detach() for k in names])
             dist.all_reduce(summed)
             out = dict(zip(names, summed, strict=True))
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(self.forward.parameters(), self.cfg.grad_clip)
         self.optimizer.step()
         self.step += 1
         return {k: float(v.detach()) for k, v in out.items()} | {"lr": learning_rate(self.cfg, self.step - 1)}
@@ -205,7 +221,7 @@ class Trainer:
         run.mkdir(parents=True, exist_ok=True)
         tmp = run / "state.pt.tmp"
         torch.save({"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                    "config": self.cfg.to_dict()}, tmp)
+                    "config": self.cfg.to_dict(), "grounding": self.grounding.state_dict() if self.grounding else None}, tmp)
         tmp.replace(run / "state.pt")  # a kill mid-save leaves the previous state whole
         training = {"summary": f"linkvla-train: {self.step} of {self.cfg.steps} steps of batch {self.cfg.batch} on "
                                f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})"
@@ -228,6 +244,8 @@ class Trainer:
         if saved.recipe() != self.cfg.recipe():
             raise ValueError(f"{run}: --resume with a different configuration; saved {saved}, given {self.cfg}")
         self.model.load_state_dict(state["model"])
+        if self.grounding is not None:
+            self.grounding.load_state_dict(state["grounding"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
 
@@ -279,8 +297,7 @@ def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, r
         from torch.nn.parallel import DistributedDataParallel
 
         # find_unused_parameters: a share without text positions leaves the text head out of its graph
-        trainer.forward = DistributedDataParallel(LossModule(trainer.model, cfg.loss, trainer.soft),
-                                                  find_unused_parameters=True)
+        trainer.forward = DistributedDataParallel(trainer.loss_module(), find_unused_parameters=True)
     if ranks.main:
         run.mkdir(parents=True, exist_ok=True)
         (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world}, indent=2) + "\n")

@@ -10,7 +10,8 @@ Notation
                the true cell, renormalised over the cells that exist (the grid border cuts it); one-hot q
                (plain cross-entropy) for the ablation
     language   cross-entropy over the whole vocabulary V (commentary, captions)
-    total      L_gen + lambda * L_und: L_gen = action + commentary terms of the [V, L, A] sequences,
+    total      L_gen + lambda * L_und (+ mu * grounding, train.grounding: not the paper's, a training aid of
+               the tiny default): L_gen = action + commentary terms of the [V, L, A] sequences,
                L_und = the caption term of the [V, A, L] sequences
 The soft label is computed sparsely (only the J neighbours carry weight), which is exactly the dense
 q of ActionCodebook.soft_label without a (Na, K) target matrix.
@@ -35,10 +36,15 @@ class LossConfig:
     sigma: float = SOFT_LABEL_SIGMA
     radius: float = SOFT_LABEL_RADIUS
     understanding_weight: float = 0.5  # lambda
+    # mu: the image-grounding term (train.grounding); 0 trains without it, as the default did before 2026-12-16
+    grounding_weight: float = 1.0
+    grounding_class_weight: float = 8.0  # w_c of the classes other than background
 
     def __post_init__(self) -> None:
-        if self.sigma <= 0 or self.radius < 0 or self.understanding_weight < 0:
-            raise ValueError(f"LossConfig: sigma must be > 0, radius and understanding_weight >= 0, got {self}")
+        if self.sigma <= 0 or self.radius < 0 or min(self.understanding_weight, self.grounding_weight) < 0 \
+                or self.grounding_class_weight <= 0:
+            raise ValueError(f"LossConfig: sigma must be > 0, grounding_class_weight > 0, radius, understanding_weight "
+                             f"and grounding_weight >= 0, got {self}")
 
 
 class SoftLabel:
@@ -72,9 +78,9 @@ def soft_label_ce(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | 
     return per.mean() if reduction == "mean" else per.sum()
 
 
-def hidden_states(model: LinkVLA, batch: Batch, pixels: torch.Tensor) -> torch.Tensor:
-    """The decoder over a training batch: ids + tiles (B*N, 3, S, S) -> hidden (B, T, A)."""
-    embeds = model.embed_prompt(batch.ids, model.vision(pixels), batch.image_positions)  # (B, T, A)
+def hidden_states(model: LinkVLA, batch: Batch, image_embeds: torch.Tensor) -> torch.Tensor:
+    """The decoder over a training batch: ids + image embeddings (B*M, A), model.vision of its tiles -> hidden (B, T, A)."""
+    embeds = model.embed_prompt(batch.ids, image_embeds, batch.image_positions)  # (B, T, A)
     past = model.decoder.empty_cache(batch.ids.shape[0], embeds.dtype)
     hidden, _ = model.decoder(embeds, batch.positions, sequence_mask(batch.segments), past)
     return hidden
@@ -83,7 +89,8 @@ def hidden_states(model: LinkVLA, batch: Batch, pixels: torch.Tensor) -> torch.T
 def position_counts(batch: Batch) -> dict[str, int]:
     """How many positions each term averages over: what a data-parallel shard divides its sums by."""
     return {"action": len(batch.action_target), "commentary": int((~batch.text_understanding).sum()),
-            "understanding": int(batch.text_understanding.sum())}
+            "understanding": int(batch.text_understanding.sum()),
+            "grounding": batch.ids.shape[0] * batch.image_positions.shape[0]}
 
 
 def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, soft: SoftLabel | None,

@@ -8,6 +8,7 @@ from linkvla.sim.render import render
 from linkvla.sim.scene import sample_scene
 from linkvla.sim.seeds import HELD_OUT_SEED, hazard_training_scenes
 from linkvla.train.data import build_pool, image_spec
+from linkvla.train.grounding import token_labels
 from linkvla.train.loop import TrainConfig
 
 
@@ -19,6 +20,7 @@ def test_pool_holds_the_seeds_then_the_extra_scenes():
     assert pool.scenes[0].mode == sample_scene(0).mode and pool.scenes[3].mode == "none"
     want = preprocess(render(extra[-1]), image_spec(cfg)).astype(np.float16)
     np.testing.assert_array_equal(pool.tiles[-1], want)
+    np.testing.assert_array_equal(pool.labels[-1], token_labels(extra[-1], image_spec(cfg), cfg.vision.patch_size))
 
 
 def test_pool_refuses_held_out_scenes():
@@ -33,3 +35,11 @@ def test_hazards_are_part_of_the_recipe():
     assert TrainConfig.from_dict(old).hazards == 0 and TrainConfig.from_dict(TrainConfig().to_dict()).hazards == 1000
     with pytest.raises(ValueError, match="hazards must be >= 0"):
         TrainConfig(hazards=-1)
+
+
+def test_grounding_is_part_of_the_recipe():
+    """A run saved before the grounding term trained without it; a run without it has no head to train."""
+    old = TrainConfig().to_dict()
+    old["loss"] = {k: v for k, v in old["loss"].items() if not k.startswith("grounding")}
+    assert TrainConfig.from_dict(old).loss.grounding_weight == 0.0
+    assert TrainConfig.from_dict(TrainConfig().to_dict()).loss.grounding_weight == 1.0

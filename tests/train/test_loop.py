@@ -44,6 +44,8 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
         resumed = train(half, tmp_path / "resumed", TINY_TOKENIZER, resume=True)
     for (name, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=name)
+    for (name, a), b in zip(straight.grounding.state_dict().items(), resumed.grounding.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=f"grounding.{name}")
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, tmp_path / "straight", TINY_TOKENIZER)
 

@@ -98,3 +98,7 @@ def test_total_is_generation_plus_lambda_understanding():
 def test_loss_config_rejects_nonsense():
     with pytest.raises(ValueError, match="sigma must be > 0"):
         LossConfig(sigma=0.0)
+    with pytest.raises(ValueError, match="grounding_class_weight > 0"):
+        LossConfig(grounding_class_weight=0.0)
+    with pytest.raises(ValueError, match="grounding_weight >= 0"):
+        LossConfig(grounding_weight=-1.0)

@@ -117,7 +117,7 @@ def test_training_forward_equals_c2f_and_ar_decoding(tiny_model, vocab):
     pixels = torch.from_numpy(np.concatenate([preprocess(render(s), spec) for s in scenes]))
     batch = collate(seqs, pad_id=0)
     with torch.no_grad():
-        hidden = hidden_states(model, batch, pixels)
+        hidden = hidden_states(model, batch, model.vision(pixels))
         for b, s in enumerate(seqs):
             p = int((s.segments == PREFIX).sum())
             embeds = model.embed_prompt(torch.from_numpy(s.ids[:p])[None], model.vision(pixels[2 * b : 2 * b + 2]),
