@@ -39,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--one-hot", action="store_true", help="one-hot action targets instead of spatial soft labels")
     p.add_argument("--lambda", dest="lam", type=float, default=ld.understanding_weight,
                    help=f"weight of the action-understanding loss (default {ld.understanding_weight})")
+    p.add_argument("--grounding", type=float, default=ld.grounding_weight,
+                   help=f"weight of the image-grounding term, 0 to train without it (default {ld.grounding_weight}; "
+                        "docs/training.md)")
     p.add_argument("--p-understanding", type=float, default=sd.p_understanding,
                    help=f"share of [V, A, L] understanding sequences (default {sd.p_understanding})")
     p.add_argument("--p-commentary", type=float, default=sd.p_commentary,
@@ -54,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
             steps=args.steps, scenes=args.scenes, hazards=args.hazards, batch=args.batch, lr=args.lr, seed=args.seed,
             threads=args.threads,
             warmup=min(TrainConfig.warmup, max(1, args.steps // 10)), time_limit_s=args.minutes * 60.0,
-            loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam),
+            loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam,
+                                     grounding_weight=args.grounding),
             sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,
                                           p_commentary=args.p_commentary),
         )

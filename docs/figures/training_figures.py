@@ -3,7 +3,9 @@
     .venv/bin/python docs/figures/training_figures.py [RUN_DIR]
 
 training-mask.png: sequence_mask of one generation sequence (prompt with commentary, the C2F block, the
-AR chain) of a synthetic scene, the tiny preset's tokenizer. training-loss.png: RUN_DIR/loss.jsonl
+AR chain) of a synthetic scene, the tiny preset's tokenizer. training-grounding.png: the tiles of two
+scenes as the model sees them, each image token's box coloured by its grounding label
+(train/grounding.py). training-loss.png: RUN_DIR/loss.jsonl
 (default: the committed default model's run is not kept, so give the run directory linkvla-train wrote).
 """
 
@@ -17,8 +19,13 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from linkvla.core.prompt import load_tokenizer  # noqa: E402
+from linkvla.export.config import preset  # noqa: E402
 from linkvla.export.default import default_model  # noqa: E402
+from linkvla.runtime.preprocess import preprocess  # noqa: E402
+from linkvla.sim.render import LABELS, render  # noqa: E402
 from linkvla.sim.scene import sample_scene  # noqa: E402
+from linkvla.train.data import image_spec  # noqa: E402
+from linkvla.train.grounding import token_labels  # noqa: E402
 from linkvla.train.sequences import AR, BLOCK, SequenceOptions, Vocabulary, collate, make_sequence, sequence_mask  # noqa: E402
 
 HERE = Path(__file__).parent
@@ -54,12 +61,44 @@ def mask_figure() -> None:
     fig.savefig(HERE / "training-mask.png", dpi=110)
 
 
+def grounding_figure() -> None:
+    cfg = preset("tiny")
+    spec = image_spec(cfg)
+    patch = cfg.vision.patch_size
+    colours = {1: "tab:orange", 2: "tab:purple", 3: "tab:red", 4: "tab:cyan"}
+    scenes = [next(sample_scene(i, "objects") for i in range(50) if sample_scene(i, "objects").objects[0].offset < 0),
+              next(sample_scene(i) for i in range(300) if sample_scene(i).lead is not None and sample_scene(i).objects)]
+    fig, axes = plt.subplots(len(scenes), 1, figsize=(7, 3.6 * len(scenes)))
+    for ax, scene in zip(axes, scenes, strict=True):
+        tiles = preprocess(render(scene), spec)  # (N, 3, S, S)
+        rgb = tiles.transpose(0, 2, 3, 1) * np.asarray(spec.std) + np.asarray(spec.mean)  # (N, S, S, 3)
+        ax.imshow(np.concatenate(list(rgb.clip(0, 1)), axis=1))  # the 2 x 1 tiles side by side
+        labels = token_labels(scene, spec, patch)
+        side = 2 * patch  # a token covers 2 x 2 patches (pixel shuffle)
+        per_row = spec.tile_size // side
+        for k, label in enumerate(labels):
+            tile, cell = divmod(k, per_row * per_row)
+            y, x = divmod(cell, per_row)
+            x0, y0 = tile * spec.tile_size + x * side, y * side
+            edge = colours.get(int(label), "white")
+            ax.add_patch(plt.Rectangle((x0 - 0.5, y0 - 0.5), side, side, fill=bool(label), alpha=0.45 if label else 0.25,
+                                       facecolor=edge, edgecolor="white", lw=0.4))
+        ax.set_axis_off()
+        present = sorted({int(v) for v in labels} - {0})
+        ax.set_title(f"scene {scene.seed} ({scene.mode}): " + ", ".join(f"{LABELS[c]} ({colours[c][4:]})" for c in present)
+                     + f"; {len(labels)} image tokens", fontsize=8)
+    fig.suptitle("Grounding labels: what each image token shows, the training-only head's target", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(HERE / "training-grounding.png", dpi=110)
+
+
 def loss_figure(run: Path) -> None:
     log = [json.loads(line) for line in (run / "loss.jsonl").read_text().splitlines()]
     steps = np.array([r["step"] for r in log])
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    for term, style in (("action", "-"), ("commentary", "--"), ("understanding", ":")):
-        ax.plot(steps, [r[term] for r in log], style, label=term)
+    for term, style in (("action", "-"), ("commentary", "--"), ("understanding", ":"), ("grounding", "-.")):
+        if term in log[0]:
+            ax.plot(steps, [r[term] for r in log], style, label=term)
     ax.set_yscale("log")
     ax.set_xlabel("step (batch 32)")
     ax.set_ylabel("loss")
@@ -76,6 +115,7 @@ def loss_figure(run: Path) -> None:
 
 if __name__ == "__main__":
     mask_figure()
+    grounding_figure()
     if len(sys.argv) > 1:
         loss_figure(Path(sys.argv[1]))
     print("wrote", *(p.name for p in HERE.glob("training-*.png")))

@@ -66,5 +66,10 @@ def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
     assert model.cfg.name == "tiny"
     training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
     assert training["config"]["hazards"] == 1 and "and 1 per scene-reaction hazard from seed 500000" in training["summary"]
+    assert "grounding" in _log(tmp_path / "r")[-1] and training["config"]["loss"]["grounding_weight"] == 1.0
+    assert main(["-o", str(tmp_path / "g0"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2",
+                 "--no-progress", "--grounding", "0"]) == 0
+    assert "grounding" not in _log(tmp_path / "g0")[-1]
+    assert main(["-o", str(tmp_path / "bad"), "--steps", "2", "--grounding", "-1", "--no-progress"]) == 2
     assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "0", "--no-progress"]) == 1  # exists, no --resume
     assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2
