@@ -31,7 +31,7 @@ from linkvla.core.prompt import SPECIAL_TOKENS, Prompt, PromptTemplate, build_pr
 from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.sim.language import instruction
 from linkvla.sim.render import render
-from linkvla.sim.scene import Scene
+from linkvla.sim.scene import MODES, Scene
 from linkvla.sim.seeds import calibration_scenes, golden_scenes
 
 import linkvla
@@ -54,8 +54,10 @@ RECIPE_TEXT = {
     "int4": "decoder graphs: MatMulNBits 4-bit weights (block 32, symmetric, accuracy level 4) except the text "
             "and action heads and the embedding, which are dynamic int8, fusions first; vision graph as int8",
 }
-# Frames whose activation ranges calibrate a quantized vision graph (training scenes, linkvla.sim.seeds).
-CALIBRATION_FRAMES = 4
+# Frames whose activation ranges calibrate a quantized vision graph (training scenes, linkvla.sim.seeds):
+# one per instruction family, so that objects and stop lines are among them. 4 frames (no object, no stop)
+# left the grounded default's int8 plans 0.76 m off float32 on the golden cases; 7 give 0.03 m.
+CALIBRATION_FRAMES = len(MODES)
 
 # Golden cases: held-out scenes of the synthetic world (their instruction families; seeds from
 # linkvla.sim.seeds), so the check runs on frames and prompts like the ones the model plans on; fixed so

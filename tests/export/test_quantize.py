@@ -37,7 +37,7 @@ def test_the_vision_graph_quantizes_every_linear_layer_statically_and_leaves_att
 
 
 def test_calibration_frames_are_training_scenes_of_every_family_and_recorded(bundles):
-    scenes = calibration_scenes(CALIBRATION_FRAMES + len(MODES))
+    scenes = calibration_scenes(CALIBRATION_FRAMES)  # the default's own frames: with 4, no object nor stop was among them
     assert all(s.seed < HELD_OUT_SEED for s in scenes)  # never a held-out (evaluation, golden, demo) scene
     assert {s.mode for s in scenes} == set(MODES)
     b = Bundle.open(bundles["int8"])
