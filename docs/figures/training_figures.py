@@ -106,7 +106,7 @@ def loss_figure(run: Path) -> None:
     ax.text(steps[-1], 2.3, "entropy of the soft label (2.67): the action term's floor", ha="right", fontsize=7, color="0.4")
     minutes = log[-1]["elapsed_s"] / 60
     ax.set_title(f"linkvla-train, tiny preset, 2 CPU cores: {steps[-1]} steps in {minutes:.1f} min wall clock "
-                 "(rendering included; 2026-12-16, cores ~2.5x slower than on 2026-12-12)", fontsize=8)
+                 "(rendering included; the CPU: docs/model-card.md)", fontsize=8)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
