@@ -76,19 +76,22 @@ def _scales(bundle_dir) -> dict[str, np.ndarray]:
 def test_export_calibrates_on_the_users_frames(bundles, graph_cache, tmp_path, capsys):
     import cv2
     from linkvla.export.cli import main as export_main
-    from linkvla.sim.render import road_frame
+    from linkvla.sim.render import render
+    from linkvla.sim.scene import sample_scene
 
     frames = tmp_path / "frames"
     frames.mkdir()
-    for i, curvature in enumerate((0.0, 0.02, -0.02)):
-        cv2.imwrite(str(frames / f"{i}.png"), road_frame(curvature))
+    # a user's frames like the ones the model will see: other scenes of every family than the default's (plain
+    # roads alone, without the objects and stop lines the default looks at, fail its golden check at int8)
+    for i, mode in enumerate(MODES):
+        cv2.imwrite(str(frames / f"{i}.png"), render(sample_scene(100 + i, mode)))
     (frames / "notes.txt").write_text("not a frame")  # other files in the folder are not frames
     out = tmp_path / "bundle"
     assert export_main(["--quantize", "--calibration", str(frames), "-o", str(out), "--graph-cache", str(graph_cache)]) == 0, \
         capsys.readouterr().err
     b = Bundle.open(out)
     calibration = b.manifest["quantization"]["calibration"]
-    assert calibration["frames"] == 3 and calibration["tiles"] == 3 * b.manifest["image"]["tiles_per_frame"]
+    assert calibration["frames"] == len(MODES) and calibration["tiles"] == len(MODES) * b.manifest["image"]["tiles_per_frame"]
     assert "--calibration" in calibration["source"]
     ours, default = _scales(out), _scales(bundles["int8"])
     assert ours.keys() == default.keys() and any(not np.allclose(ours[k], default[k]) for k in ours)

@@ -38,8 +38,20 @@ def test_explain_equals_greedy_pytorch_caption(engine, mode):
     body = want[:-1] if want and want[-1] in stop else want
     np.testing.assert_array_equal(got.tokens, body)
     assert got.text == engine.tokenizer.decode(body)
-    assert family_of(got.text) == mode  # the trained default names the family of a held-out trajectory
     assert {"preprocess", "prompt", "encode_image", "prefill", "caption", "total"} == set(got.timings_ms)
+
+
+def test_the_trained_default_names_the_family_of_held_out_trajectories(engine):
+    """Most captions of 30 held-out trajectories name their family; a caption drawn by chance would name it
+    for about 1 in 6 (linkvla-eval --explain measures the rate on 600, docs/model-card.md)."""
+    named = 0
+    for mode in ("faster", "lane_change", "stop"):
+        for k in range(10):
+            scene = sample_scene(HELD_OUT_SEED + 17 + k, mode)
+            got = engine.explain(render(scene), speed=scene.speed, target=scene.targets, path=scene.truth.path,
+                                 speed_waypoints=scene.truth.speed)
+            named += family_of(got.text) == mode
+    assert named >= 20, named
 
 
 def test_explain_rejects_a_wrong_trajectory(engine):
