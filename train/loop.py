@@ -1,7 +1,7 @@
 """The training loop: AdamW with warm-up and cosine decay over a fixed number of steps, resumable.
 
 A run directory holds
-    state.pt       model, optimiser, step: what --resume continues from
+    state.pt       model, optimiser, step, the grounding head (train.grounding): what --resume continues from
     loss.jsonl     one line per logged step: the loss terms, learning rate, seconds since the start
     checkpoint/    the toolkit's checkpoint (linkvla.json, model.safetensors, tokenizer.json), which
                    linkvla-export reads; written at the end and every `save_every` steps
