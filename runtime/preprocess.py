@@ -70,15 +70,21 @@ def check_frame(image: np.ndarray) -> np.ndarray:
     return image
 
 
+def crop_and_grid(height: int, width: int, spec: ImageSpec) -> tuple[int, int, int]:
+    """(rows kept from the top, tile columns, tile rows) of a height x width frame: preprocess's geometry."""
+    keep = max(1, round(height * spec.crop_fraction))
+    cols, rows = tile_grid(width, keep, spec.tiles, spec.tile_size)
+    return keep, cols, rows
+
+
 def preprocess(image: np.ndarray, spec: ImageSpec, color: str = "bgr") -> np.ndarray:
     """(H, W, 3) uint8 frame -> (N, 3, S, S) float32 tiles."""
     if color not in ("bgr", "rgb"):
         raise InputError(f"color must be 'bgr' (OpenCV) or 'rgb', got {color!r}")
     img = check_frame(image)
-    keep = max(1, round(img.shape[0] * spec.crop_fraction))
+    keep, cols, rows = crop_and_grid(img.shape[0], img.shape[1], spec)
     img = img[:keep]
     s = spec.tile_size
-    cols, rows = tile_grid(img.shape[1], img.shape[0], spec.tiles, s)
     if color == "bgr":
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # several times faster than a reversed-channel copy
     big = cv2.resize(img.astype(np.float32), (cols * s, rows * s), interpolation=cv2.INTER_CUBIC)

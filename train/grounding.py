@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from linkvla.export.vision import pixel_shuffle
-from linkvla.runtime.preprocess import ImageSpec, tile_grid
+from linkvla.runtime.preprocess import ImageSpec, crop_and_grid
 from linkvla.sim.render import LABELS, label_map
 from linkvla.sim.scene import Scene
 
@@ -35,11 +35,9 @@ def token_labels(scene: Scene, spec: ImageSpec, patch: int) -> np.ndarray:
     """(M,) int8 class of each image token, in the model's token order: of the classes other than
     background among the token's pixels, the one with the most; background when it has none."""
     labels = label_map(scene)
-    keep = max(1, round(labels.shape[0] * spec.crop_fraction))  # the crop and tiling of runtime.preprocess
-    labels = labels[:keep]
+    keep, cols, rows = crop_and_grid(*labels.shape, spec)  # the crop and tiling of runtime.preprocess
     s = spec.tile_size
-    cols, rows = tile_grid(labels.shape[1], labels.shape[0], spec.tiles, s)
-    big = cv2.resize(labels, (cols * s, rows * s), interpolation=cv2.INTER_NEAREST)
+    big = cv2.resize(labels[:keep], (cols * s, rows * s), interpolation=cv2.INTER_NEAREST)
     g = s // patch
     tiles = big.reshape(rows, g, patch, cols, g, patch).transpose(0, 3, 1, 4, 2, 5)  # (rows, cols, g, g, p, p)
     onehot = np.eye(len(LABELS), dtype=np.float32)[tiles.reshape(rows * cols, g, g, patch * patch)]  # (N, g, g, p*p, C)
