@@ -33,6 +33,7 @@ from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
 from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, hazard_training_scenes
 
+from .allocator import keep_freed_memory
 from .data import ScenePool, build_pool
 from .grounding import GroundingHead
 from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
@@ -255,6 +256,7 @@ def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = F
     """Train (or continue) a run; returns the trainer after its last step. `bar`: a tqdm-like factory.
     Under torchrun each rank calls this; see the module docstring."""
     torch.set_num_threads(cfg.threads)
+    allocator = keep_freed_memory()  # train.allocator says why; None: set
     run = Path(run)
     ranks = Ranks.from_env()
     if ranks.world > 1 and cfg.batch % ranks.world:
@@ -266,7 +268,8 @@ def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = F
 
         dist.init_process_group("gloo")  # the loop keeps its tensors on the CPU (docs/training.md: GPUs need nccl and placement)
     try:
-        return _train(cfg, run, tokenizer_file, ranks, resume=resume, model_cfg=model_cfg, bar=bar if ranks.main else None)
+        return _train(cfg, run, tokenizer_file, ranks, resume=resume, model_cfg=model_cfg, bar=bar if ranks.main else None,
+                      allocator=allocator)
     finally:
         if ranks.world > 1:
             dist.destroy_process_group()
@@ -284,7 +287,8 @@ def _out_of_time(cfg: TrainConfig, start: float, ranks: Ranks) -> bool:
     return late
 
 
-def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, resume: bool, model_cfg, bar) -> Trainer:
+def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, resume: bool, model_cfg, bar,
+           allocator: str | None) -> Trainer:
     start = time.perf_counter()
     pool_bar = bar(total=cfg.pool_size, desc="scenes", unit="scene") if bar else None
     trainer = Trainer.create(cfg, tokenizer_file, model_cfg, progress=pool_bar.update if pool_bar else None)
@@ -300,7 +304,8 @@ def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, r
         trainer.forward = DistributedDataParallel(trainer.loss_module(), find_unused_parameters=True)
     if ranks.main:
         run.mkdir(parents=True, exist_ok=True)
-        (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world}, indent=2) + "\n")
+        kept = "glibc keeps freed memory" if allocator is None else f"allocator as the platform sets it: {allocator}"
+        (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world, "allocator": kept}, indent=2) + "\n")
     step_bar = bar(total=cfg.steps, initial=trainer.step, desc="train", unit="step") if bar else None
     with open(run / "loss.jsonl" if ranks.main else os.devnull, "a") as log:
         while trainer.step < cfg.steps:
