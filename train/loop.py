@@ -170,7 +170,7 @@ class Trainer:
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
                                  for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95))
         extra = hazard_training_scenes(cfg.hazards) if cfg.hazards else []
-        pool = build_pool(mcfg, range(cfg.scenes), progress, extra)
+        pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)  # a thread per core
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding)

@@ -43,3 +43,14 @@ def test_grounding_is_part_of_the_recipe():
     old["loss"] = {k: v for k, v in old["loss"].items() if not k.startswith("grounding")}
     assert TrainConfig.from_dict(old).loss.grounding_weight == 0.0
     assert TrainConfig.from_dict(TrainConfig().to_dict()).loss.grounding_weight == 1.0
+
+
+def test_threads_draw_the_pool_one_thread_draws():
+    cfg, extra = preset("tiny"), hazard_training_scenes(1)
+    drawn = []
+    one, two = build_pool(cfg, range(5), extra=extra), build_pool(cfg, range(5), drawn.append, extra, workers=2)
+    assert [s.seed for s in two.scenes] == [s.seed for s in one.scenes] and sum(drawn) == 7
+    np.testing.assert_array_equal(two.tiles, one.tiles)
+    np.testing.assert_array_equal(two.labels, one.labels)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        build_pool(cfg, range(2), workers=0)
