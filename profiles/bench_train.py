@@ -1,0 +1,96 @@
+"""The training loop's speed on this machine: a step as the loop ran it before 2026-12-16 against the loop
+of now, and the scene pool drawn by one thread against two; rounds interleaved.
+
+    .venv/bin/python profiles/bench_train.py [--steps 30] [--rounds 3] [--scenes 400] [--threads 2]
+
+Rows (the default recipe's model and batch, 32 sequences; medians over the rounds of each run's median step
+after 3 warm-up steps):
+  step, as before      Trainer.train_step in a plain loop: it draws its own batch, glibc's allocator as it is
+  + freed memory kept  the same loop after train.allocator.keep_freed_memory()
+  loop of now          train.loop.train(): kept memory, the next batch drawn while the step runs
+Each step row runs in a process of its own (the allocator setting cannot be undone). The pool rows draw
+--scenes training scenes with build_pool, workers 1 and --threads. Prints a JSON report;
+docs/performance.md quotes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+from linkvla.export.config import preset
+from linkvla.train.data import build_pool
+
+# One process per measurement; argv: mode, steps, threads. Prints the median step in ms.
+STEP = """
+import json, statistics, sys, tempfile, time
+from pathlib import Path
+import torch
+from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.train.allocator import keep_freed_memory
+from linkvla.train.loop import TrainConfig, Trainer, train
+
+mode, steps, threads = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+cfg = TrainConfig(scenes=64, hazards=0, steps=steps + 3, threads=threads, log_every=1, save_every=10**6)
+if mode == "loop":
+    with tempfile.TemporaryDirectory() as run:
+        train(cfg, Path(run), TINY_TOKENIZER)
+        elapsed = [json.loads(line)["elapsed_s"] for line in (Path(run) / "loss.jsonl").read_text().splitlines()]
+    # elapsed_s is logged to 0.1 s: the mean over the steps after the warm-up, not each step's own time
+    print((elapsed[-1] - elapsed[2]) / steps * 1e3)
+else:
+    if mode == "kept" and keep_freed_memory() is not None:
+        raise SystemExit("keep_freed_memory: not glibc")
+    torch.set_num_threads(threads)
+    trainer = Trainer.create(cfg, TINY_TOKENIZER)
+    times = []
+    for i in range(steps + 3):
+        t0 = time.perf_counter()
+        trainer.train_step()
+        if i >= 3:
+            times.append((time.perf_counter() - t0) * 1e3)
+    print(statistics.median(times))
+"""
+
+MODES = {"before": "step, as before", "kept": "+ freed memory kept", "loop": "loop of now"}
+
+
+def step_ms(mode: str, steps: int, threads: int) -> float:
+    done = subprocess.run([sys.executable, "-c", STEP, mode, str(steps), str(threads)], capture_output=True, text=True,
+                          check=True)
+    return float(done.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=30)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--scenes", type=int, default=400)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    steps: dict[str, list[float]] = {m: [] for m in MODES}
+    pool: dict[int, list[float]] = {1: [], args.threads: []}
+    for _ in range(args.rounds):
+        for m in MODES:
+            steps[m].append(step_ms(m, args.steps, args.threads))
+        for w in pool:
+            t0 = time.perf_counter()
+            build_pool(preset("tiny"), range(args.scenes), workers=w)
+            pool[w].append((time.perf_counter() - t0) * 1e3 / args.scenes)
+    med = {m: statistics.median(v) for m, v in steps.items()}
+    report = {
+        "step_ms": {MODES[m]: round(v, 1) for m, v in med.items()},
+        "step_speedup": {MODES[m]: round(med["before"] / v, 2) for m, v in med.items()},
+        "pool_ms_per_scene": {f"{w} worker(s)": round(statistics.median(v), 2) for w, v in pool.items()},
+        "rounds": args.rounds, "steps": args.steps, "threads": args.threads,
+    }
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
