@@ -22,7 +22,6 @@ import math
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -193,9 +192,8 @@ class Trainer:
     def loss_module(self) -> LossModule:
         return LossModule(self.model, self.cfg.loss, self.soft, self.grounding)
 
-    def train_step(self, drawn: tuple | None = None) -> dict[str, float]:
-        """One optimiser step on `drawn`, this step's self.batch(self.step) (drawn here when None)."""
-        batch, pixels, labels, counts = drawn if drawn is not None else self.batch(self.step)
+    def train_step(self) -> dict[str, float]:
+        batch, pixels, labels, counts = self.batch(self.step)
         for group in self.optimizer.param_groups:
             group["lr"] = learning_rate(self.cfg, self.step) * group["lr_scale"]
         if self.forward is None:
@@ -309,15 +307,10 @@ def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, r
         kept = "glibc keeps freed memory" if allocator is None else f"allocator as the platform sets it: {allocator}"
         (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world, "allocator": kept}, indent=2) + "\n")
     step_bar = bar(total=cfg.steps, initial=trainer.step, desc="train", unit="step") if bar else None
-    # The next step's batch is drawn (Python: scenes' sequences, tokenizer) while this one runs in torch, which
-    # leaves the GIL; a batch depends on (seed, step) alone, so drawing it early changes nothing it holds.
-    with open(run / "loss.jsonl" if ranks.main else os.devnull, "a") as log, ThreadPoolExecutor(1) as ahead:
-        upcoming = ahead.submit(trainer.batch, trainer.step)
+    with open(run / "loss.jsonl" if ranks.main else os.devnull, "a") as log:
         while trainer.step < cfg.steps:
             trainer.model.train()
-            drawn = upcoming.result()
-            upcoming = ahead.submit(trainer.batch, trainer.step + 1)
-            terms = trainer.train_step(drawn)
+            terms = trainer.train_step()
             if trainer.step % cfg.log_every == 0 or trainer.step == cfg.steps:
                 trainer.last = {"step": trainer.step, **{k: round(v, 5) for k, v in terms.items()},
                                 "elapsed_s": round(time.perf_counter() - start, 1)}

@@ -8,7 +8,7 @@ import torch
 from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export.checkpoint import load_checkpoint
 from linkvla.train.cli import main
-from linkvla.train.loop import TrainConfig, Trainer, learning_rate, train
+from linkvla.train.loop import TrainConfig, learning_rate, train
 
 # hazards=0: the loop's behaviour, not the default recipe's 2,000 extra scenes (a minute to find and draw)
 SMALL = TrainConfig(scenes=12, hazards=0, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
@@ -48,17 +48,6 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=f"grounding.{name}")
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, tmp_path / "straight", TINY_TOKENIZER)
-
-
-def test_the_loop_trains_on_the_batches_stepping_by_hand_draws(tmp_path):
-    # train() draws each next batch while the step before runs; that must be the batch of its own step
-    cfg = TrainConfig(scenes=6, hazards=0, steps=4, batch=3, warmup=2, log_every=1, save_every=1000)
-    looped = train(cfg, tmp_path / "run", TINY_TOKENIZER)
-    by_hand = Trainer.create(cfg, TINY_TOKENIZER)
-    for _ in range(cfg.steps):
-        by_hand.train_step()
-    for (name, a), b in zip(looped.model.state_dict().items(), by_hand.model.state_dict().values(), strict=True):
-        assert torch.equal(a, b), name
 
 
 def test_learning_rate_warms_up_then_decays_to_a_tenth():
