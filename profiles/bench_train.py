@@ -7,7 +7,8 @@ Rows (the default recipe's model and batch, 32 sequences; medians over the round
 after 3 warm-up steps):
   step, as before      Trainer.train_step in a plain loop: it draws its own batch, glibc's allocator as it is
   + freed memory kept  the same loop after train.allocator.keep_freed_memory()
-  loop of now          train.loop.train(): kept memory, the next batch drawn while the step runs
+  loop of now          train.loop.train() end to end, which keeps freed memory (the mean step from its
+                       loss log's timestamps, which have 0.1 s resolution)
 Each step row runs in a process of its own (the allocator setting cannot be undone). The pool rows draw
 --scenes training scenes with build_pool, workers 1 and --threads. Prints a JSON report;
 docs/performance.md quotes it.
