@@ -254,7 +254,8 @@ class Trainer:
 def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = False, model_cfg: LinkVLAConfig | None = None,
           bar: Callable[..., object] | None = None) -> Trainer:
     """Train (or continue) a run; returns the trainer after its last step. `bar`: a tqdm-like factory.
-    Under torchrun each rank calls this; see the module docstring."""
+    Under torchrun each rank calls this; see the module docstring. Sets this process's allocator to keep
+    freed memory (train.allocator), for good: the process stays at its peak resident memory afterwards."""
     torch.set_num_threads(cfg.threads)
     allocator = keep_freed_memory()  # train.allocator says why; None: set
     run = Path(run)
