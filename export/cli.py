@@ -37,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
     p.add_argument("--calibration", type=Path, metavar="DIR",
                    help="camera frames (*.png, *.jpg) that calibrate a quantized vision graph's activation ranges "
-                        "(default: 7 scenes of the synthetic world, one per instruction family); a few dozen like the ones the model will see")
+                        "(default: 7 scenes of the synthetic world, one per instruction family); a few dozen like the "
+                        "ones the model will see")
     p.add_argument("--tiles", type=int, help="image tiles per frame (default: the model's, 2 for SimLingo's camera)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for export and for the parity run (default 2)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bundle directory")

@@ -34,7 +34,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
     p.add_argument("--seed", type=int, default=d.seed, help="initialisation and batch-order seed")
-    p.add_argument("--threads", type=int, default=d.threads, help=f"torch threads, and threads that render the scene pool (default {d.threads})")
+    p.add_argument("--threads", type=int, default=d.threads,
+                   help=f"torch threads, and threads that render the scene pool (default {d.threads})")
     p.add_argument("--minutes", type=float, default=0.0, help="stop (resumably) after this many minutes")
     p.add_argument("--one-hot", action="store_true", help="one-hot action targets instead of spatial soft labels")
     p.add_argument("--lambda", dest="lam", type=float, default=ld.understanding_weight,
