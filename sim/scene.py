@@ -15,7 +15,7 @@ does what the instruction says, whatever the scene. Both come from one kinematic
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from linkvla.core.schedule import N_PATH, N_SPEED, PATH_SPACING_M
@@ -155,6 +155,45 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
 
 
 # ---- sampling -----------------------------------------------------------------------------------------------
+def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n_lanes: int, ego_lane: int,
+          keep: Trajectory) -> tuple[Trajectory, dict]:
+    """The dreamer's trajectory for an instruction family that does not depend on what the road shows
+    (every mode but objects; "none" keeps the lane and the speed), and the Scene fields it sets."""
+    if mode == "lane_change":
+        sides = [d for d, ok in (("left", ego_lane > 0), ("right", ego_lane < n_lanes - 1)) if ok]
+        direction = str(rng.choice(sides))
+        sign, start, length = (-1.0 if direction == "left" else 1.0), 2.0, float(rng.uniform(10.0, 16.0))
+        shift = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0, 0.0)
+        return shift, {"direction": direction}
+    if mode == "faster":
+        a = float(rng.uniform(1.0, 2.5))
+        return trajectory(curvature, _keep_lane, v0, a), {"accel": a}
+    if mode == "slower":
+        a = -min(float(rng.uniform(1.0, 2.0)), 0.7 * v0 / 2.5)  # ends at >= 30 % of v0: slower, not stopped
+        return trajectory(curvature, _keep_lane, v0, a), {"accel": a}
+    if mode == "stop":
+        a = -max(v0 / 1.5, 1.5)  # stands still from t = 1.5 s at the latest
+        return trajectory(curvature, _keep_lane, v0, a, 0.0), {"accel": a}
+    if mode == "target_speed":
+        choices = [x for x in range(2, 15) if abs(x - v0) >= 2.0]
+        target = float(rng.choice(choices))
+        a = (target - v0) / float(rng.uniform(1.0, 1.5))  # reaches the target within 1.5 s
+        return trajectory(curvature, _keep_lane, v0, a, target), {"target_speed": target, "accel": a}
+    if mode == "none":
+        return keep, {}
+    raise ValueError(f"dream: {mode!r} is not a family the dreamer draws without looking at the road; one of "
+                     f"{tuple(m for m in MODES if m != 'objects')}")
+
+
+def redream(scene: Scene, mode: str, rng: np.random.Generator) -> Scene:
+    """The same road, picture and ego speed under another instruction family (not objects): the dreamer does
+    what the instruction says, whatever the scene, so its trajectory needs nothing the picture shows."""
+    dreamer, dreamed = dream(mode, rng, curvature=scene.curvature, v0=scene.speed, n_lanes=scene.n_lanes,
+                             ego_lane=scene.ego_lane, keep=scene.expert)
+    cleared = {"direction": None, "target_speed": None, "target_object": None, "accel": 0.0}
+    return replace(scene, mode=mode, dreamer=dreamer, **{**cleared, **dreamed})
+
+
 def sample_scene(seed: int, mode: str | None = None) -> Scene:
     """One scene from a seed; `mode` forces the instruction family (else drawn with MODE_SHARE)."""
     rng = np.random.default_rng(seed)
@@ -194,30 +233,8 @@ def sample_scene(seed: int, mode: str | None = None) -> Scene:
     else:
         if rng.random() < 0.3:  # a distractor: objects do not mean "drive there" without the instruction
             objects.append(new_object((-1, 1)))
-        dreamer = keep
-        if mode == "lane_change":
-            sides = [d for d, ok in (("left", ego_lane > 0), ("right", ego_lane < n_lanes - 1)) if ok]
-            direction = str(rng.choice(sides))
-            sign, start, length = (-1.0 if direction == "left" else 1.0), 2.0, float(rng.uniform(10.0, 16.0))
-            kw.update(direction=direction)
-            dreamer = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0, 0.0)
-        elif mode == "faster":
-            a = float(rng.uniform(1.0, 2.5))
-            dreamer = trajectory(curvature, _keep_lane, v0, a)
-        elif mode == "slower":
-            a = -min(float(rng.uniform(1.0, 2.0)), 0.7 * v0 / 2.5)  # ends at >= 30 % of v0: slower, not stopped
-            dreamer = trajectory(curvature, _keep_lane, v0, a)
-        elif mode == "stop":
-            a = -max(v0 / 1.5, 1.5)  # stands still from t = 1.5 s at the latest
-            dreamer = trajectory(curvature, _keep_lane, v0, a, 0.0)
-        elif mode == "target_speed":
-            choices = [x for x in range(2, 15) if abs(x - v0) >= 2.0]
-            target = float(rng.choice(choices))
-            a = (target - v0) / float(rng.uniform(1.0, 1.5))  # reaches the target within 1.5 s
-            kw.update(target_speed=target)
-            dreamer = trajectory(curvature, _keep_lane, v0, a, target)
-        if mode in ("faster", "slower", "stop", "target_speed"):
-            kw.update(accel=a)
+        dreamer, dreamed = dream(mode, rng, curvature=curvature, v0=v0, n_lanes=n_lanes, ego_lane=ego_lane, keep=keep)
+        kw.update(dreamed)
     return Scene(seed=seed, mode=mode, curvature=curvature, n_lanes=n_lanes, ego_lane=ego_lane, speed=v0,
                  targets=targets, lead=lead, stop_line=stop_line, objects=tuple(objects), looks=looks,
                  expert=keep, dreamer=dreamer, **kw)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 from linkvla.core.codebook import ActionCodebook
-from linkvla.sim.metrics import speeds
-from linkvla.sim.scene import LANE_WIDTH, MODE_SHARE, MODES, distance, lane_centre, sample_scene
+from linkvla.sim.language import caption, family_of, lane_side
+from linkvla.sim.metrics import speeds, success
+from linkvla.sim.scene import LANE_WIDTH, MODE_SHARE, MODES, distance, lane_centre, redream, sample_scene
 
 
 def test_same_seed_same_scene_and_seeds_differ():
@@ -75,3 +76,26 @@ def test_mode_mix_and_bad_mode():
     assert sum(MODE_SHARE.values()) == pytest.approx(1.0) and set(MODE_SHARE) == set(MODES)
     with pytest.raises(ValueError, match="mode must be one of"):
         sample_scene(0, "fly")
+
+
+@pytest.mark.parametrize("mode", [m for m in MODES if m not in ("none", "objects")])
+def test_redream_keeps_the_road_and_draws_what_the_new_family_says(mode):
+    for seed in range(20):
+        scene = sample_scene(seed)  # any family, any road
+        new = redream(scene, mode, np.random.default_rng(seed))
+        assert new.mode == mode and success(new, new.truth)  # the family's own Action Dreaming criterion
+        kept = ("seed", "curvature", "n_lanes", "ego_lane", "speed", "lead", "stop_line", "objects", "looks")
+        assert all(getattr(new, f) == getattr(scene, f) for f in kept) and new.target_object is None
+        np.testing.assert_array_equal(new.expert.points(), scene.expert.points())
+        text = caption(new)
+        assert family_of(text) == mode
+        if mode == "lane_change":
+            lateral = (new.dreamer.path[-1] - new.expert.path[-1]) @ lane_centre(new.curvature, np.array([20.0]))[1][0]
+            assert lane_side(text) == new.direction == ("right" if lateral > 0 else "left")
+        if mode != "target_speed":
+            assert new.target_speed is None  # not carried over from a target-speed scene
+
+
+def test_redream_refuses_the_family_that_needs_the_picture():
+    with pytest.raises(ValueError, match="without looking at the road"):
+        redream(sample_scene(0), "objects", np.random.default_rng(0))
