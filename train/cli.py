@@ -47,6 +47,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"share of [V, A, L] understanding sequences (default {sd.p_understanding})")
     p.add_argument("--p-commentary", type=float, default=sd.p_commentary,
                    help=f"share of generation sequences with commentary (default {sd.p_commentary})")
+    p.add_argument("--p-redream", type=float, default=sd.p_redream,
+                   help=f"share of understanding sequences that caption another family's trajectory on the scene's "
+                        f"road (default {sd.p_redream}: the scenes' own; docs/training.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the loss log is written anyway)")
     return p
 
@@ -61,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
             loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam,
                                      grounding_weight=args.grounding),
             sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,
-                                          p_commentary=args.p_commentary),
+                                          p_commentary=args.p_commentary, p_redream=args.p_redream),
         )
     except ValueError as e:
         print(f"linkvla-train: {e}", file=sys.stderr)

@@ -21,7 +21,9 @@ the prompt's assistant turn holds the commentary before [PG] [WG] and the langua
 ending with the prediction of [PG] (runtime.phases.plan_cot stops there).
 
 Understanding [V, A, L]: the prompt carries the ground-truth trajectory's 30 tokens and asks for a
-description; the caption (and <|im_end|>) are the language targets.
+description; the caption (and <|im_end|>) are the language targets. With `p_redream`, the trajectory is now
+and then the dreamer's under another family drawn afresh for the same scene (sim.scene.redream): the
+caption then follows the trajectory alone, not the picture or the scene's own instruction.
 """
 
 from __future__ import annotations
@@ -36,8 +38,12 @@ from linkvla.core.prompt import Prompt, SpecialIds, build_prompt
 from linkvla.core.schedule import AR, ATTENDS, BLOCK, PAD, PREFIX, PlanSchedule
 from linkvla.core.vocab import TokenLayout
 from linkvla.sim.language import caption, commentary, instruction
-from linkvla.sim.scene import Scene
+from linkvla.sim.scene import Scene, redream
 from tokenizers import Tokenizer
+
+# The families an understanding sequence may caption on any scene's road (sim.scene.dream): all but objects,
+# whose trajectory needs an object in the picture, and none, whose caption names what the picture shows.
+REDREAM_MODES = ("faster", "slower", "target_speed", "lane_change", "stop")
 
 
 @dataclass(frozen=True)
@@ -45,9 +51,14 @@ class SequenceOptions:
     p_understanding: float = 0.3  # share of [V, A, L] sequences; the rest are [V, L, A]
     p_commentary: float = 0.5  # share of generation sequences with commentary before the goal tokens
     coarse_jitter: float = 0.3  # probability, per endpoint, of a one-cell move before interpolation
+    # Share of understanding sequences that caption a freshly drawn dreamer trajectory of REDREAM_MODES on
+    # the scene's road instead of its own ground truth. 0 in the default's recipe: tried with fewer steps,
+    # it lifted the captions' families but not the whole (docs/model-card.md, "Why the speed families'
+    # captions miss").
+    p_redream: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("p_understanding", "p_commentary", "coarse_jitter"):
+        for name in ("p_understanding", "p_commentary", "coarse_jitter", "p_redream"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"SequenceOptions: {name} must be a probability in [0, 1], got {getattr(self, name)}")
 
@@ -153,6 +164,10 @@ def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, opt
     if enc.n_clamped:
         raise ValueError(f"scene {scene.seed}: {enc.n_clamped} ground-truth waypoints lie off the action grid")
     if rng.random() < options.p_understanding:
+        # No draw at 0: the batches of the default's recipe, and of runs from before the option, stay as they were
+        if options.p_redream and rng.random() < options.p_redream:
+            scene = redream(scene, REDREAM_MODES[int(rng.integers(len(REDREAM_MODES)))], rng)
+            truth_pts = scene.truth.points()
         prompt = vocab.prompt(scene, instruction_text=None, goals=False, trajectory=truth_pts)
         return understanding_sequence(prompt.ids, vocab.text(caption(scene)), vocab, prompt.image_positions)
     said = instruction(scene, rng)

@@ -10,6 +10,7 @@ from linkvla.sim.seeds import HELD_OUT_SEED, hazard_training_scenes
 from linkvla.train.data import build_pool, image_spec
 from linkvla.train.grounding import token_labels
 from linkvla.train.loop import TrainConfig
+from linkvla.train.sequences import SequenceOptions
 
 
 def test_pool_holds_the_seeds_then_the_extra_scenes():
@@ -43,6 +44,16 @@ def test_grounding_is_part_of_the_recipe():
     old["loss"] = {k: v for k, v in old["loss"].items() if not k.startswith("grounding")}
     assert TrainConfig.from_dict(old).loss.grounding_weight == 0.0
     assert TrainConfig.from_dict(TrainConfig().to_dict()).loss.grounding_weight == 1.0
+
+
+def test_redream_is_part_of_the_recipe():
+    """A run saved before redreamed captions trained on the scenes' own trajectories: resuming it must too."""
+    old = TrainConfig().to_dict()
+    old["sequences"] = {k: v for k, v in old["sequences"].items() if k != "p_redream"}
+    assert TrainConfig.from_dict(old).sequences.p_redream == 0.0
+    redreamed = TrainConfig(sequences=SequenceOptions(p_redream=0.5))
+    assert TrainConfig.from_dict(redreamed.to_dict()).sequences.p_redream == 0.5
+    assert redreamed.recipe() != TrainConfig().recipe()  # it decides the weights
 
 
 def test_threads_draw_the_pool_one_thread_draws():

@@ -6,8 +6,9 @@ import pytest
 import torch
 from linkvla.core.codebook import coarse_trajectory
 from linkvla.runtime.preprocess import preprocess
+from linkvla.sim.language import caption, family_of
 from linkvla.sim.render import render
-from linkvla.sim.scene import sample_scene
+from linkvla.sim.scene import redream, sample_scene
 from linkvla.train.data import image_spec
 from linkvla.train.objectives import hidden_states
 from linkvla.train.sequences import (
@@ -15,6 +16,7 @@ from linkvla.train.sequences import (
     BLOCK,
     PAD,
     PREFIX,
+    REDREAM_MODES,
     SequenceOptions,
     Vocabulary,
     collate,
@@ -90,7 +92,7 @@ def test_commentary_and_caption_targets(vocab):
     special = vocab.special
     rng = np.random.default_rng(0)
     scene = sample_scene(3, "faster")
-    seqs = [make_sequence(scene, vocab, rng, SequenceOptions(p_understanding=1.0)),
+    seqs = [make_sequence(scene, vocab, rng, SequenceOptions(p_understanding=1.0, p_redream=0.0)),
             make_sequence(scene, vocab, rng, SequenceOptions(p_understanding=0.0, p_commentary=1.0))]
     und, cot = seqs
     assert und.understanding and und.text_target[-1] == special.im_end and len(und.action_at) == 0
@@ -134,3 +136,29 @@ def test_understanding_sequence_is_causal_text(vocab):
     np.testing.assert_array_equal(s.ids, [1, 2, 3, 7, 8, vocab.special.im_end])
     np.testing.assert_array_equal(s.text_at, [2, 3, 4])
     assert (s.segments == PREFIX).all()
+
+
+def test_redreamed_understanding_captions_the_trajectory_in_its_prompt(vocab):
+    scene = sample_scene(3, "faster")
+    families = set()
+    for i in range(25):
+        seq = make_sequence(scene, vocab, np.random.default_rng(i), SequenceOptions(p_understanding=1.0, p_redream=1.0))
+        rng = np.random.default_rng(i)
+        rng.random(), rng.random()  # understanding, then redream
+        new = redream(scene, REDREAM_MODES[int(rng.integers(len(REDREAM_MODES)))], rng)
+        prompt = vocab.prompt(new, instruction_text=None, goals=False, trajectory=new.truth.points())
+        np.testing.assert_array_equal(seq.ids[: len(prompt.ids)], prompt.ids)  # the new family's trajectory tokens
+        text = vocab.tokenizer.decode(seq.text_target[:-1].tolist())
+        assert text == caption(new) and family_of(text) == new.mode
+        families.add(new.mode)
+    assert families == set(REDREAM_MODES)
+
+
+def test_without_redream_an_understanding_sequence_draws_as_before(vocab):
+    scene = sample_scene(3, "faster")
+    rng = np.random.default_rng(7)
+    seq = make_sequence(scene, vocab, rng, SequenceOptions(p_understanding=1.0, p_redream=0.0))
+    before = np.random.default_rng(7)
+    before.random()  # the understanding draw, and nothing else: older recipes' batches are unchanged
+    assert rng.random() == before.random()
+    assert vocab.tokenizer.decode(seq.text_target[:-1].tolist()) == caption(scene)
