@@ -186,7 +186,9 @@ class Trainer:
             share = self.cfg.batch // self.ranks.world
             rows = slice(self.ranks.rank * share, (self.ranks.rank + 1) * share)
             idx, seqs = idx[rows], seqs[rows]
-        pixels = torch.from_numpy(self.pool.tiles[idx].astype(np.float32)).flatten(0, 1)  # (B*N, 3, S, S)
+        # torch widens float16 to float32 with vector instructions on its threads, numpy element by element
+        # on one: the same values, faster (docs/training.md, the loop)
+        pixels = torch.from_numpy(self.pool.tiles[idx]).float().flatten(0, 1)  # (B*N, 3, S, S)
         return collate(seqs, pad_id=pad), pixels, torch.from_numpy(self.pool.labels[idx]), counts
 
     def loss_module(self) -> LossModule:
