@@ -19,6 +19,7 @@ from linkvla.core.bundle_format import (
     BUNDLE_FORMAT,
     BUNDLE_VERSION,
     GOLDEN_FILE,
+    INT4_BLOCK,
     MANIFEST_FILE,
     RECIPES,
     TOKENIZER_FILE,
@@ -51,8 +52,8 @@ RECIPE_TEXT = {
             "of every MatMul with a constant weight and the embedding Gather, fusions first; vision graph: static "
             "int8 (nncf, QuantizeLinear/DequantizeLinear, per-channel weights) of the linear layers and the patch "
             "Conv, calibrated on camera frames (quantization.calibration says which), attention float",
-    "int4": "decoder graphs: MatMulNBits 4-bit weights (block 32, symmetric, accuracy level 4) except the text "
-            "and action heads and the embedding, which are dynamic int8, fusions first; vision graph as int8",
+    "int4": f"decoder graphs: MatMulNBits 4-bit weights (block {INT4_BLOCK}, symmetric, accuracy level 4) except "
+            "the text and action heads and the embedding, which are dynamic int8, fusions first; vision graph as int8",
 }
 # Frames whose activation ranges calibrate a quantized vision graph (training scenes, linkvla.sim.seeds):
 # one per instruction family, so that objects and stop lines are among them. 4 frames (no object, no stop)

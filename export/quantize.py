@@ -5,9 +5,9 @@
              MatMul and the embedding Gather: int8 weights, activations quantised per call;
              vision: static int8 of the linear layers and the patch Conv, calibrated on frames of the
              synthetic world (nncf), attention float: the one form that both engines run fast
-    int4     fusions; decoder graphs: weight-only 4-bit MatMulNBits (block 32, symmetric, accuracy level 4:
-             int8 activations in the kernel) for every MatMul but the two heads, which get dynamic int8,
-             since a 4-bit lm_head damages token choice (docs/facts.md, "Deployment"); vision as int8
+    int4     fusions; decoder graphs: weight-only 4-bit MatMulNBits (INT4_BLOCK weights a scale, symmetric,
+             accuracy level 4: int8 activations in the kernel) for every MatMul but the two heads, which get
+             dynamic int8, since a 4-bit lm_head damages token choice (docs/facts.md, "Deployment"); vision as int8
 
 Where the fusions come from: optimize_model(opt_level=0), the Python fusions only, so the graph stays
 portable; onnxruntime's own graph optimizer runs again when a session opens.
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-from linkvla.core.bundle_format import RECIPES
+from linkvla.core.bundle_format import INT4_BLOCK, RECIPES
 from linkvla.core.contract import PIXEL_VALUES, VISION
 
 OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2", "decoder": "gpt2"}
@@ -98,7 +98,7 @@ def int8(src: Path, dst: Path, nodes: list[str] | None = None) -> None:
                          extra_options={"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT})
 
 
-def int4_decoder(src: Path, dst: Path, head_widths: set[int]) -> None:
+def int4_decoder(src: Path, dst: Path, head_widths: set[int], block_size: int = INT4_BLOCK) -> None:
     from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
 
     model = onnx.load(str(src))
@@ -107,7 +107,7 @@ def int4_decoder(src: Path, dst: Path, head_widths: set[int]) -> None:
     gathers = [n.name for n in model.graph.node if n.op_type == "Gather" and n.input[0] in {t.name for t in model.graph.initializer}]
     mid = dst.with_name(dst.stem + ".nbits.onnx")
     with _quiet():
-        q = MatMulNBitsQuantizer(model, bits=4, block_size=32, is_symmetric=True, accuracy_level=4,
+        q = MatMulNBitsQuantizer(model, bits=4, block_size=block_size, is_symmetric=True, accuracy_level=4,
                                  nodes_to_exclude=heads, op_types_to_quantize=("MatMul",))
         q.process()
         q.model.save_model_to_file(str(mid), use_external_data_format=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from linkvla.core.bundle_format import BUNDLE_VERSION
+from linkvla.core.bundle_format import BUNDLE_VERSION, INT4_BLOCK
 from linkvla.core.embedded import MissingAssetError, default_weights_id
 
 import linkvla
@@ -28,9 +28,10 @@ PRESET_BUNDLE_REVISION = 2
 
 def default_bundle_dir(recipe: str = "int8", model: str = "default") -> Path:
     """The cache folder of an exported default (or preset) bundle. It is named by the bundle format version,
-    and the default's also by its weights' hash (a preset's by PRESET_BUNDLE_REVISION), so neither a newer
-    toolkit nor a retrained default ever meets a stale bundle."""
-    name = f"{model}-{linkvla.__version__}-b{BUNDLE_VERSION}-{recipe}"
+    an int4 bundle by its block size, and the default's also by its weights' hash (a preset's by
+    PRESET_BUNDLE_REVISION), so neither a newer toolkit nor a retrained default ever meets a stale bundle."""
+    tag = f"int4-block{INT4_BLOCK}" if recipe == "int4" else recipe
+    name = f"{model}-{linkvla.__version__}-b{BUNDLE_VERSION}-{tag}"
     if model != "default":
         name += f"-r{PRESET_BUNDLE_REVISION}"
     else:

@@ -8,6 +8,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from linkvla.core.bundle_format import INT4_BLOCK
 from linkvla.export.check import FLOAT_TOLERANCE, QUANT_BOUNDS, UNTRAINED_ACTION_BOUNDS, quant_bounds
 from linkvla.export.cli import main as export_main
 from linkvla.export.default import default_model
@@ -149,6 +150,15 @@ def test_quantized_bundles_report_their_deviation_within_the_documented_bounds(b
     assert ("MatMulNBits" in ops) == (recipe == "int4") and "MatMulInteger" in ops
     fusions = {k for g in q["graphs"].values() for k in g["fusions"]}
     assert "SkipSimplifiedLayerNormalization" in fusions and q["graphs"]["vision"]["fusions"] == {}  # nncf's own graph
+
+
+def test_int4_layers_use_the_recipes_block_size(bundles):
+    graph = onnx.load(str(bundles["int4"] / "decoder.onnx"), load_external_data=False)
+    nbits = [n for n in graph.graph.node if n.op_type == "MatMulNBits"]
+    assert nbits, "the int4 decoder graph has no MatMulNBits layer"
+    blocks = {a.i for n in nbits for a in n.attribute if a.name == "block_size"}
+    assert blocks == {INT4_BLOCK}
+    assert f"block {INT4_BLOCK}," in Bundle.open(bundles["int4"]).manifest["quantization"]["description"]
 
 
 def test_untrained_action_rows_bound_only_their_logits():
