@@ -98,7 +98,7 @@ def int8(src: Path, dst: Path, nodes: list[str] | None = None) -> None:
                          extra_options={"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT})
 
 
-def int4_decoder(src: Path, dst: Path, head_widths: set[int], block_size: int = INT4_BLOCK) -> None:
+def int4_decoder(src: Path, dst: Path, head_widths: set[int]) -> None:
     from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
 
     model = onnx.load(str(src))
@@ -107,7 +107,7 @@ def int4_decoder(src: Path, dst: Path, head_widths: set[int], block_size: int = 
     gathers = [n.name for n in model.graph.node if n.op_type == "Gather" and n.input[0] in {t.name for t in model.graph.initializer}]
     mid = dst.with_name(dst.stem + ".nbits.onnx")
     with _quiet():
-        q = MatMulNBitsQuantizer(model, bits=4, block_size=block_size, is_symmetric=True, accuracy_level=4,
+        q = MatMulNBitsQuantizer(model, bits=4, block_size=INT4_BLOCK, is_symmetric=True, accuracy_level=4,
                                  nodes_to_exclude=heads, op_types_to_quantize=("MatMul",))
         q.process()
         q.model.save_model_to_file(str(mid), use_external_data_format=True)
