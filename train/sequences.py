@@ -38,12 +38,12 @@ from linkvla.core.prompt import Prompt, SpecialIds, build_prompt
 from linkvla.core.schedule import AR, ATTENDS, BLOCK, PAD, PREFIX, PlanSchedule
 from linkvla.core.vocab import TokenLayout
 from linkvla.sim.language import caption, commentary, instruction
-from linkvla.sim.scene import Scene, redream
+from linkvla.sim.scene import DREAM_MODES, Scene, redream
 from tokenizers import Tokenizer
 
-# The families an understanding sequence may caption on any scene's road (sim.scene.dream): all but objects,
-# whose trajectory needs an object in the picture, and none, whose caption names what the picture shows.
-REDREAM_MODES = ("faster", "slower", "target_speed", "lane_change", "stop")
+# The families an understanding sequence may caption on any scene's road (sim.scene.dream): the dream modes but
+# objects, whose trajectory needs an object in the picture (and not none, whose caption names what it shows).
+REDREAM_MODES = tuple(m for m in DREAM_MODES if m != "objects")
 
 
 @dataclass(frozen=True)
