@@ -68,14 +68,42 @@ class SoftLabel:
         return (bx.clamp(0, self.nx - 1) * self.ny + by.clamp(0, self.ny - 1)), q
 
 
+class _NeighbourCE(torch.autograd.Function):
+    """Summed cross-entropy against targets that weigh only J columns a row, -sum_j q_j log softmax(z)[n_j],
+    whose gradient is softmax(z) - q (each row of q sums to 1).
+
+    Written out because the step spends a large share of its time on the (Na, K) logits (docs/training.md, the
+    loop): autograd's log_softmax, gather and their backward make four full passes and two zero-filled
+    (Na, K) tensors; this keeps one, the probabilities, and turns them into the gradient in place,
+    softmax(z) - q scattered, times the upstream gradient."""
+
+    @staticmethod
+    def forward(ctx, logits: torch.Tensor, neighbours: torch.Tensor, q: torch.Tensor, scale: float) -> torch.Tensor:
+        logp = logits.log_softmax(-1)  # (Na, K)
+        per = -(q * logp.gather(1, neighbours)).sum(-1)  # (Na,)
+        ctx.save_for_backward(logp.exp_(), neighbours, q)  # softmax (Na, K), in logp's memory
+        ctx.scale, ctx.spent = scale, False
+        return per.sum() * scale
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        if ctx.spent:  # the probabilities became the first gradient
+            raise RuntimeError("soft_label_ce: its backward runs once per forward (no retain_graph)")
+        ctx.spent = True
+        p, neighbours, q = ctx.saved_tensors
+        c = grad * ctx.scale
+        return p.mul_(c).scatter_add_(1, neighbours, q * -c), None, None, None
+
+
 def soft_label_ce(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | None, reduction: str = "mean") -> torch.Tensor:
     """logits (Na, K), target (Na,) -> mean (or summed) soft-label cross-entropy (one-hot when soft is None)."""
+    if reduction not in ("mean", "sum"):
+        raise ValueError(f"soft_label_ce: reduction must be 'mean' or 'sum', got {reduction!r}")
     if soft is None:
-        return F.cross_entropy(logits, target, reduction=reduction)
-    neighbours, q = soft(target)
-    logp = logits.log_softmax(-1).gather(1, neighbours)  # (Na, J)
-    per = -(q * logp).sum(-1)  # (Na,)
-    return per.mean() if reduction == "mean" else per.sum()
+        neighbours, q = target[:, None], logits.new_ones(len(target), 1)  # (Na, 1)
+    else:
+        neighbours, q = soft(target)  # (Na, J)
+    return _NeighbourCE.apply(logits, neighbours, q.to(logits.dtype), 1.0 / len(target) if reduction == "mean" else 1.0)
 
 
 def hidden_states(model: LinkVLA, batch: Batch, image_embeds: torch.Tensor) -> torch.Tensor:
@@ -91,6 +119,12 @@ def position_counts(batch: Batch) -> dict[str, int]:
     return {"action": len(batch.action_target), "commentary": int((~batch.text_understanding).sum()),
             "understanding": int(batch.text_understanding.sum()),
             "grounding": batch.ids.shape[0] * batch.image_positions.shape[0]}
+
+
+def action_logits(model: LinkVLA, hidden: torch.Tensor) -> torch.Tensor:
+    """model.action_logits, the same values, from the head's K action rows: the model's (Na, K + 2) product
+    and its slice cost a copy forward and a zero-filled (Na, K + 2) gradient backward."""
+    return F.linear(hidden, model.head_action.weight[: model.layout.n_action])  # (Na, K)
 
 
 def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, soft: SoftLabel | None,
@@ -109,7 +143,7 @@ def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, 
 
     if len(batch.action_target):
         h = hidden[batch.action_at[:, 0], batch.action_at[:, 1]]  # (Na, A)
-        out["action"] = scaled("action", soft_label_ce(model.action_logits(h), batch.action_target, soft, reduction))
+        out["action"] = scaled("action", soft_label_ce(action_logits(model, h), batch.action_target, soft, reduction))
     for name, rows in (("commentary", ~batch.text_understanding), ("understanding", batch.text_understanding)):
         if rows.any():
             at = batch.text_at[rows]

@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 from linkvla.core.codebook import ActionCodebook
-from linkvla.train.objectives import LossConfig, SoftLabel, losses, soft_label_ce
+from linkvla.train.objectives import LossConfig, SoftLabel, action_logits, losses, soft_label_ce
 from linkvla.train.sequences import Batch
 
 # a 3 x 3 grid: x bins 0..2 (x_range up to the centre of bin 2), y bins -1..1
@@ -65,11 +65,60 @@ def test_soft_label_ce_is_lowest_at_the_target_distribution():
     assert float(soft_label_ce(torch.zeros(1, 9), torch.tensor([4]), soft)) > entropy
 
 
-class _Head(torch.nn.Module):
-    """The two heads losses() calls, over a 3-wide hidden state: action logits = hidden, text logits = 2 * hidden."""
+def _written_out(logits, target, soft, reduction):
+    """The soft-label cross-entropy as autograd would compute it from log_softmax and gather."""
+    if soft is None:
+        return F.cross_entropy(logits, target, reduction=reduction)
+    nbr, q = soft(target)
+    per = -(q * logits.log_softmax(-1).gather(1, nbr)).sum(-1)
+    return per.mean() if reduction == "mean" else per.sum()
 
-    def action_logits(self, h):
-        return h
+
+@pytest.mark.parametrize("reduction", ["mean", "sum"])
+@pytest.mark.parametrize("soft_labels", [True, False])
+def test_soft_label_ce_gradient_matches_autograd(soft_labels, reduction):
+    """soft_label_ce writes its backward out (softmax minus the scattered q); autograd's, in float64."""
+    cb = ActionCodebook()
+    soft = SoftLabel(cb) if soft_labels else None
+    gen = torch.Generator().manual_seed(0)
+    logits = (3 * torch.randn(40, len(cb), generator=gen, dtype=torch.float64))
+    target = torch.cat([torch.tensor([0, len(cb) - 1]), torch.randint(len(cb), (38,), generator=gen)])  # grid corners too
+    ours, ref = logits.clone().requires_grad_(), logits.clone().requires_grad_()
+    got, want = soft_label_ce(ours, target, soft, reduction), _written_out(ref, target, soft, reduction)
+    (1.7 * got).backward()
+    (1.7 * want).backward()
+    # q is float32, so a row's q sums to 1 within about 1e-7, which is all the two forms may differ by
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(ours.grad, ref.grad, atol=2e-7, rtol=1e-6)
+
+
+def test_soft_label_ce_backward_runs_once():
+    logits = torch.randn(2, 9, requires_grad=True)
+    loss = soft_label_ce(logits, torch.tensor([0, 4]), SoftLabel(GRID))
+    loss.backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="runs once"):
+        loss.backward()
+    with pytest.raises(ValueError, match="reduction must be"):
+        soft_label_ce(logits, torch.tensor([0, 4]), None, reduction="none")
+
+
+@torch.no_grad()
+def test_action_logits_are_the_models(tiny_model):
+    hidden = torch.randn(5, tiny_model.cfg.language.hidden)
+    torch.testing.assert_close(action_logits(tiny_model, hidden), tiny_model.action_logits(hidden))
+
+
+class _Head(torch.nn.Module):
+    """What losses() reads of a model, over a 3-wide hidden state: the action head's K = 3 rows are the
+    identity (plus the two goal rows, which the action term leaves out); text logits = 2 * hidden."""
+
+    layout = type("Layout", (), {"n_action": 3})()
+
+    def __init__(self):
+        super().__init__()
+        self.head_action = torch.nn.Linear(3, 5, bias=False)
+        with torch.no_grad():
+            self.head_action.weight.copy_(torch.cat([torch.eye(3), torch.ones(2, 3)]))
 
     def text_logits(self, h):
         return 2 * h
