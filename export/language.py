@@ -78,6 +78,11 @@ class Attention(nn.Module):
         k = k * cos + _rotate_half(k) * sin
         k = torch.cat([past_k, k], dim=2)  # (B, Hkv, P+T, hd)
         v = torch.cat([past_v, v], dim=2)  # (B, Hkv, P+T, hd)
+        # Training: torch's fused kernel, the same function as the written-out form below (a test checks),
+        # but for a row that sees nothing, padding that training never reads
+        if self.training:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, enable_gqa=True)  # (B, H, T, hd)
+            return self.wo(y.transpose(1, 2).reshape(b, t, h * hd)), k, v  # (B, T, H*hd) in
         g = h // hkv
         # Grouped-query attention without copying K/V per head: fold the g query heads of a group into rows.
         qg = q.reshape(b, hkv, g * t, hd)  # (B, Hkv, g*T, hd)

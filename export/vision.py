@@ -58,8 +58,11 @@ class VisionAttention(nn.Module):
         hd = d // self.heads
         qkv = self.qkv(x).reshape(n, t, 3, self.heads, hd).permute(2, 0, 3, 1, 4)  # (3, N, H, 1+P, hd)
         q, k, v = qkv[0], qkv[1], qkv[2]
-        att = (q @ k.transpose(-2, -1)) * (1.0 / math.sqrt(hd))  # (N, H, 1+P, 1+P)
-        y = att.softmax(dim=-1) @ v  # (N, H, 1+P, hd)
+        if self.training:  # torch's fused kernel, the same function as the written-out form below (a test checks)
+            y = F.scaled_dot_product_attention(q, k, v)  # (N, H, 1+P, hd)
+        else:
+            att = (q @ k.transpose(-2, -1)) * (1.0 / math.sqrt(hd))  # (N, H, 1+P, 1+P)
+            y = att.softmax(dim=-1) @ v  # (N, H, 1+P, hd)
         return self.proj(y.transpose(1, 2).reshape(n, t, d))  # (N, 1+P, D)
 
 

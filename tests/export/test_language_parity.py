@@ -79,3 +79,29 @@ def test_action_logits_are_the_action_slice_of_the_full_head(tiny_model):
     full = tiny_model.text_logits(hidden)
     lay = tiny_model.layout
     torch.testing.assert_close(tiny_model.action_logits(hidden), full[:, lay.action_start : lay.action_stop])
+
+
+def test_training_attention_is_the_written_out_attention(pair):
+    """Training runs the decoder's attention through torch's fused kernel (model.train()); export and these
+    parity tests trace the written-out form (model.eval()). Same outputs and gradients, on a mask with a
+    row that sees nothing (padding, as sequence_mask makes): that row's output differs between the two,
+    and training never reads it, so the loss here leaves it out too."""
+    _, ours = pair
+    gen = torch.Generator().manual_seed(4)
+    embeds = torch.randn(2, 7, ours.cfg.language.hidden, generator=gen)
+    positions = torch.arange(7).expand(2, 7)
+    mask = torch.rand(2, 1, 7, 7, generator=gen) > 0.4
+    mask[0, 0, 3], mask[0, 0, :, 3] = False, False  # padding: sees nothing and is seen by nothing
+    results = []
+    try:
+        for train in (True, False):
+            x = embeds.clone().requires_grad_()
+            hidden, present = ours.train(train).decoder(x, positions, mask, ours.decoder.empty_cache(2))
+            read = torch.ones(2, 7, 1)
+            read[0, 3] = 0.0
+            (read * hidden * torch.linspace(-1, 1, hidden.shape[-1])).sum().backward()
+            results.append(((read * hidden).detach(), x.grad, present[-1][1].detach()))
+    finally:
+        ours.eval()
+    for fused, written in zip(*results, strict=True):
+        torch.testing.assert_close(fused, written, atol=1e-5, rtol=1e-5)

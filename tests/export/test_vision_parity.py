@@ -113,3 +113,21 @@ def test_image_embeddings_match_internvl_get_image_features(models):
     got = ours.vision(pixels)  # (N*S, A)
     assert got.shape == (2 * cfg.tokens_per_tile, lc.hidden)
     torch.testing.assert_close(got, ref.reshape(-1, lc.hidden), atol=1e-5, rtol=1e-5)
+
+
+def test_training_attention_is_the_written_out_attention(models):
+    """Training runs the vision attention through torch's fused kernel (model.train()); export traces the
+    written-out form (model.eval()): same outputs and gradients."""
+    _, ours = models
+    pixels = torch.randn(2, 3, 112, 112, generator=torch.Generator().manual_seed(9))
+    results = []
+    try:
+        for train in (True, False):
+            x = pixels.clone().requires_grad_()
+            out = ours.train(train).vision.encoder(x)
+            (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+            results.append((out.detach(), x.grad))
+    finally:
+        ours.eval()
+    for fused, written in zip(*results, strict=True):
+        torch.testing.assert_close(fused, written, atol=1e-5, rtol=1e-5)
