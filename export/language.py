@@ -67,6 +67,7 @@ class Attention(nn.Module):
         self.wk = nn.Linear(cfg.hidden, cfg.kv_heads * hd, bias=True)
         self.wv = nn.Linear(cfg.hidden, cfg.kv_heads * hd, bias=True)
         self.wo = nn.Linear(cfg.heads * hd, cfg.hidden, bias=False)
+        self.fused = False  # LinkVLA.fuse_training_attention
 
     def forward(self, x, cos, sin, bias, past_k, past_v):
         b, t, _ = x.shape
@@ -78,9 +79,9 @@ class Attention(nn.Module):
         k = k * cos + _rotate_half(k) * sin
         k = torch.cat([past_k, k], dim=2)  # (B, Hkv, P+T, hd)
         v = torch.cat([past_v, v], dim=2)  # (B, Hkv, P+T, hd)
-        # Training: torch's fused kernel, the same function as the written-out form below (a test checks),
-        # but for a row that sees nothing, padding that training never reads
-        if self.training:
+        # Training may run torch's fused kernel: the same function as the written-out form below (a test
+        # checks), but for a row that sees nothing, padding that training never reads
+        if self.fused and self.training:
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, enable_gqa=True)  # (B, H, T, hd)
             return self.wo(y.transpose(1, 2).reshape(b, t, h * hd)), k, v  # (B, T, H*hd) in
         g = h // hkv

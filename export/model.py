@@ -18,8 +18,8 @@ import torch
 from torch import nn
 
 from .config import LinkVLAConfig
-from .language import Decoder, KVCache, block_mask, causal_mask
-from .vision import ImageEmbedder
+from .language import Attention, Decoder, KVCache, block_mask, causal_mask
+from .vision import ImageEmbedder, VisionAttention
 
 
 class LinkVLA(nn.Module):
@@ -40,6 +40,15 @@ class LinkVLA(nn.Module):
         """Every parameter's shape, without allocating weights (built on the meta device)."""
         with torch.device("meta"):
             return {k: tuple(v.shape) for k, v in LinkVLA(cfg).state_dict().items()}
+
+    def fuse_training_attention(self, on: bool = True) -> "LinkVLA":
+        """In train() mode, run every attention layer through torch's fused kernel (F.scaled_dot_product_attention)
+        instead of the written-out softmax(QK^T)V: the same function in fewer passes, not the same bits. eval()
+        always runs the written-out form, which is what export traces."""
+        for module in self.modules():
+            if isinstance(module, (Attention, VisionAttention)):
+                module.fused = on
+        return self
 
     @property
     def codebook(self):

@@ -52,13 +52,14 @@ class VisionAttention(nn.Module):
         self.heads = cfg.heads
         self.qkv = nn.Linear(cfg.hidden, 3 * cfg.hidden, bias=cfg.qkv_bias)
         self.proj = nn.Linear(cfg.hidden, cfg.hidden)
+        self.fused = False  # LinkVLA.fuse_training_attention
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, t, d = x.shape
         hd = d // self.heads
         qkv = self.qkv(x).reshape(n, t, 3, self.heads, hd).permute(2, 0, 3, 1, 4)  # (3, N, H, 1+P, hd)
         q, k, v = qkv[0], qkv[1], qkv[2]
-        if self.training:  # torch's fused kernel, the same function as the written-out form below (a test checks)
+        if self.fused and self.training:  # torch's fused kernel, the same function as below (a test checks)
             y = F.scaled_dot_product_attention(q, k, v)  # (N, H, 1+P, hd)
         else:
             att = (q @ k.transpose(-2, -1)) * (1.0 / math.sqrt(hd))  # (N, H, 1+P, 1+P)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from linkvla.core.embedded import TINY_TOKENIZER
 
-from .loop import TrainConfig, train
+from .loop import KERNELS, TrainConfig, train
 from .objectives import LossConfig
 from .sequences import SequenceOptions
 
@@ -50,6 +50,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--p-redream", type=float, default=sd.p_redream,
                    help=f"share of understanding sequences that caption another family's trajectory on the scene's "
                         f"road (default {sd.p_redream}: the scenes' own; docs/training.md)")
+    p.add_argument("--kernels", choices=KERNELS, default=d.kernels,
+                   help=f"how the action term, attention and AdamW are computed (default {d.kernels}): fused, in fewer "
+                        "passes; reference, autograd's written-out forms, as the committed default was trained (the "
+                        "same functions, not the same bits; docs/training.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the loss log is written anyway)")
     return p
 
@@ -59,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = TrainConfig(
             steps=args.steps, scenes=args.scenes, hazards=args.hazards, batch=args.batch, lr=args.lr, seed=args.seed,
-            threads=args.threads,
+            threads=args.threads, kernels=args.kernels,
             warmup=min(TrainConfig.warmup, max(1, args.steps // 10)), time_limit_s=args.minutes * 60.0,
             loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam,
                                      grounding_weight=args.grounding),

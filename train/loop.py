@@ -59,18 +59,22 @@ class Ranks:
 class LossModule(torch.nn.Module):
     """The model and its objectives as one forward, the unit DistributedDataParallel wraps."""
 
-    def __init__(self, model: LinkVLA, loss: LossConfig, soft: SoftLabel | None, grounding: GroundingHead | None):
+    def __init__(self, model: LinkVLA, loss: LossConfig, soft: SoftLabel | None, grounding: GroundingHead | None,
+                 fused: bool = True):
         super().__init__()
-        self.model, self.loss, self.soft, self.grounding = model, loss, soft, grounding
+        self.model, self.loss, self.soft, self.grounding, self.fused = model, loss, soft, grounding, fused
 
     def forward(self, batch, pixels: torch.Tensor, labels: torch.Tensor,
                 counts: dict[str, int] | None) -> dict[str, torch.Tensor]:
         image = self.model.vision(pixels)  # (B*M, A)
-        out = losses(self.model, hidden_states(self.model, batch, image), batch, self.loss, self.soft, counts)
+        out = losses(self.model, hidden_states(self.model, batch, image), batch, self.loss, self.soft, counts, self.fused)
         if self.grounding is not None:
             out["grounding"] = self.grounding.loss(image, labels, counts["grounding"] if counts else labels.numel())
             out["total"] = out["total"] + self.loss.grounding_weight * out["grounding"]
         return out
+
+
+KERNELS = ("fused", "reference")
 
 
 @dataclass(frozen=True)
@@ -96,12 +100,17 @@ class TrainConfig:
     log_every: int = 25
     save_every: int = 500
     time_limit_s: float = 0.0  # > 0: stop (resumably) after this long, whatever `steps` says
+    # "fused": the action term, attention and AdamW in fewer passes (docs/training.md, the loop); "reference":
+    # autograd's written-out forms, as the committed default was trained. The same functions, not the same bits.
+    kernels: str = "fused"
     loss: LossConfig = field(default_factory=LossConfig)
     sequences: SequenceOptions = field(default_factory=SequenceOptions)
 
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.steps < 1 or self.batch < 1 or self.lr <= 0:
             raise ValueError(f"TrainConfig: scenes, steps, batch must be >= 1 and lr > 0, got {self}")
+        if self.kernels not in KERNELS:
+            raise ValueError(f"TrainConfig: kernels must be one of {KERNELS}, got {self.kernels!r}")
         if self.hazards < 0 or self.scenes > HAZARD_TRAIN_SEED:
             raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
@@ -121,6 +130,7 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
+        d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         loss = {"grounding_weight": 0.0, **d.pop("loss", {})}  # likewise: without the grounding term
         return cls(loss=LossConfig(**loss), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
 
@@ -153,7 +163,8 @@ class Trainer:
                progress: Callable[[int], None] | None = None) -> "Trainer":
         torch.manual_seed(cfg.seed)
         mcfg = model_cfg or preset(cfg.preset)
-        model = init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std).train()
+        fused = cfg.kernels == "fused"
+        model = init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std).fuse_training_attention(fused).train()
         tokenizer = load_tokenizer(tokenizer_file)
         if tokenizer.get_vocab_size(with_added_tokens=True) != mcfg.language.text_vocab:
             raise ValueError(f"tokenizer {tokenizer_file} has {tokenizer.get_vocab_size(with_added_tokens=True)} tokens, "
@@ -168,7 +179,7 @@ class Trainer:
         opt = torch.optim.AdamW([{"params": ps, "weight_decay": cfg.weight_decay if decays else 0.0,
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
                                  for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95),
-                                fused=True)  # one kernel over all tensors: the per-tensor loop was 4 % of a step
+                                fused=fused)  # one kernel over all tensors instead of a Python loop over them
         extra = hazard_training_scenes(cfg.hazards) if cfg.hazards else []
         pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)  # a thread per core
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
@@ -193,7 +204,7 @@ class Trainer:
         return collate(seqs, pad_id=pad), pixels, torch.from_numpy(self.pool.labels[idx]), counts
 
     def loss_module(self) -> LossModule:
-        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding)
+        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding, fused=self.cfg.kernels == "fused")
 
     def train_step(self) -> dict[str, float]:
         batch, pixels, labels, counts = self.batch(self.step)

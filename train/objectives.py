@@ -95,6 +95,16 @@ class _NeighbourCE(torch.autograd.Function):
         return p.mul_(c).scatter_add_(1, neighbours, q * -c), None, None, None
 
 
+def soft_label_ce_reference(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | None,
+                            reduction: str = "mean") -> torch.Tensor:
+    """soft_label_ce as autograd's log_softmax and gather compute it: the bits of runs with kernels "reference"."""
+    if soft is None:
+        return F.cross_entropy(logits, target, reduction=reduction)
+    neighbours, q = soft(target)
+    per = -(q * logits.log_softmax(-1).gather(1, neighbours)).sum(-1)  # (Na,)
+    return per.mean() if reduction == "mean" else per.sum()
+
+
 def soft_label_ce(logits: torch.Tensor, target: torch.Tensor, soft: SoftLabel | None, reduction: str = "mean") -> torch.Tensor:
     """logits (Na, K), target (Na,) -> mean (or summed) soft-label cross-entropy (one-hot when soft is None)."""
     if reduction not in ("mean", "sum"):
@@ -128,8 +138,11 @@ def action_logits(model: LinkVLA, hidden: torch.Tensor) -> torch.Tensor:
 
 
 def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, soft: SoftLabel | None,
-           counts: dict[str, int] | None = None) -> dict[str, torch.Tensor]:
+           counts: dict[str, int] | None = None, fused: bool = True) -> dict[str, torch.Tensor]:
     """{"total", "action", "commentary", "understanding"}; a term with no positions in the batch is 0.
+
+    fused: the action term by soft_label_ce from the head's action rows; False: by autograd's form from
+    model.action_logits (TrainConfig.kernels "reference"), the same values to float rounding.
 
     counts: the positions of the whole batch when `batch` is one shard of it (data-parallel training): each
     term is then the shard's sum over the whole batch's count, so the shards' terms add up to the whole
@@ -143,7 +156,11 @@ def losses(model: LinkVLA, hidden: torch.Tensor, batch: Batch, cfg: LossConfig, 
 
     if len(batch.action_target):
         h = hidden[batch.action_at[:, 0], batch.action_at[:, 1]]  # (Na, A)
-        out["action"] = scaled("action", soft_label_ce(action_logits(model, h), batch.action_target, soft, reduction))
+        if fused:
+            term = soft_label_ce(action_logits(model, h), batch.action_target, soft, reduction)
+        else:
+            term = soft_label_ce_reference(model.action_logits(h), batch.action_target, soft, reduction)
+        out["action"] = scaled("action", term)
     for name, rows in (("commentary", ~batch.text_understanding), ("understanding", batch.text_understanding)):
         if rows.any():
             at = batch.text_at[rows]

@@ -82,8 +82,8 @@ def test_action_logits_are_the_action_slice_of_the_full_head(tiny_model):
 
 
 def test_training_attention_is_the_written_out_attention(pair):
-    """Training runs the decoder's attention through torch's fused kernel (model.train()); export and these
-    parity tests trace the written-out form (model.eval()). Same outputs and gradients, on a mask with a
+    """Training may run the decoder's attention through torch's fused kernel (fuse_training_attention, in
+    train() mode); export and these parity tests trace the written-out form (eval()). Same outputs and gradients, on a mask with a
     row that sees nothing (padding, as sequence_mask makes): that row's output differs between the two,
     and training never reads it, so the loss here leaves it out too."""
     _, ours = pair
@@ -93,6 +93,7 @@ def test_training_attention_is_the_written_out_attention(pair):
     mask = torch.rand(2, 1, 7, 7, generator=gen) > 0.4
     mask[0, 0, 3], mask[0, 0, :, 3] = False, False  # padding: sees nothing and is seen by nothing
     results = []
+    ours.fuse_training_attention()
     try:
         for train in (True, False):
             x = embeds.clone().requires_grad_()
@@ -102,6 +103,6 @@ def test_training_attention_is_the_written_out_attention(pair):
             (read * hidden * torch.linspace(-1, 1, hidden.shape[-1])).sum().backward()
             results.append(((read * hidden).detach(), x.grad, present[-1][1].detach()))
     finally:
-        ours.eval()
+        ours.fuse_training_attention(False).eval()
     for fused, written in zip(*results, strict=True):
         torch.testing.assert_close(fused, written, atol=1e-5, rtol=1e-5)

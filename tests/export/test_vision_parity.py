@@ -116,11 +116,12 @@ def test_image_embeddings_match_internvl_get_image_features(models):
 
 
 def test_training_attention_is_the_written_out_attention(models):
-    """Training runs the vision attention through torch's fused kernel (model.train()); export traces the
-    written-out form (model.eval()): same outputs and gradients."""
+    """Training may run the vision attention through torch's fused kernel (fuse_training_attention, in
+    train() mode); export traces the written-out form (eval()): same outputs and gradients."""
     _, ours = models
     pixels = torch.randn(2, 3, 112, 112, generator=torch.Generator().manual_seed(9))
     results = []
+    ours.fuse_training_attention()
     try:
         for train in (True, False):
             x = pixels.clone().requires_grad_()
@@ -128,6 +129,6 @@ def test_training_attention_is_the_written_out_attention(models):
             (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
             results.append((out.detach(), x.grad))
     finally:
-        ours.eval()
+        ours.fuse_training_attention(False).eval()
     for fused, written in zip(*results, strict=True):
         torch.testing.assert_close(fused, written, atol=1e-5, rtol=1e-5)

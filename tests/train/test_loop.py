@@ -8,7 +8,7 @@ import torch
 from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export.checkpoint import load_checkpoint
 from linkvla.train.cli import main
-from linkvla.train.loop import TrainConfig, learning_rate, train
+from linkvla.train.loop import TrainConfig, Trainer, learning_rate, train
 
 # hazards=0: the loop's behaviour, not the default recipe's 2,000 extra scenes (a minute to find and draw)
 SMALL = TrainConfig(scenes=12, hazards=0, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
@@ -73,3 +73,37 @@ def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
     assert main(["-o", str(tmp_path / "bad"), "--steps", "2", "--grounding", "-1", "--no-progress"]) == 2
     assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "0", "--no-progress"]) == 1  # exists, no --resume
     assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2
+
+
+def test_kernels_are_part_of_the_recipe():
+    """Runs saved before the fused kernels trained with autograd's written-out forms: they resume with them."""
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k != "kernels"}
+    assert TrainConfig.from_dict(old).kernels == "reference" and TrainConfig().kernels == "fused"
+    assert TrainConfig(kernels="reference").recipe() != TrainConfig().recipe()  # they decide the bits
+    with pytest.raises(ValueError, match="kernels must be one of"):
+        TrainConfig(kernels="fast")
+
+
+def test_the_committed_default_names_its_kernels():
+    """Its recipe, as linkvla.json records it, loads as the kernels it was trained with (reference), so the
+    model card's command reproduces it."""
+    from linkvla.core.embedded import DEFAULT_MODEL_DIR
+
+    recipe = json.loads((DEFAULT_MODEL_DIR / "linkvla.json").read_text())["training"]["config"]
+    assert TrainConfig.from_dict(recipe).kernels == recipe.get("kernels", "reference")
+
+
+def test_fused_and_reference_kernels_train_alike():
+    """The same function two ways: a few steps from the same start end within float rounding of each other."""
+    cfg = TrainConfig(scenes=6, hazards=0, steps=3, batch=4, warmup=1, log_every=1, save_every=1000)
+    runs = {}
+    for kernels in ("fused", "reference"):
+        trainer = Trainer.create(TrainConfig(**{**cfg.__dict__, "kernels": kernels}), TINY_TOKENIZER)
+        losses = [trainer.train_step()["total"] for _ in range(cfg.steps)]
+        runs[kernels] = losses, trainer.model.state_dict()
+    (fused, fused_w), (ref, ref_w) = runs["fused"], runs["reference"]
+    assert fused == pytest.approx(ref, rel=1e-5)
+    # AdamW's step is about lr (2e-3 here) whatever the gradient's size, so where a gradient is near 0 its
+    # rounding shows; measured at most 2e-5 after 3 steps, while a wrong gradient moves weights by lr
+    for name, w in fused_w.items():
+        torch.testing.assert_close(w, ref_w[name], atol=1e-4, rtol=0, msg=name)
