@@ -1,7 +1,7 @@
 """The training loop's speed on this machine: a step as the loop ran it before 2026-12-16 against the loop
 of now, and the scene pool drawn by one thread against two; rounds interleaved.
 
-    .venv/bin/python profiles/bench_train.py [--steps 30] [--rounds 3] [--scenes 400] [--threads 2]
+    .venv/bin/python profiles/bench_train.py [--steps 30] [--rounds 3] [--scenes 400] [--threads 2] [--against REV]
 
 Rows (the default recipe's model and batch, 32 sequences; medians over the rounds of each run's median step
 after 3 warm-up steps):
@@ -9,6 +9,8 @@ after 3 warm-up steps):
   + freed memory kept  the same loop after train.allocator.keep_freed_memory()
   loop of now          train.loop.train() end to end, which keeps freed memory (the mean step from its
                        loss log's timestamps, which have 0.1 s resolution)
+  code of REV          with --against: the second row's loop, importing git revision REV's source tree
+                       (git archive, laid out by its pyproject's package-dir) instead of the installed one
 Each step row runs in a process of its own (the allocator setting cannot be undone). The pool rows draw
 --scenes training scenes with build_pool, workers 1 and --threads. Prints a JSON report;
 docs/performance.md quotes it.
@@ -17,11 +19,17 @@ docs/performance.md quotes it.
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import shutil
 import statistics
 import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+import tomllib
+from pathlib import Path
 
 from linkvla.export.config import preset
 from linkvla.train.data import build_pool
@@ -36,6 +44,8 @@ from linkvla.train.allocator import keep_freed_memory
 from linkvla.train.loop import TrainConfig, Trainer, train
 
 mode, steps, threads = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+if len(sys.argv) > 4:  # another revision's source tree (--against): imported instead of the installed one
+    sys.path.insert(0, sys.argv[4])
 cfg = TrainConfig(scenes=64, hazards=0, steps=steps + 3, threads=threads, log_every=1, save_every=10**6)
 if mode == "loop":
     with tempfile.TemporaryDirectory() as run:
@@ -57,13 +67,26 @@ else:
     print(statistics.median(times))
 """
 
+ROOT = Path(__file__).resolve().parents[1]
 MODES = {"before": "step, as before", "kept": "+ freed memory kept", "loop": "loop of now"}
 
 
-def step_ms(mode: str, steps: int, threads: int) -> float:
-    done = subprocess.run([sys.executable, "-c", STEP, mode, str(steps), str(threads)], capture_output=True, text=True,
-                          check=True)
+def step_ms(mode: str, steps: int, threads: int, tree: Path | None = None) -> float:
+    argv = [sys.executable, "-c", STEP, mode, str(steps), str(threads), *([str(tree)] if tree else [])]
+    done = subprocess.run(argv, capture_output=True, text=True, check=True)
     return float(done.stdout.strip().splitlines()[-1])
+
+
+def source_tree(rev: str, into: Path) -> Path:
+    """The linkvla package as commit `rev` has it, laid out for sys.path by that commit's pyproject package-dir."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
+    src, tree = into / "src", into / "tree"
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(src, filter="data")
+    dirs = tomllib.loads((src / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    for package, folder in dirs.items():
+        shutil.copytree(src / folder, tree.joinpath(*package.split(".")), dirs_exist_ok=True)
+    return tree
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,20 +95,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--scenes", type=int, default=400)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--against", metavar="REV", help="add a row: the step (freed memory kept) with the code of git "
+                   "revision REV, in the same rounds")
     args = p.parse_args(argv)
-    steps: dict[str, list[float]] = {m: [] for m in MODES}
+    modes = dict(MODES) | ({"against": f"+ freed memory kept, code of {args.against}"} if args.against else {})
+    steps: dict[str, list[float]] = {m: [] for m in modes}
     pool: dict[int, list[float]] = {1: [], args.threads: []}
-    for _ in range(args.rounds):
-        for m in MODES:
-            steps[m].append(step_ms(m, args.steps, args.threads))
-        for w in pool:
-            t0 = time.perf_counter()
-            build_pool(preset("tiny"), range(args.scenes), workers=w)
-            pool[w].append((time.perf_counter() - t0) * 1e3 / args.scenes)
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = source_tree(args.against, Path(tmp)) if args.against else None
+        for _ in range(args.rounds):
+            for m in modes:
+                steps[m].append(step_ms("kept", args.steps, args.threads, tree) if m == "against"
+                                else step_ms(m, args.steps, args.threads))
+            for w in pool:
+                t0 = time.perf_counter()
+                build_pool(preset("tiny"), range(args.scenes), workers=w)
+                pool[w].append((time.perf_counter() - t0) * 1e3 / args.scenes)
     med = {m: statistics.median(v) for m, v in steps.items()}
     report = {
-        "step_ms": {MODES[m]: round(v, 1) for m, v in med.items()},
-        "step_speedup": {MODES[m]: round(med["before"] / v, 2) for m, v in med.items()},
+        "step_ms": {modes[m]: round(v, 1) for m, v in med.items()},
+        "step_speedup": {modes[m]: round(med["before"] / v, 2) for m, v in med.items()},
         "pool_ms_per_scene": {f"{w} worker(s)": round(statistics.median(v), 2) for w, v in pool.items()},
         "rounds": args.rounds, "steps": args.steps, "threads": args.threads,
     }
