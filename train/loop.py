@@ -116,6 +116,10 @@ class TrainConfig:
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
 
     @property
+    def fused(self) -> bool:
+        return self.kernels == "fused"
+
+    @property
     def pool_size(self) -> int:
         return self.scenes + len(REACTIONS) * self.hazards
 
@@ -163,8 +167,7 @@ class Trainer:
                progress: Callable[[int], None] | None = None) -> "Trainer":
         torch.manual_seed(cfg.seed)
         mcfg = model_cfg or preset(cfg.preset)
-        fused = cfg.kernels == "fused"
-        model = init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std).fuse_training_attention(fused).train()
+        model = init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std).fuse_training_attention(cfg.fused).train()
         tokenizer = load_tokenizer(tokenizer_file)
         if tokenizer.get_vocab_size(with_added_tokens=True) != mcfg.language.text_vocab:
             raise ValueError(f"tokenizer {tokenizer_file} has {tokenizer.get_vocab_size(with_added_tokens=True)} tokens, "
@@ -179,7 +182,7 @@ class Trainer:
         opt = torch.optim.AdamW([{"params": ps, "weight_decay": cfg.weight_decay if decays else 0.0,
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
                                  for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95),
-                                fused=fused)  # one kernel over all tensors instead of a Python loop over them
+                                fused=cfg.fused)  # one kernel over all tensors instead of a Python loop over them
         extra = hazard_training_scenes(cfg.hazards) if cfg.hazards else []
         pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)  # a thread per core
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
@@ -204,7 +207,7 @@ class Trainer:
         return collate(seqs, pad_id=pad), pixels, torch.from_numpy(self.pool.labels[idx]), counts
 
     def loss_module(self) -> LossModule:
-        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding, fused=self.cfg.kernels == "fused")
+        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding, fused=self.cfg.fused)
 
     def train_step(self) -> dict[str, float]:
         batch, pixels, labels, counts = self.batch(self.step)

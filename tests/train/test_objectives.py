@@ -7,7 +7,14 @@ import pytest
 import torch
 import torch.nn.functional as F
 from linkvla.core.codebook import ActionCodebook
-from linkvla.train.objectives import LossConfig, SoftLabel, action_logits, losses, soft_label_ce
+from linkvla.train.objectives import (
+    LossConfig,
+    SoftLabel,
+    action_logits,
+    losses,
+    soft_label_ce,
+    soft_label_ce_reference,
+)
 from linkvla.train.sequences import Batch
 
 # a 3 x 3 grid: x bins 0..2 (x_range up to the centre of bin 2), y bins -1..1
@@ -65,26 +72,18 @@ def test_soft_label_ce_is_lowest_at_the_target_distribution():
     assert float(soft_label_ce(torch.zeros(1, 9), torch.tensor([4]), soft)) > entropy
 
 
-def _written_out(logits, target, soft, reduction):
-    """The soft-label cross-entropy as autograd would compute it from log_softmax and gather."""
-    if soft is None:
-        return F.cross_entropy(logits, target, reduction=reduction)
-    nbr, q = soft(target)
-    per = -(q * logits.log_softmax(-1).gather(1, nbr)).sum(-1)
-    return per.mean() if reduction == "mean" else per.sum()
-
-
 @pytest.mark.parametrize("reduction", ["mean", "sum"])
 @pytest.mark.parametrize("soft_labels", [True, False])
 def test_soft_label_ce_gradient_matches_autograd(soft_labels, reduction):
-    """soft_label_ce writes its backward out (softmax minus the scattered q); autograd's, in float64."""
+    """soft_label_ce writes its backward out (softmax minus the scattered q); against autograd's through
+    log_softmax and gather (soft_label_ce_reference), in float64."""
     cb = ActionCodebook()
     soft = SoftLabel(cb) if soft_labels else None
     gen = torch.Generator().manual_seed(0)
     logits = (3 * torch.randn(40, len(cb), generator=gen, dtype=torch.float64))
     target = torch.cat([torch.tensor([0, len(cb) - 1]), torch.randint(len(cb), (38,), generator=gen)])  # grid corners too
     ours, ref = logits.clone().requires_grad_(), logits.clone().requires_grad_()
-    got, want = soft_label_ce(ours, target, soft, reduction), _written_out(ref, target, soft, reduction)
+    got, want = soft_label_ce(ours, target, soft, reduction), soft_label_ce_reference(ref, target, soft, reduction)
     (1.7 * got).backward()
     (1.7 * want).backward()
     # q is float32, so a row's q sums to 1 within about 1e-7, which is all the two forms may differ by
