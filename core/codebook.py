@@ -51,6 +51,9 @@ class ActionCodebook:
     y_range: tuple[float, float] = (-30.0, 30.0)
     step: float = 0.1
     _bins: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+    _limits: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)  # (2,) low, high metres
+    _bin_lo: np.ndarray = field(init=False, repr=False, compare=False)  # (2,) first x and y bin
+    _bin_hi: np.ndarray = field(init=False, repr=False, compare=False)  # (2,) last x and y bin
 
     def __post_init__(self) -> None:
         if not self.k > 0:
@@ -66,6 +69,10 @@ class ActionCodebook:
             np.arange(self._bin(lo), self._bin(hi) + 1, dtype=np.int64) for lo, hi in (self.x_range, self.y_range)
         )
         object.__setattr__(self, "_bins", bins)
+        object.__setattr__(self, "_limits", (np.array([self.x_range[0], self.y_range[0]]),
+                                             np.array([self.x_range[1], self.y_range[1]])))
+        object.__setattr__(self, "_bin_lo", np.array([bins[0][0], bins[1][0]]))
+        object.__setattr__(self, "_bin_hi", np.array([bins[0][-1], bins[1][-1]]))
 
     def _bin(self, z: float | np.ndarray) -> np.ndarray:
         # round half away from zero, so the grid is symmetric about the origin
@@ -117,12 +124,12 @@ class ActionCodebook:
             raise ValueError(f"ActionCodebook.encode: expected points of shape (N, 2) in metres, got {p.shape}")
         if not np.isfinite(p).all():
             raise ValueError("ActionCodebook.encode: points contain NaN or inf")
-        (xlo, xhi), (ylo, yhi) = self.x_range, self.y_range
-        clamped = (p[:, 0] < xlo) | (p[:, 0] > xhi) | (p[:, 1] < ylo) | (p[:, 1] > yhi)
-        bx = np.clip(self._bin(np.clip(p[:, 0], xlo, xhi)), self._bins[0][0], self._bins[0][-1])
-        by = np.clip(self._bin(np.clip(p[:, 1], ylo, yhi)), self._bins[1][0], self._bins[1][-1])
-        ny = self.shape[1]
-        indices = (bx - self._bins[0][0]) * ny + (by - self._bins[1][0])
+        # Both axes in one pass of each elementwise op: training encodes ~100 short trajectories a batch, and
+        # numpy's per-call overhead, not the arithmetic, is what they cost
+        lo, hi = self._limits
+        clamped = ((p < lo) | (p > hi)).any(axis=1)
+        b = np.minimum(np.maximum(self._bin(np.minimum(np.maximum(p, lo), hi)), self._bin_lo), self._bin_hi)  # (N, 2)
+        indices = (b[:, 0] - self._bin_lo[0]) * self.shape[1] + (b[:, 1] - self._bin_lo[1])
         return EncodeResult(indices, clamped) if report else indices
 
     def decode(self, indices: np.ndarray) -> np.ndarray:

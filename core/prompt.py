@@ -10,7 +10,9 @@ outputs at those two positions are the two trajectory endpoints (paper, section 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +101,7 @@ def build_prompt(
     goals: bool = True,
     template: PromptTemplate = PromptTemplate(),
     trajectory: np.ndarray | None = None,
+    encode: Callable[[str], Sequence[int]] | None = None,
 ) -> Prompt:
     """Token ids of one planning prompt.
 
@@ -107,6 +110,8 @@ def build_prompt(
     (for commentary first, then the goals).
     trajectory: (n_path + n_speed, 2) waypoints in metres: the action-understanding prompt [V, A, L] instead,
     which asks the model to describe that trajectory; the assistant turn is left open for the caption.
+    encode: text -> ids as `tokenizer` gives them without special tokens; a caller that builds many prompts
+    from few strings (the training loop) passes one that remembers them.
     """
     special = SpecialIds.from_tokenizer(tokenizer)
     if isinstance(speed, bool) or not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0.0 <= speed <= 100.0):
@@ -114,10 +119,9 @@ def build_prompt(
     if (target is None) == (command is None):
         raise PromptError("give exactly one navigation input: target points (M, 2) in metres or a text command")
 
-    def text(s: str) -> list[int]:
-        return tokenizer.encode(s, add_special_tokens=False).ids
+    text = encode or partial(encode_text, tokenizer)
 
-    pieces: list[list[int]] = [text(template.user_open)]
+    pieces: list[Sequence[int]] = [text(template.user_open)]
     image_start = len(pieces[0]) + 1
     pieces.append([special.img_start] + [special.img_context] * n_image_tokens + [special.img_end])
     pieces.append(text(template.speed.format(speed=speed)))
@@ -125,9 +129,10 @@ def build_prompt(
         pieces.append(text(template.target))
         pieces.append(layout.action_ids(_points(codebook, target, "target", "route")).tolist())
     else:
-        pieces.append(text(template.command.format(command=_clean_text(tokenizer, command, "command"))))
+        pieces.append(text(template.command.format(command=_clean_text(tokenizer, command, "command", text))))
     if instruction:
-        pieces.append(text(template.instruction.format(instruction=_clean_text(tokenizer, instruction, "instruction"))))
+        said = _clean_text(tokenizer, instruction, "instruction", text)
+        pieces.append(text(template.instruction.format(instruction=said)))
     if trajectory is not None:
         pieces.append(text(template.trajectory))
         pieces.append(layout.action_ids(_points(codebook, trajectory, "trajectory", "waypoint")).tolist())
@@ -158,7 +163,12 @@ def _points(codebook: ActionCodebook, points, what: str, hint: str) -> np.ndarra
     return enc.indices
 
 
-def _clean_text(tokenizer: Tokenizer, s: str | None, what: str) -> str:
+def encode_text(tokenizer: Tokenizer, s: str) -> list[int]:
+    """The ids of plain text, without the tokenizer's special tokens around it."""
+    return tokenizer.encode(s, add_special_tokens=False).ids
+
+
+def _clean_text(tokenizer: Tokenizer, s: str | None, what: str, encode: Callable[[str], Sequence[int]]) -> str:
     """User text with its whitespace collapsed, or PromptError if any of it would tokenize to one of the
     tokenizer's added tokens (the chat-template and image tokens, any others a checkpoint adds).
 
@@ -169,7 +179,7 @@ def _clean_text(tokenizer: Tokenizer, s: str | None, what: str) -> str:
         raise PromptError(f"{what} must be text, got {type(s).__name__}")
     clean = " ".join(s.split())
     added = tokenizer.get_added_tokens_decoder()
-    found = sorted({added[i].content for i in tokenizer.encode(clean, add_special_tokens=False).ids if i in added})
+    found = sorted({added[i].content for i in encode(clean) if i in added})
     if found:
         raise PromptError(f"{what} must be plain text; it holds the tokenizer's special tokens {found}, which would "
                           "change the prompt's structure: remove them")

@@ -34,7 +34,7 @@ from functools import cached_property
 import numpy as np
 import torch
 from linkvla.core.codebook import ActionCodebook
-from linkvla.core.prompt import Prompt, SpecialIds, build_prompt
+from linkvla.core.prompt import Prompt, SpecialIds, build_prompt, encode_text
 from linkvla.core.schedule import AR, ATTENDS, BLOCK, PAD, PREFIX, PlanSchedule
 from linkvla.core.vocab import TokenLayout
 from linkvla.sim.language import caption, commentary, instruction
@@ -90,14 +90,21 @@ class Vocabulary:
     def special(self) -> SpecialIds:
         return SpecialIds.from_tokenizer(self.tokenizer)
 
-    def text(self, s: str) -> list[int]:
-        return self.tokenizer.encode(s, add_special_tokens=False).ids
+    @cached_property  # a batch tokenizes ~150 strings, from a few thousand distinct ones in the whole run
+    def _encoded(self) -> dict[str, tuple[int, ...]]:
+        return {}
+
+    def text(self, s: str) -> tuple[int, ...]:
+        ids = self._encoded.get(s)
+        if ids is None:
+            ids = self._encoded[s] = tuple(encode_text(self.tokenizer, s))
+        return ids
 
     def prompt(self, scene: Scene, *, instruction_text: str | None, goals: bool,
                trajectory: np.ndarray | None = None) -> Prompt:
         return build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
                             speed=scene.speed, target=scene.targets, instruction=instruction_text, goals=goals,
-                            trajectory=trajectory)
+                            trajectory=trajectory, encode=self.text)
 
 
 def _jitter(codebook: ActionCodebook, index: int, rng: np.random.Generator) -> int:
