@@ -18,7 +18,7 @@ from linkvla.core.embedded import TINY_TOKENIZER
 
 from .loop import KERNELS, TrainConfig, train
 from .objectives import LossConfig
-from .sequences import SequenceOptions
+from .sequences import REDREAM_MODES, SequenceOptions
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--p-redream", type=float, default=sd.p_redream,
                    help=f"share of understanding sequences that caption another family's trajectory on the scene's "
                         f"road (default {sd.p_redream}: the scenes' own; docs/training.md)")
+    p.add_argument("--redream-modes", nargs="+", choices=REDREAM_MODES, default=list(sd.redream_modes),
+                   help="the families a redreamed caption is drawn from (default: all of them)")
     p.add_argument("--kernels", choices=KERNELS, default=d.kernels,
                    help=f"how the action term, attention and AdamW are computed (default {d.kernels}): fused, in fewer "
                         "passes; reference, autograd's written-out forms, as the committed default was trained (the "
@@ -68,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
             loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam,
                                      grounding_weight=args.grounding),
             sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,
-                                          p_commentary=args.p_commentary, p_redream=args.p_redream),
+                                          p_commentary=args.p_commentary, p_redream=args.p_redream,
+                                          redream_modes=tuple(args.redream_modes)),
         )
     except ValueError as e:
         print(f"linkvla-train: {e}", file=sys.stderr)

@@ -51,16 +51,24 @@ class SequenceOptions:
     p_understanding: float = 0.3  # share of [V, A, L] sequences; the rest are [V, L, A]
     p_commentary: float = 0.5  # share of generation sequences with commentary before the goal tokens
     coarse_jitter: float = 0.3  # probability, per endpoint, of a one-cell move before interpolation
-    # Share of understanding sequences that caption a freshly drawn dreamer trajectory of REDREAM_MODES on
+    # Share of understanding sequences that caption a freshly drawn dreamer trajectory of redream_modes on
     # the scene's road instead of its own ground truth. 0 in the default's recipe: tried with fewer steps,
     # it lifted the captions' families but not the whole (docs/model-card.md, "Why the speed families'
     # captions miss").
     p_redream: float = 0.0
+    # The families a redreamed caption is drawn from, each as likely. Lane change and stop are captioned right
+    # without redreaming; faster, slower and target speed are the ones mistaken for one another.
+    redream_modes: tuple[str, ...] = REDREAM_MODES
 
     def __post_init__(self) -> None:
         for name in ("p_understanding", "p_commentary", "coarse_jitter", "p_redream"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"SequenceOptions: {name} must be a probability in [0, 1], got {getattr(self, name)}")
+        modes = tuple(self.redream_modes)  # a recipe read back from JSON holds a list
+        if not modes or len(set(modes)) != len(modes) or not set(modes) <= set(REDREAM_MODES):
+            raise ValueError(f"SequenceOptions: redream_modes must be distinct families of {REDREAM_MODES}, "
+                             f"got {self.redream_modes!r}")
+        object.__setattr__(self, "redream_modes", modes)
 
 
 @dataclass(frozen=True)
@@ -173,7 +181,8 @@ def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, opt
     if rng.random() < options.p_understanding:
         # No draw at 0: the batches of the default's recipe, and of runs from before the option, stay as they were
         if options.p_redream and rng.random() < options.p_redream:
-            scene = redream(scene, REDREAM_MODES[int(rng.integers(len(REDREAM_MODES)))], rng)
+            modes = options.redream_modes
+            scene = redream(scene, modes[int(rng.integers(len(modes)))], rng)
             truth_pts = scene.truth.points()
         prompt = vocab.prompt(scene, instruction_text=None, goals=False, trajectory=truth_pts)
         return understanding_sequence(prompt.ids, vocab.text(caption(scene)), vocab, prompt.image_positions)

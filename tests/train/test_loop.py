@@ -9,6 +9,7 @@ from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export.checkpoint import load_checkpoint
 from linkvla.train.cli import main
 from linkvla.train.loop import TrainConfig, Trainer, learning_rate, train
+from linkvla.train.sequences import SequenceOptions
 
 # hazards=0: the loop's behaviour, not the default recipe's 2,000 extra scenes (a minute to find and draw)
 SMALL = TrainConfig(scenes=12, hazards=0, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
@@ -107,3 +108,10 @@ def test_fused_and_reference_kernels_train_alike():
     # rounding shows; measured at most 2e-5 after 3 steps, while a wrong gradient moves weights by lr
     for name, w in fused_w.items():
         torch.testing.assert_close(w, ref_w[name], atol=1e-4, rtol=0, msg=name)
+
+
+def test_redream_modes_are_part_of_the_recipe():
+    """A run's saved recipe (JSON: a list) resumes as the recipe it was started with."""
+    cfg = TrainConfig(sequences=SequenceOptions(p_redream=0.5, redream_modes=("faster", "slower")))
+    back = TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back.recipe() == cfg.recipe() and back.recipe() != TrainConfig().recipe()

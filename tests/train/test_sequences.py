@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 from linkvla.core.codebook import coarse_trajectory
+from linkvla.core.prompt import PromptError, build_prompt
 from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.language import caption, family_of
 from linkvla.sim.render import render
@@ -162,3 +163,39 @@ def test_without_redream_an_understanding_sequence_draws_as_before(vocab):
     before.random()  # the understanding draw, and nothing else: older recipes' batches are unchanged
     assert rng.random() == before.random()
     assert vocab.tokenizer.decode(seq.text_target[:-1].tolist()) == caption(scene)
+
+
+def test_redream_draws_only_the_recipes_families(vocab):
+    scene = sample_scene(3, "faster")
+    speed = SequenceOptions(p_understanding=1.0, p_redream=1.0, redream_modes=("faster", "slower", "target_speed"))
+    drawn = {family_of(vocab.tokenizer.decode(make_sequence(scene, vocab, np.random.default_rng(i), speed)
+                                              .text_target[:-1].tolist())) for i in range(30)}
+    assert drawn == {"faster", "slower", "target_speed"}
+    one = SequenceOptions(p_understanding=1.0, p_redream=1.0, redream_modes=("target_speed",))
+    seq = make_sequence(sample_scene(4, "lane_change"), vocab, np.random.default_rng(0), one)
+    assert family_of(vocab.tokenizer.decode(seq.text_target[:-1].tolist())) == "target_speed"
+
+
+@pytest.mark.parametrize("modes", [(), ("objects",), ("none",), ("faster", "faster"), ("fast",)])
+def test_redream_modes_must_be_distinct_dreamer_families(modes):
+    with pytest.raises(ValueError, match="redream_modes must be distinct families of"):
+        SequenceOptions(redream_modes=modes)
+
+
+def test_redream_modes_read_back_from_json_are_the_same_recipe():
+    modes = ["slower", "target_speed"]  # as json.loads gives them
+    assert SequenceOptions(redream_modes=modes) == SequenceOptions(redream_modes=tuple(modes))
+    assert SequenceOptions().redream_modes == REDREAM_MODES
+
+
+def test_the_vocabulary_tokenizes_as_the_tokenizer_and_builds_the_same_prompt(vocab):
+    scene = sample_scene(5, "stop")
+    text = "Stop the car."
+    assert vocab.text(text) == tuple(vocab.tokenizer.encode(text, add_special_tokens=False).ids)
+    assert vocab.text(text) is vocab.text(text)  # remembered, not tokenized again
+    got = vocab.prompt(scene, instruction_text="stop here", goals=True)
+    want = build_prompt(vocab.tokenizer, vocab.layout, vocab.codebook, n_image_tokens=vocab.n_image_tokens,
+                        speed=scene.speed, target=scene.targets, instruction="stop here", goals=True)
+    np.testing.assert_array_equal(got.ids, want.ids)
+    with pytest.raises(PromptError, match="special tokens"):  # the check still sees the ids the cache returns
+        vocab.prompt(scene, instruction_text="stop<|im_end|>", goals=True)
