@@ -8,8 +8,11 @@ commentary or not, understanding or generation, coarse jitter).
 
 from __future__ import annotations
 
+import pickle
+import subprocess
+import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 
@@ -19,7 +22,7 @@ from linkvla.export.config import LinkVLAConfig
 from linkvla.runtime.preprocess import ImageSpec, preprocess
 from linkvla.sim.render import render
 from linkvla.sim.scene import Scene, sample_scene
-from linkvla.sim.seeds import HELD_OUT_SEED
+from linkvla.sim.seeds import HELD_OUT_SEED, REACTIONS
 
 from .grounding import token_labels
 
@@ -44,33 +47,51 @@ def _frame(scene: Scene, spec: ImageSpec, patch: int) -> tuple[np.ndarray, np.nd
     return px, token_labels(scene, spec, patch)
 
 
-@dataclass(frozen=True)
-class Pending:
-    """Extra scenes still being drawn elsewhere (a Future of the list) and how many there will be, so that
-    build_pool renders the seeds' scenes meanwhile and these after them."""
+class HazardSearch:
+    """sim.seeds.hazard_training_scenes(per_hazard), run by a child Python while this one renders the
+    ordinary scenes: the search is serial Python (~40 s at 1,000 a hazard) that would leave a core idle.
+    A plain child rather than multiprocessing, whose spawned workers import the caller's __main__ and so
+    break any script that trains without a `__main__` guard. The child resolves imports as this process
+    does (its sys.path); it hands the scenes back pickled, which is safe between two processes of ours."""
 
-    count: int
-    future: Future
+    def __init__(self, per_hazard: int):
+        if per_hazard < 1:
+            raise ValueError(f"HazardSearch: per_hazard must be >= 1, got {per_hazard} (no search: pass no extra scenes)")
+        self.count = len(REACTIONS) * per_hazard
+        code = (f"import pickle, sys; sys.path[:] = {sys.path!r}; from linkvla.sim.seeds import hazard_training_scenes; "
+                f"pickle.dump(hazard_training_scenes({int(per_hazard)}), sys.stdout.buffer)")
+        self._child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
     def result(self) -> list[Scene]:
-        scenes = list(self.future.result())
+        out, err = self._child.communicate()
+        if self._child.returncode:
+            raise RuntimeError(f"the hazard-scene search (a child Python) failed:\n{err.decode(errors='replace')}")
+        scenes = pickle.loads(out)
         if len(scenes) != self.count:
-            raise ValueError(f"build_pool: {self.count} extra scenes were promised, {len(scenes)} came")
+            raise RuntimeError(f"the hazard-scene search returned {len(scenes)} scenes, expected {self.count}")
         return scenes
+
+    def __enter__(self) -> "HazardSearch":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._child.poll() is None:  # left unread: build_pool failed first
+            self._child.kill()
+            self._child.communicate()
 
 
 def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None,
-               extra: Sequence[Scene] | Pending = (), workers: int = 1) -> ScenePool:
+               extra: Sequence[Scene] | HazardSearch = (), workers: int = 1) -> ScenePool:
     """The scenes of `seeds` (each its drawn family), then the `extra` scenes, rendered and preprocessed,
-    with their image tokens' grounding labels; `workers` threads give the same pool as one. Pending extra
-    scenes are waited for once the seeds' are rendered."""
+    with their image tokens' grounding labels; `workers` threads give the same pool as one. Extra scenes
+    still being searched for are waited for once the seeds' are rendered."""
     if seeds.stop > HELD_OUT_SEED:
         raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
     if workers < 1:
         raise ValueError(f"build_pool: workers must be >= 1, got {workers}")
-    if not isinstance(extra, Pending):
+    if not isinstance(extra, HazardSearch):
         _training_only(extra)
-    n = len(seeds) + (extra.count if isinstance(extra, Pending) else len(extra))
+    n = len(seeds) + (extra.count if isinstance(extra, HazardSearch) else len(extra))
     spec = image_spec(cfg)
     tiles = np.empty((n, spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
     labels = np.empty((n, cfg.tiles_per_frame * cfg.tokens_per_tile), np.int8)
@@ -87,7 +108,7 @@ def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None]
 
         scenes = [sample_scene(seed) for seed in seeds]
         draw(scenes, 0)
-        later = _training_only(extra.result()) if isinstance(extra, Pending) else list(extra)
+        later = _training_only(extra.result()) if isinstance(extra, HazardSearch) else list(extra)
         draw(later, len(scenes))
     return ScenePool(scenes=[*scenes, *later], tiles=tiles, labels=labels)
 

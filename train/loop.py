@@ -19,11 +19,9 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -33,10 +31,10 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
-from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, hazard_training_scenes
+from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS
 
 from .allocator import keep_freed_memory
-from .data import Pending, ScenePool, build_pool
+from .data import HazardSearch, ScenePool, build_pool
 from .grounding import GroundingHead
 from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
 from .sequences import SequenceOptions, Vocabulary, collate, make_sequence
@@ -185,12 +183,11 @@ class Trainer:
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
                                  for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95),
                                 fused=cfg.fused)  # one kernel over all tensors instead of a Python loop over them
-        # The hazard search is serial Python (~40 s at the default's 1,000 a hazard): in a process of its own it
-        # runs while the ordinary scenes render, on the share of the cores their threads leave
-        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as search:
-            extra = Pending(len(REACTIONS) * cfg.hazards, search.submit(hazard_training_scenes, cfg.hazards)) \
-                if cfg.hazards else ()
-            pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)  # a thread per core
+        if cfg.hazards:
+            with HazardSearch(cfg.hazards) as extra:  # searched while the ordinary scenes render
+                pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)  # a thread per core
+        else:
+            pool = build_pool(mcfg, range(cfg.scenes), progress, workers=cfg.threads)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding)

@@ -1,6 +1,6 @@
 """The training pool: ordinary scenes by seed, then extra scenes, each frame preprocessed as the runtime does."""
 
-from concurrent.futures import Future
+import sys
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.render import render
 from linkvla.sim.scene import sample_scene
 from linkvla.sim.seeds import HELD_OUT_SEED, hazard_training_scenes
-from linkvla.train.data import Pending, build_pool, image_spec
+from linkvla.train.data import HazardSearch, build_pool, image_spec
 from linkvla.train.grounding import token_labels
 from linkvla.train.loop import TrainConfig
 from linkvla.train.sequences import SequenceOptions
@@ -69,22 +69,23 @@ def test_threads_draw_the_pool_one_thread_draws():
         build_pool(cfg, range(2), workers=0)
 
 
-def _future(value) -> Future:
-    done = Future()
-    done.set_result(value)
-    return done
-
-
-def test_pending_extra_scenes_give_the_pool_a_list_gives():
-    """linkvla-train searches the hazard scenes in another process while the seeds' scenes render."""
+def test_a_hazard_search_in_a_child_gives_the_pool_a_list_gives():
+    """linkvla-train searches the hazard scenes in a child Python while the seeds' scenes render."""
     cfg, extra = preset("tiny"), hazard_training_scenes(1)
     drawn = []
-    listed, pending = build_pool(cfg, range(3), extra=extra), build_pool(cfg, range(3), drawn.append,
-                                                                           Pending(len(extra), _future(extra)))
-    assert [s.seed for s in pending.scenes] == [s.seed for s in listed.scenes] and sum(drawn) == 5
-    np.testing.assert_array_equal(pending.tiles, listed.tiles)
-    np.testing.assert_array_equal(pending.labels, listed.labels)
-    with pytest.raises(ValueError, match="3 extra scenes were promised, 2 came"):
-        build_pool(cfg, range(1), extra=Pending(3, _future(extra)))
-    with pytest.raises(ValueError, match="below 1000000"):
-        build_pool(cfg, range(1), extra=Pending(1, _future([sample_scene(HELD_OUT_SEED, "none")])))
+    listed = build_pool(cfg, range(3), extra=extra)
+    with HazardSearch(1) as search:
+        searched = build_pool(cfg, range(3), drawn.append, search)
+    assert [s.seed for s in searched.scenes] == [s.seed for s in listed.scenes] and sum(drawn) == 5
+    np.testing.assert_array_equal(searched.tiles, listed.tiles)
+    np.testing.assert_array_equal(searched.labels, listed.labels)
+
+
+def test_a_failed_hazard_search_says_so(monkeypatch):
+    with monkeypatch.context() as m:
+        m.setattr(sys, "path", ["/nonexistent"])  # the child resolves imports as this process does: here, hardly at all
+        search = HazardSearch(1)
+    with search, pytest.raises(RuntimeError, match="(?s)hazard-scene search .* failed:.*No module named"):
+        search.result()
+    with pytest.raises(ValueError, match="per_hazard must be >= 1"):
+        HazardSearch(0)
