@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the families a redreamed caption is drawn from (default: all of them)")
     p.add_argument("--kernels", choices=KERNELS, default=d.kernels,
                    help=f"how the action term, attention and AdamW are computed (default {d.kernels}): fused, in fewer "
-                        "passes; reference, autograd's written-out forms, as the committed default was trained (the "
+                        "passes; reference, autograd's written-out forms, as the default before 2026-12-17 was trained (the "
                         "same functions, not the same bits; docs/training.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the loss log is written anyway)")
     return p

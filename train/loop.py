@@ -101,7 +101,7 @@ class TrainConfig:
     save_every: int = 500
     time_limit_s: float = 0.0  # > 0: stop (resumably) after this long, whatever `steps` says
     # "fused": the action term, attention and AdamW in fewer passes (docs/training.md, the loop); "reference":
-    # autograd's written-out forms, as the committed default was trained. The same functions, not the same bits.
+    # autograd's written-out forms, as the default before 2026-12-17 was trained. The same functions, not the same bits.
     kernels: str = "fused"
     loss: LossConfig = field(default_factory=LossConfig)
     sequences: SequenceOptions = field(default_factory=SequenceOptions)

@@ -52,9 +52,9 @@ class SequenceOptions:
     p_commentary: float = 0.5  # share of generation sequences with commentary before the goal tokens
     coarse_jitter: float = 0.3  # probability, per endpoint, of a one-cell move before interpolation
     # Share of understanding sequences that caption a freshly drawn dreamer trajectory of redream_modes on
-    # the scene's road instead of its own ground truth. 0 in the default's recipe: tried with fewer steps,
-    # it lifted the captions' families but not the whole (docs/model-card.md, "Why the speed families'
-    # captions miss").
+    # the scene's road instead of its own ground truth. 0 in the default's recipe: in three full runs it lifted
+    # the captions' families by about 4 points and lowered the scene reactions below 85 % (docs/model-card.md,
+    # "Why the speed families' captions miss").
     p_redream: float = 0.0
     # The families a redreamed caption is drawn from, each as likely. Lane change and stop are captioned right
     # without redreaming; faster, slower and target speed are the ones mistaken for one another.

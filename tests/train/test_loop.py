@@ -85,13 +85,14 @@ def test_kernels_are_part_of_the_recipe():
         TrainConfig(kernels="fast")
 
 
-def test_the_committed_default_names_its_kernels():
-    """Its recipe, as linkvla.json records it, loads as the kernels it was trained with (reference), so the
-    model card's command reproduces it."""
+def test_the_committed_default_is_the_default_recipe():
+    """Its recipe, as linkvla.json records it, is what `linkvla-train -o runs/default` trains, as the model card
+    says: a changed default in TrainConfig (or a default trained with flags) would make the card's command
+    train something else."""
     from linkvla.core.embedded import DEFAULT_MODEL_DIR
 
     recipe = json.loads((DEFAULT_MODEL_DIR / "linkvla.json").read_text())["training"]["config"]
-    assert TrainConfig.from_dict(recipe).kernels == recipe.get("kernels", "reference")
+    assert TrainConfig.from_dict(recipe).recipe() == TrainConfig().recipe()
 
 
 def test_fused_and_reference_kernels_train_alike():
