@@ -18,7 +18,7 @@ from linkvla.core.embedded import TINY_TOKENIZER
 
 from .loop import KERNELS, TrainConfig, train
 from .objectives import LossConfig
-from .sequences import REDREAM_MODES, SequenceOptions
+from .sequences import REDREAM_MODES, REDREAM_ROADS, SequenceOptions
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,6 +52,9 @@ def _parser() -> argparse.ArgumentParser:
                         f"road (default {sd.p_redream}: the scenes' own; docs/training.md)")
     p.add_argument("--redream-modes", nargs="+", choices=REDREAM_MODES, default=list(sd.redream_modes),
                    help="the families a redreamed caption is drawn from (default: all of them)")
+    p.add_argument("--redream-roads", choices=REDREAM_ROADS, default=sd.redream_roads,
+                   help="the roads a caption is redreamed on: all, or clear ones (no stop line, no lead car; "
+                        f"default {sd.redream_roads})")
     p.add_argument("--kernels", choices=KERNELS, default=d.kernels,
                    help=f"how the action term, attention and AdamW are computed (default {d.kernels}): fused, in fewer "
                         "passes; reference, autograd's written-out forms, as the default before 2026-12-17 was trained (the "
@@ -71,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                                      grounding_weight=args.grounding),
             sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,
                                           p_commentary=args.p_commentary, p_redream=args.p_redream,
-                                          redream_modes=tuple(args.redream_modes)),
+                                          redream_modes=tuple(args.redream_modes), redream_roads=args.redream_roads),
         )
     except ValueError as e:
         print(f"linkvla-train: {e}", file=sys.stderr)

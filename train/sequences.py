@@ -44,6 +44,7 @@ from tokenizers import Tokenizer
 # The families an understanding sequence may caption on any scene's road (sim.scene.dream): the dream modes but
 # objects, whose trajectory needs an object in the picture (and not none, whose caption names what it shows).
 REDREAM_MODES = tuple(m for m in DREAM_MODES if m != "objects")
+REDREAM_ROADS = ("all", "clear")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class SequenceOptions:
     # The families a redreamed caption is drawn from, each as likely. Lane change and stop are captioned right
     # without redreaming; faster, slower and target speed are the ones mistaken for one another.
     redream_modes: tuple[str, ...] = REDREAM_MODES
+    # "clear": redream only on roads whose picture shows no stop line and no lead car, so that on those roads an
+    # understanding sequence's caption always says what the picture makes the plan do (docs/model-card.md)
+    redream_roads: str = "all"
 
     def __post_init__(self) -> None:
         for name in ("p_understanding", "p_commentary", "coarse_jitter", "p_redream"):
@@ -69,6 +73,8 @@ class SequenceOptions:
             raise ValueError(f"SequenceOptions: redream_modes must be distinct families of {REDREAM_MODES}, "
                              f"got {self.redream_modes!r}")
         object.__setattr__(self, "redream_modes", modes)
+        if self.redream_roads not in REDREAM_ROADS:
+            raise ValueError(f"SequenceOptions: redream_roads must be one of {REDREAM_ROADS}, got {self.redream_roads!r}")
 
 
 @dataclass(frozen=True)
@@ -180,7 +186,8 @@ def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, opt
         raise ValueError(f"scene {scene.seed}: {enc.n_clamped} ground-truth waypoints lie off the action grid")
     if rng.random() < options.p_understanding:
         # No draw at 0: the batches of the default's recipe, and of runs from before the option, stay as they were
-        if options.p_redream and rng.random() < options.p_redream:
+        clear = scene.stop_line is None and scene.lead is None
+        if options.p_redream and (options.redream_roads == "all" or clear) and rng.random() < options.p_redream:
             modes = options.redream_modes
             scene = redream(scene, modes[int(rng.integers(len(modes)))], rng)
             truth_pts = scene.truth.points()

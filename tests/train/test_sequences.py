@@ -199,3 +199,21 @@ def test_the_vocabulary_tokenizes_as_the_tokenizer_and_builds_the_same_prompt(vo
     np.testing.assert_array_equal(got.ids, want.ids)
     with pytest.raises(PromptError, match="special tokens"):  # the check still sees the ids the cache returns
         vocab.prompt(scene, instruction_text="stop<|im_end|>", goals=True)
+
+
+def test_clear_roads_redream_only_where_the_picture_asks_nothing_of_the_plan(vocab):
+    """On a road with a stop line or a lead car the caption stays the scene's own: no redream draw at all."""
+    hazard = next(s for s in (sample_scene(i, "none") for i in range(200)) if s.stop_line is not None)
+    clear = next(s for s in (sample_scene(i, "none") for i in range(200)) if s.stop_line is None and s.lead is None)
+    opts = SequenceOptions(p_understanding=1.0, p_redream=1.0, redream_roads="clear")
+    rng = np.random.default_rng(0)
+    seq = make_sequence(hazard, vocab, rng, opts)
+    before = np.random.default_rng(0)
+    before.random()  # the understanding draw only
+    assert rng.random() == before.random()
+    assert vocab.tokenizer.decode(seq.text_target[:-1].tolist()) == caption(hazard)
+    drawn = {family_of(vocab.tokenizer.decode(make_sequence(clear, vocab, np.random.default_rng(i), opts)
+                                              .text_target[:-1].tolist())) for i in range(25)}
+    assert drawn == set(REDREAM_MODES)
+    with pytest.raises(ValueError, match="redream_roads must be one of"):
+        SequenceOptions(redream_roads="empty")
