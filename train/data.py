@@ -89,9 +89,10 @@ def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None]
         raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
     if workers < 1:
         raise ValueError(f"build_pool: workers must be >= 1, got {workers}")
-    if not isinstance(extra, HazardSearch):
+    searching = isinstance(extra, HazardSearch)
+    if not searching:
         _training_only(extra)
-    n = len(seeds) + (extra.count if isinstance(extra, HazardSearch) else len(extra))
+    n = len(seeds) + (extra.count if searching else len(extra))
     spec = image_spec(cfg)
     tiles = np.empty((n, spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
     labels = np.empty((n, cfg.tiles_per_frame * cfg.tokens_per_tile), np.int8)
@@ -108,7 +109,7 @@ def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None]
 
         scenes = [sample_scene(seed) for seed in seeds]
         draw(scenes, 0)
-        later = _training_only(extra.result()) if isinstance(extra, HazardSearch) else list(extra)
+        later = _training_only(extra.result()) if searching else list(extra)
         draw(later, len(scenes))
     return ScenePool(scenes=[*scenes, *later], tiles=tiles, labels=labels)
 

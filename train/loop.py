@@ -22,6 +22,7 @@ import math
 import os
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -183,11 +184,9 @@ class Trainer:
                                   "lr_scale": cfg.vision_lr_scale if vision else 1.0}
                                  for (decays, vision), ps in sorted(groups.items())], lr=cfg.lr, betas=(0.9, 0.95),
                                 fused=cfg.fused)  # one kernel over all tensors instead of a Python loop over them
-        if cfg.hazards:
-            with HazardSearch(cfg.hazards) as extra:  # searched while the ordinary scenes render
-                pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)  # a thread per core
-        else:
-            pool = build_pool(mcfg, range(cfg.scenes), progress, workers=cfg.threads)
+        # the hazard scenes are searched for while the ordinary ones render; a thread per core renders
+        with HazardSearch(cfg.hazards) if cfg.hazards else nullcontext(()) as extra:
+            pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding)
