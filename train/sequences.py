@@ -186,8 +186,9 @@ def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, opt
         raise ValueError(f"scene {scene.seed}: {enc.n_clamped} ground-truth waypoints lie off the action grid")
     if rng.random() < options.p_understanding:
         # No draw at 0: the batches of the default's recipe, and of runs from before the option, stay as they were
-        clear = options.redream_roads == "all" or (scene.stop_line is None and scene.lead is None)
-        if options.p_redream and clear and rng.random() < options.p_redream:
+        # "clear" roads: the picture shows no stop line and no lead car, whether or not the expert brakes for them
+        road_ok = options.redream_roads == "all" or (scene.stop_line is None and scene.lead is None)
+        if options.p_redream and road_ok and rng.random() < options.p_redream:
             modes = options.redream_modes
             scene = redream(scene, modes[int(rng.integers(len(modes)))], rng)
             truth_pts = scene.truth.points()
