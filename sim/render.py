@@ -86,9 +86,11 @@ def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
     w, h = camera["width"], camera["height"]
     lk = scene.looks
     img = np.empty((h, w, 3), np.uint8)
-    sky = np.linspace(0.0, 1.0, h // 2)[:, None, None]
-    img[: h // 2] = (np.array(lk.sky) * (1.0 - 0.25 * sky)).astype(np.uint8)
-    img[h // 2 :] = lk.grass
+    sky = (np.array(lk.sky) * (1.0 - 0.25 * np.linspace(0.0, 1.0, h // 2)[:, None])).astype(np.uint8)  # (h/2, 3)
+    # a row's colours repeated across by OpenCV: numpy's broadcast of 3 bytes over a row copies them one by one,
+    # 4x slower for the same pixels, and the training pool renders 14,000 frames
+    img[: h // 2] = cv2.repeat(sky[:, None, :], 1, w)  # (h/2, W, 3)
+    img[h // 2 :] = cv2.repeat(np.array(lk.grass, np.uint8)[None, None, :], 1, w)  # (1, W, 3), broadcast down
     # the road out to 90 m or a quarter turn
     s_max = min(90.0, 0.45 * math.pi / max(abs(scene.curvature), 1e-6))
     s = np.linspace(0.3, s_max, 240)
@@ -100,11 +102,11 @@ def render(scene: Scene, camera: dict = SIMLINGO_CAMERA) -> np.ndarray:
     for edge in (left, right):
         cv2.polylines(img, [edge], False, lk.marking, 3, cv2.LINE_AA)
     dash = (s % 9.0) < 3.0  # 3 m dashes, 6 m gaps
+    pieces = np.flatnonzero(dash[:-1] & dash[1:])  # segments i -> i + 1 inside a dash
     for off in edges[1:-1]:
         pts = _pixels(c + off * n, camera)
-        for i in range(len(pts) - 1):
-            if dash[i] and dash[i + 1]:
-                cv2.line(img, tuple(int(v) for v in pts[i]), tuple(int(v) for v in pts[i + 1]), lk.marking, 2, cv2.LINE_AA)
+        # one call for every segment (each its own 2-point polyline), drawn in the same order as a line each
+        cv2.polylines(img, list(np.stack([pts[pieces], pts[pieces + 1]], axis=1)), False, lk.marking, 2, cv2.LINE_AA)
     if scene.stop_line is not None:
         _stop_line(img, scene, camera)
     for _, obj in _far_to_near(scene):
