@@ -1,7 +1,7 @@
 """linkvla-train: train the tiny LinkVLA on the synthetic world (2 CPU cores; docs/model-card.md says how long).
 
     linkvla-train -o runs/default                  # the recipe of the committed default model
-    linkvla-train -o runs/default --resume         # continue an interrupted run
+    linkvla-train -o runs/default --resume         # continue an interrupted run, with its own settings
     linkvla-train -o runs/quick --steps 50 --scenes 64 --hazards 4
     linkvla-export runs/default/checkpoint --quantize -o bundle
     torchrun --nproc-per-node 2 -m linkvla.train.cli -o runs/ddp --threads 1   # data-parallel, same weights
@@ -16,17 +16,18 @@ from pathlib import Path
 
 from linkvla.core.embedded import TINY_TOKENIZER
 
-from .loop import KERNELS, TrainConfig, train
-from .objectives import LossConfig
-from .sequences import REDREAM_MODES, REDREAM_ROADS, SequenceOptions
+from .loop import KERNELS, TrainConfig, saved_config, train
+from .sequences import REDREAM_MODES, REDREAM_ROADS
 
 
-def _parser() -> argparse.ArgumentParser:
-    d, ld, sd = TrainConfig(), LossConfig(), SequenceOptions()
+def _parser(d: TrainConfig) -> argparse.ArgumentParser:
+    """The flags, their defaults `d`'s: TrainConfig()'s for a new run, the saved run's for --resume."""
+    ld, sd = d.loss, d.sequences
     p = argparse.ArgumentParser(prog="linkvla-train", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     p.add_argument("-o", "--out", type=Path, required=True, help="run directory (state, loss log, checkpoint/)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last saved step")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last saved step, by "
+                   "default with the settings it was started with (a flag that would train other weights is refused)")
     p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
     p.add_argument("--scenes", type=int, default=d.scenes, help=f"training scenes, seeds 0..N-1 (default {d.scenes})")
     p.add_argument("--hazards", type=int, default=d.hazards,
@@ -37,7 +38,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=d.threads,
                    help=f"torch threads, and threads that render the scene pool (default {d.threads})")
     p.add_argument("--minutes", type=float, default=0.0, help="stop (resumably) after this many minutes")
-    p.add_argument("--one-hot", action="store_true", help="one-hot action targets instead of spatial soft labels")
+    p.add_argument("--one-hot", action="store_true", default=not ld.soft_labels, help="one-hot action targets instead of spatial soft labels")
     p.add_argument("--lambda", dest="lam", type=float, default=ld.understanding_weight,
                    help=f"weight of the action-understanding loss (default {ld.understanding_weight})")
     p.add_argument("--grounding", type=float, default=ld.grounding_weight,
@@ -63,19 +64,28 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
+    return dataclasses.replace(
+        d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, batch=args.batch, lr=args.lr, seed=args.seed,
+        threads=args.threads, kernels=args.kernels, time_limit_s=args.minutes * 60.0,
+        warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
+        loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,
+                                 grounding_weight=args.grounding),
+        sequences=dataclasses.replace(d.sequences, p_understanding=args.p_understanding, p_commentary=args.p_commentary,
+                                      p_redream=args.p_redream, redream_modes=tuple(args.redream_modes),
+                                      redream_roads=args.redream_roads),
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    d = TrainConfig()
+    args = _parser(d).parse_args(argv)
     try:
-        cfg = TrainConfig(
-            steps=args.steps, scenes=args.scenes, hazards=args.hazards, batch=args.batch, lr=args.lr, seed=args.seed,
-            threads=args.threads, kernels=args.kernels,
-            warmup=min(TrainConfig.warmup, max(1, args.steps // 10)), time_limit_s=args.minutes * 60.0,
-            loss=dataclasses.replace(LossConfig(), soft_labels=not args.one_hot, understanding_weight=args.lam,
-                                     grounding_weight=args.grounding),
-            sequences=dataclasses.replace(SequenceOptions(), p_understanding=args.p_understanding,
-                                          p_commentary=args.p_commentary, p_redream=args.p_redream,
-                                          redream_modes=tuple(args.redream_modes), redream_roads=args.redream_roads),
-        )
+        if args.resume and (args.out / "state.pt").exists():
+            # the run's own recipe becomes the default, so that `--resume` alone continues it
+            d = saved_config(args.out)
+            args = _parser(d).parse_args(argv)
+        cfg = _config(args, d)
     except ValueError as e:
         print(f"linkvla-train: {e}", file=sys.stderr)
         return 2

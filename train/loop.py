@@ -140,6 +140,24 @@ class TrainConfig:
         return cls(loss=LossConfig(**loss), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
 
 
+def saved_config(run: Path) -> TrainConfig:
+    """The configuration the run in `run` was saved with (its state.pt)."""
+    return TrainConfig.from_dict(torch.load(Path(run) / "state.pt", map_location="cpu", weights_only=True)["config"])
+
+
+def same_recipe(saved: TrainConfig, given: TrainConfig, run: Path) -> None:
+    """ValueError naming the fields where `given` would train other weights than the run `saved` began."""
+    def flat(cfg: TrainConfig) -> dict:
+        return {f"{k}.{kk}" if isinstance(v, dict) else k: vv for k, v in cfg.recipe().items()
+                for kk, vv in (v.items() if isinstance(v, dict) else [(None, v)])}
+
+    a, b = flat(saved), flat(given)
+    differ = [f"{k} (saved {a[k]!r}, given {b[k]!r})" for k in a if a[k] != b[k]]
+    if differ:
+        raise ValueError(f"{run}: --resume with a different configuration: {'; '.join(differ)}. Resume with the run's "
+                         f"own settings (linkvla-train takes them from the run when no flag is given) or start a new run")
+
+
 def learning_rate(cfg: TrainConfig, step: int) -> float:
     """Linear warm-up to cfg.lr, then cosine decay to a tenth of it at cfg.steps."""
     if step < cfg.warmup:
@@ -260,9 +278,7 @@ class Trainer:
 
     def load(self, run: Path) -> None:
         state = torch.load(run / "state.pt", map_location="cpu", weights_only=True)
-        saved = TrainConfig.from_dict(state["config"])
-        if saved.recipe() != self.cfg.recipe():
-            raise ValueError(f"{run}: --resume with a different configuration; saved {saved}, given {self.cfg}")
+        same_recipe(TrainConfig.from_dict(state["config"]), self.cfg, run)
         self.model.load_state_dict(state["model"])
         if self.grounding is not None:
             self.grounding.load_state_dict(state["grounding"])
@@ -310,6 +326,8 @@ def _out_of_time(cfg: TrainConfig, start: float, ranks: Ranks) -> bool:
 def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, resume: bool, model_cfg, bar,
            allocator: str | None) -> Trainer:
     start = time.perf_counter()
+    if resume and (run / "state.pt").exists():  # before the pool's minutes are spent
+        same_recipe(saved_config(run), cfg, run)
     pool_bar = bar(total=cfg.pool_size, desc="scenes", unit="scene") if bar else None
     trainer = Trainer.create(cfg, tokenizer_file, model_cfg, progress=pool_bar.update if pool_bar else None)
     if pool_bar:

@@ -51,6 +51,28 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
         train(cfg, tmp_path / "straight", TINY_TOKENIZER)
 
 
+def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monkeypatch):
+    """`--resume` alone continues a run started with flags; a flag that would train other weights is refused,
+    naming the field, before minutes go into drawing the scene pool."""
+    run = ["-o", str(tmp_path / "r"), "--no-progress"]
+    assert main([*run, "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2", "--p-redream", "0.5",
+                 "--minutes", "1e-9"]) == 0
+    assert "stopped at step 1 of 2" in capsys.readouterr().out
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("the scene pool was drawn for a run that cannot resume")
+
+    with monkeypatch.context() as m:
+        m.setattr(Trainer, "create", no_pool)
+        assert main([*run, "--resume", "--lr", "1e-3"]) == 1
+    assert "lr (saved 0.002, given 0.001)" in capsys.readouterr().err
+    assert main([*run, "--resume"]) == 0
+    assert "finished" in capsys.readouterr().out
+    training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
+    config = training["config"]
+    assert training["step"] == 2 and config["scenes"] == 4 and config["batch"] == 2 and config["sequences"]["p_redream"] == 0.5
+
+
 def test_learning_rate_warms_up_then_decays_to_a_tenth():
     cfg = TrainConfig(steps=100, warmup=10, lr=1.0)
     assert learning_rate(cfg, 0) == pytest.approx(0.1) and learning_rate(cfg, 9) == pytest.approx(1.0)
