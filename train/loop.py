@@ -311,6 +311,16 @@ def train(cfg: TrainConfig, run: Path, tokenizer_file: Path, *, resume: bool = F
             dist.destroy_process_group()
 
 
+def _forget_logged_after(log: Path, step: int) -> None:
+    """Drop the loss log's lines after `step`, the saved state's: a run killed between two saves logged steps
+    that the resumed run trains and logs again, and the log should hold each step once."""
+    if log.exists():
+        lines = log.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if json.loads(line)["step"] <= step]
+        if len(kept) < len(lines):
+            log.write_text("".join(kept))
+
+
 def _out_of_time(cfg: TrainConfig, start: float, ranks: Ranks) -> bool:
     """Past --minutes; across ranks, as soon as any rank is (they must stop at the same step)."""
     late = bool(cfg.time_limit_s) and time.perf_counter() - start > cfg.time_limit_s
@@ -335,6 +345,8 @@ def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, r
     trainer.ranks = ranks
     if resume and (run / "state.pt").exists():
         trainer.load(run)
+        if ranks.main:
+            _forget_logged_after(run / "loss.jsonl", trainer.step)
     if ranks.world > 1:
         from torch.nn.parallel import DistributedDataParallel
 

@@ -73,6 +73,19 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
     assert training["step"] == 2 and config["scenes"] == 4 and config["batch"] == 2 and config["sequences"]["p_redream"] == 0.5
 
 
+def test_a_resumed_run_logs_each_step_once(tmp_path):
+    """A run killed after logging steps it had not saved trains them again on --resume; the log keeps the
+    resumed run's lines for them, not the dead process's."""
+    cfg = TrainConfig(scenes=6, hazards=0, steps=3, batch=3, warmup=1, log_every=1, save_every=1000)
+    run = tmp_path / "run"
+    train(TrainConfig(**{**cfg.__dict__, "time_limit_s": 1e-9}), run, TINY_TOKENIZER)  # saved at step 1
+    with open(run / "loss.jsonl", "a") as log:  # what a process killed at step 2, before saving it, had logged
+        log.write(json.dumps({"step": 2, "total": -1.0}) + "\n")
+    train(cfg, run, TINY_TOKENIZER, resume=True)
+    log = _log(run)
+    assert [r["step"] for r in log] == [1, 2, 3] and all(r["total"] > 0 for r in log)
+
+
 def test_learning_rate_warms_up_then_decays_to_a_tenth():
     cfg = TrainConfig(steps=100, warmup=10, lr=1.0)
     assert learning_rate(cfg, 0) == pytest.approx(0.1) and learning_rate(cfg, 9) == pytest.approx(1.0)
