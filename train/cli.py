@@ -38,7 +38,8 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=d.threads,
                    help=f"torch threads, and threads that render the scene pool (default {d.threads})")
     p.add_argument("--minutes", type=float, default=0.0, help="stop (resumably) after this many minutes")
-    p.add_argument("--one-hot", action="store_true", default=not ld.soft_labels, help="one-hot action targets instead of spatial soft labels")
+    p.add_argument("--one-hot", action="store_true", default=not ld.soft_labels,
+                   help="one-hot action targets instead of spatial soft labels")
     p.add_argument("--lambda", dest="lam", type=float, default=ld.understanding_weight,
                    help=f"weight of the action-understanding loss (default {ld.understanding_weight})")
     p.add_argument("--grounding", type=float, default=ld.grounding_weight,

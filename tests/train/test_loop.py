@@ -70,7 +70,8 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
     assert "finished" in capsys.readouterr().out
     training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
     config = training["config"]
-    assert training["step"] == 2 and config["scenes"] == 4 and config["batch"] == 2 and config["sequences"]["p_redream"] == 0.5
+    assert training["step"] == 2 and config["scenes"] == 4 and config["batch"] == 2
+    assert config["sequences"]["p_redream"] == 0.5
 
 
 def test_a_resumed_run_logs_each_step_once(tmp_path):
