@@ -336,14 +336,15 @@ def _out_of_time(cfg: TrainConfig, start: float, ranks: Ranks) -> bool:
 def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, resume: bool, model_cfg, bar,
            allocator: str | None) -> Trainer:
     start = time.perf_counter()
-    if resume and (run / "state.pt").exists():  # before the pool's minutes are spent
+    resuming = resume and (run / "state.pt").exists()
+    if resuming:  # before the pool's minutes are spent
         same_recipe(saved_config(run), cfg, run)
     pool_bar = bar(total=cfg.pool_size, desc="scenes", unit="scene") if bar else None
     trainer = Trainer.create(cfg, tokenizer_file, model_cfg, progress=pool_bar.update if pool_bar else None)
     if pool_bar:
         pool_bar.close()
     trainer.ranks = ranks
-    if resume and (run / "state.pt").exists():
+    if resuming:
         trainer.load(run)
         if ranks.main:
             _forget_logged_after(run / "loss.jsonl", trainer.step)
