@@ -16,6 +16,7 @@ from pathlib import Path
 
 from linkvla.core.embedded import TINY_TOKENIZER
 
+from .action_init import ACTION_INITS
 from .loop import KERNELS, TrainConfig, saved_config, train
 from .sequences import REDREAM_MODES, REDREAM_ROADS
 
@@ -61,6 +62,9 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
                    help=f"how the action term, attention and AdamW are computed (default {d.kernels}): fused, in fewer "
                         "passes; reference, autograd's written-out forms, as the default before 2026-12-17 was trained (the "
                         "same functions, not the same bits; docs/training.md)")
+    p.add_argument("--action-init", choices=ACTION_INITS, default=d.action_init,
+                   help=f"how the action tokens' embedding rows start (default {d.action_init}): geometric, as sinusoids "
+                        "of their cells' place on the ground; random, as every other row (docs/training.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the loss log is written anyway)")
     return p
 
@@ -68,7 +72,7 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
 def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
     return dataclasses.replace(
         d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, batch=args.batch, lr=args.lr, seed=args.seed,
-        threads=args.threads, kernels=args.kernels, time_limit_s=args.minutes * 60.0,
+        threads=args.threads, kernels=args.kernels, action_init=args.action_init, time_limit_s=args.minutes * 60.0,
         warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
         loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,
                                  grounding_weight=args.grounding),

@@ -34,6 +34,7 @@ from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
 from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS
 
+from .action_init import ACTION_INITS, init_action_embeddings
 from .allocator import keep_freed_memory
 from .data import HazardSearch, ScenePool, build_pool
 from .grounding import GroundingHead
@@ -86,7 +87,7 @@ class TrainConfig:
     # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
     # of the pool, too few for the model to learn that the picture, not the words, decides to brake.
     hazards: int = 1000
-    steps: int = 6000
+    steps: int = 5000
     batch: int = 32
     lr: float = 2e-3
     warmup: int = 200
@@ -104,6 +105,9 @@ class TrainConfig:
     # "fused": the action term, attention and AdamW in fewer passes (docs/training.md, the loop); "reference":
     # autograd's written-out forms, as the default before 2026-12-17 was trained. The same functions, not the same bits.
     kernels: str = "fused"
+    # "geometric": the action tokens' embedding rows start as sinusoids of their cells' place on the ground
+    # (train/action_init.py); "random": as every other row, as the defaults before 2026-12-17 (late) were trained
+    action_init: str = "geometric"
     loss: LossConfig = field(default_factory=LossConfig)
     sequences: SequenceOptions = field(default_factory=SequenceOptions)
 
@@ -112,6 +116,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: scenes, steps, batch must be >= 1 and lr > 0, got {self}")
         if self.kernels not in KERNELS:
             raise ValueError(f"TrainConfig: kernels must be one of {KERNELS}, got {self.kernels!r}")
+        if self.action_init not in ACTION_INITS:
+            raise ValueError(f"TrainConfig: action_init must be one of {ACTION_INITS}, got {self.action_init!r}")
         if self.hazards < 0 or self.scenes > HAZARD_TRAIN_SEED:
             raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
@@ -136,6 +142,7 @@ class TrainConfig:
         d = dict(d)
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
+        d.setdefault("action_init", "random")  # likewise: before the geometric action rows
         loss = {"grounding_weight": 0.0, **d.pop("loss", {})}  # likewise: without the grounding term
         return cls(loss=LossConfig(**loss), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
 
@@ -186,7 +193,8 @@ class Trainer:
                progress: Callable[[int], None] | None = None) -> "Trainer":
         torch.manual_seed(cfg.seed)
         mcfg = model_cfg or preset(cfg.preset)
-        model = init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std).fuse_training_attention(cfg.fused).train()
+        model = init_action_embeddings(init_weights(LinkVLA(mcfg), seed=cfg.seed, std=cfg.init_std), cfg.action_init)
+        model = model.fuse_training_attention(cfg.fused).train()
         tokenizer = load_tokenizer(tokenizer_file)
         if tokenizer.get_vocab_size(with_added_tokens=True) != mcfg.language.text_vocab:
             raise ValueError(f"tokenizer {tokenizer_file} has {tokenizer.get_vocab_size(with_added_tokens=True)} tokens, "
