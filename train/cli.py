@@ -63,8 +63,8 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
                         "passes; reference, autograd's written-out forms, as the default before 2026-12-17 was trained (the "
                         "same functions, not the same bits; docs/training.md)")
     p.add_argument("--action-init", choices=ACTION_INITS, default=d.action_init,
-                   help=f"how the action tokens' embedding rows start (default {d.action_init}): geometric, as sinusoids "
-                        "of their cells' place on the ground; random, as every other row (docs/training.md)")
+                   help=f"how the action tokens' embedding rows start (default {d.action_init}): random, as every other row; "
+                        "geometric, as sinusoids of their cells' place on the ground (docs/training.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the loss log is written anyway)")
     return p
 
