@@ -5,10 +5,11 @@ Notation: K action cells (codebook), A model width, n = A // 4 wavelengths.
 "geometric" gives each action token's input embedding the sinusoids of its cell centre (x, y) in metres,
 2 * n features per axis (sin and cos of 2 pi z / lambda_i, lambda_i log-spaced from 1 to 128 m, the scales
 from a cell near the car to the grid's half width), scaled to one row norm. Two tokens whose cells are near
-on the ground then start near in the embedding (over the first 30 m; further out a cell is metres long), so the decoder can read distances between a trajectory's
-tokens (a speed plateau is a spacing that stops growing: docs/model-card.md) from the first step instead of
-learning each of the 5,656 cells' places from the few sequences that hold it. It is an initialisation only:
-the rows train as before, the graphs and the runtime are unchanged, and a checkpoint holds plain rows.
+on the ground then start near in the embedding (over the first 30 m; further out a cell is metres long), so
+the decoder can read distances between a trajectory's tokens (a speed plateau is a spacing that stops
+growing: docs/model-card.md) from the first step instead of learning each of the 5,656 cells' places from
+the few sequences that hold it. It is an initialisation only: the rows train as before, the graphs and the
+runtime are unchanged, and a checkpoint holds plain rows.
 """
 
 from __future__ import annotations
