@@ -87,7 +87,8 @@ class TrainConfig:
     # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
     # of the pool, too few for the model to learn that the picture, not the words, decides to brake.
     hazards: int = 1000
-    steps: int = 6000
+    # 5,000 since 2026-12-17 (late): the default trained as well in 33 min as in 39-42 with 6,000 (model card)
+    steps: int = 5000
     batch: int = 32
     lr: float = 2e-3
     warmup: int = 200
@@ -106,7 +107,7 @@ class TrainConfig:
     # autograd's written-out forms, as the default before 2026-12-17 was trained. The same functions, not the same bits.
     kernels: str = "fused"
     # "random": as every other row; "geometric": the action tokens' embedding rows start as sinusoids of their
-    # cells' place on the ground (train/action_init.py). One full run with it was not adopted (docs/model-card.md)
+    # cells' place on the ground (train/action_init.py). Its one full run was not adopted (docs/model-card.md)
     action_init: str = "random"
     loss: LossConfig = field(default_factory=LossConfig)
     sequences: SequenceOptions = field(default_factory=SequenceOptions)
