@@ -87,7 +87,8 @@ class TrainConfig:
     # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
     # of the pool, too few for the model to learn that the picture, not the words, decides to brake.
     hazards: int = 1000
-    # 5,000 since 2026-12-17 (late): the default trained as well in 33 min as in 39-42 with 6,000 (model card)
+    # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
+    # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
     steps: int = 5000
     batch: int = 32
     lr: float = 2e-3
