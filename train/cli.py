@@ -46,6 +46,9 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument("--grounding", type=float, default=ld.grounding_weight,
                    help=f"weight of the image-grounding term, 0 to train without it (default {ld.grounding_weight}; "
                         "docs/training.md)")
+    p.add_argument("--motion", type=float, default=ld.motion_weight,
+                   help=f"weight of the motion-grounding term on the understanding sequences' speed tokens, 0 to train "
+                        f"without it (default {ld.motion_weight}; docs/training.md)")
     p.add_argument("--p-understanding", type=float, default=sd.p_understanding,
                    help=f"share of [V, A, L] understanding sequences (default {sd.p_understanding})")
     p.add_argument("--p-commentary", type=float, default=sd.p_commentary,
@@ -75,7 +78,7 @@ def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
         threads=args.threads, kernels=args.kernels, action_init=args.action_init, time_limit_s=args.minutes * 60.0,
         warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
         loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,
-                                 grounding_weight=args.grounding),
+                                 grounding_weight=args.grounding, motion_weight=args.motion),
         sequences=dataclasses.replace(d.sequences, p_understanding=args.p_understanding, p_commentary=args.p_commentary,
                                       p_redream=args.p_redream, redream_modes=tuple(args.redream_modes),
                                       redream_roads=args.redream_roads),

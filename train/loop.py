@@ -1,7 +1,8 @@
 """The training loop: AdamW with warm-up and cosine decay over a fixed number of steps, resumable.
 
 A run directory holds
-    state.pt       model, optimiser, step, the grounding head (train.grounding): what --resume continues from
+    state.pt       model, optimiser, step, the grounding heads (train.grounding, train.motion): what --resume
+                   continues from
     loss.jsonl     one line per logged step: the loss terms, learning rate, seconds since the start
     checkpoint/    the toolkit's checkpoint (linkvla.json, model.safetensors, tokenizer.json), which
                    linkvla-export reads; written at the end and every `save_every` steps
@@ -38,6 +39,7 @@ from .action_init import ACTION_INITS, init_action_embeddings
 from .allocator import keep_freed_memory
 from .data import HazardSearch, ScenePool, build_pool
 from .grounding import GroundingHead
+from .motion import LastLayerInput, MotionHead
 from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
 from .sequences import SequenceOptions, Vocabulary, collate, make_sequence
 
@@ -62,9 +64,11 @@ class LossModule(torch.nn.Module):
     """The model and its objectives as one forward, the unit DistributedDataParallel wraps."""
 
     def __init__(self, model: LinkVLA, loss: LossConfig, soft: SoftLabel | None, grounding: GroundingHead | None,
-                 fused: bool = True):
+                 fused: bool = True, motion: MotionHead | None = None):
         super().__init__()
         self.model, self.loss, self.soft, self.grounding, self.fused = model, loss, soft, grounding, fused
+        self.motion = motion
+        self._stream = LastLayerInput(model.decoder.layers) if motion is not None else None
 
     def forward(self, batch, pixels: torch.Tensor, labels: torch.Tensor,
                 counts: dict[str, int] | None) -> dict[str, torch.Tensor]:
@@ -73,6 +77,10 @@ class LossModule(torch.nn.Module):
         if self.grounding is not None:
             out["grounding"] = self.grounding.loss(image, labels, counts["grounding"] if counts else labels.numel())
             out["total"] = out["total"] + self.loss.grounding_weight * out["grounding"]
+        if self.motion is not None:
+            count = counts["motion"] if counts else len(batch.motion_target)
+            out["motion"] = self.motion.loss(self._stream.take(), batch.motion_at, batch.motion_target, max(count, 1))
+            out["total"] = out["total"] + self.loss.motion_weight * out["motion"]
         return out
 
 
@@ -145,7 +153,7 @@ class TrainConfig:
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         d.setdefault("action_init", "random")  # likewise: before the geometric action rows
-        loss = {"grounding_weight": 0.0, **d.pop("loss", {})}  # likewise: without the grounding term
+        loss = {"grounding_weight": 0.0, "motion_weight": 0.0, **d.pop("loss", {})}  # likewise: without those terms
         return cls(loss=LossConfig(**loss), sequences=SequenceOptions(**d.pop("sequences", {})), **d)
 
 
@@ -189,6 +197,7 @@ class Trainer:
     ranks: Ranks = field(default_factory=Ranks)
     forward: torch.nn.Module | None = None  # LossModule, wrapped in DistributedDataParallel across ranks
     grounding: GroundingHead | None = None  # trained with the model, not part of its checkpoint
+    motion: MotionHead | None = None  # likewise
 
     @classmethod
     def create(cls, cfg: TrainConfig, tokenizer_file: Path, model_cfg: LinkVLAConfig | None = None,
@@ -204,7 +213,9 @@ class Trainer:
         vocab = Vocabulary(tokenizer=tokenizer, layout=model.layout, codebook=model.codebook, schedule=model.schedule,
                            n_image_tokens=mcfg.tiles_per_frame * mcfg.tokens_per_tile)
         grounding = GroundingHead(mcfg.language.hidden, cfg.loss.grounding_class_weight) if cfg.loss.grounding_weight else None
-        named = [*model.named_parameters(), *(grounding.named_parameters(prefix="grounding") if grounding else ())]
+        motion = MotionHead(mcfg.language.hidden) if cfg.loss.motion_weight else None
+        named = [*model.named_parameters(), *(grounding.named_parameters(prefix="grounding") if grounding else ()),
+                 *(motion.named_parameters(prefix="motion") if motion else ())]
         groups: dict[tuple[bool, bool], list] = {}
         for n, p in named:  # (decays, vision): matrices but not embeddings decay
             groups.setdefault((p.ndim >= 2 and "embed" not in n, n.startswith("vision.")), []).append(p)
@@ -217,7 +228,7 @@ class Trainer:
             pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
-                   grounding=grounding)
+                   grounding=grounding, motion=motion)
 
     def batch(self, step: int):
         """(this rank's rows of the step's batch, their tiles, their grounding labels, the whole batch's
@@ -237,7 +248,7 @@ class Trainer:
         return collate(seqs, pad_id=pad), pixels, torch.from_numpy(self.pool.labels[idx]), counts
 
     def loss_module(self) -> LossModule:
-        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding, fused=self.cfg.fused)
+        return LossModule(self.model, self.cfg.loss, self.soft, self.grounding, fused=self.cfg.fused, motion=self.motion)
 
     def train_step(self) -> dict[str, float]:
         batch, pixels, labels, counts = self.batch(self.step)
@@ -269,7 +280,8 @@ class Trainer:
         run.mkdir(parents=True, exist_ok=True)
         tmp = run / "state.pt.tmp"
         torch.save({"step": self.step, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                    "config": self.cfg.to_dict(), "grounding": self.grounding.state_dict() if self.grounding else None}, tmp)
+                    "config": self.cfg.to_dict(), "grounding": self.grounding.state_dict() if self.grounding else None,
+                    "motion": self.motion.state_dict() if self.motion else None}, tmp)
         tmp.replace(run / "state.pt")  # a kill mid-save leaves the previous state whole
         training = {"summary": f"linkvla-train: {self.step} of {self.cfg.steps} steps of batch {self.cfg.batch} on "
                                f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})"
@@ -292,6 +304,8 @@ class Trainer:
         self.model.load_state_dict(state["model"])
         if self.grounding is not None:
             self.grounding.load_state_dict(state["grounding"])
+        if self.motion is not None:
+            self.motion.load_state_dict(state["motion"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
 

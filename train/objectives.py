@@ -10,9 +10,9 @@ Notation
                the true cell, renormalised over the cells that exist (the grid border cuts it); one-hot q
                (plain cross-entropy) for the ablation
     language   cross-entropy over the whole vocabulary V (commentary, captions)
-    total      L_gen + lambda * L_und (+ mu * grounding, train.grounding: not the paper's, a training aid of
-               the tiny default): L_gen = action + commentary terms of the [V, L, A] sequences,
-               L_und = the caption term of the [V, A, L] sequences
+    total      L_gen + lambda * L_und (+ mu * grounding, train.grounding, + nu * motion, train.motion: not
+               the paper's, training aids of the tiny default): L_gen = action + commentary terms of the
+               [V, L, A] sequences, L_und = the caption term of the [V, A, L] sequences
 The soft label is computed sparsely (only the J neighbours carry weight), which is exactly the dense
 q of ActionCodebook.soft_label without a (Na, K) target matrix.
 """
@@ -39,12 +39,14 @@ class LossConfig:
     # mu: the image-grounding term (train.grounding); 0 trains without it, as the default did before 2026-12-16
     grounding_weight: float = 1.0
     grounding_class_weight: float = 8.0  # w_c of the classes other than background
+    # nu: the motion-grounding term (train.motion); 0 trains without it, as every default before 2026-12-17 (night)
+    motion_weight: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.sigma <= 0 or self.radius < 0 or min(self.understanding_weight, self.grounding_weight) < 0 \
-                or self.grounding_class_weight <= 0:
-            raise ValueError(f"LossConfig: sigma must be > 0, grounding_class_weight > 0, radius, understanding_weight "
-                             f"and grounding_weight >= 0, got {self}")
+        if self.sigma <= 0 or self.radius < 0 or min(self.understanding_weight, self.grounding_weight,
+                                                     self.motion_weight) < 0 or self.grounding_class_weight <= 0:
+            raise ValueError(f"LossConfig: sigma must be > 0, grounding_class_weight > 0, radius, understanding_weight, "
+                             f"grounding_weight and motion_weight >= 0, got {self}")
 
 
 class SoftLabel:
@@ -128,7 +130,7 @@ def position_counts(batch: Batch) -> dict[str, int]:
     """How many positions each term averages over: what a data-parallel shard divides its sums by."""
     return {"action": len(batch.action_target), "commentary": int((~batch.text_understanding).sum()),
             "understanding": int(batch.text_understanding.sum()),
-            "grounding": batch.ids.shape[0] * batch.image_positions.shape[0]}
+            "grounding": batch.ids.shape[0] * batch.image_positions.shape[0], "motion": len(batch.motion_target)}
 
 
 def action_logits(model: LinkVLA, hidden: torch.Tensor) -> torch.Tensor:

@@ -21,14 +21,15 @@ the prompt's assistant turn holds the commentary before [PG] [WG] and the langua
 ending with the prediction of [PG] (runtime.phases.plan_cot stops there).
 
 Understanding [V, A, L]: the prompt carries the ground-truth trajectory's 30 tokens and asks for a
-description; the caption (and <|im_end|>) are the language targets. With `p_redream`, the trajectory is now
+description; the caption (and <|im_end|>) are the language targets, and its 10 speed tokens carry the
+motion labels of train.motion. With `p_redream`, the trajectory is now
 and then the dreamer's under another family drawn afresh for the same scene (sim.scene.redream): the
 caption then follows the trajectory alone, not the picture or the scene's own instruction.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -40,6 +41,8 @@ from linkvla.core.vocab import TokenLayout
 from linkvla.sim.language import caption, commentary, instruction
 from linkvla.sim.scene import DREAM_MODES, Scene, redream
 from tokenizers import Tokenizer
+
+from .motion import motion_labels
 
 # The families an understanding sequence may caption on any scene's road (sim.scene.dream): the dream modes but
 # objects, whose trajectory needs an object in the picture (and not none, whose caption names what it shows).
@@ -88,6 +91,8 @@ class Sequence:
     text_target: np.ndarray  # (Nt,) vocabulary ids
     understanding: bool
     image_positions: np.ndarray  # (M,) where the image-context tokens sit
+    motion_at: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (n_s,) the speed tokens (understanding)
+    motion_target: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (n_s,) train.motion.MOTIONS
 
 
 @dataclass(frozen=True)
@@ -167,15 +172,27 @@ def generation_sequence(prompt_ids: np.ndarray, truth: np.ndarray, vocab: Vocabu
 
 
 def understanding_sequence(prompt_ids: np.ndarray, caption_ids: list[int], vocab: Vocabulary,
-                           image_positions: np.ndarray) -> Sequence:
-    """prompt_ids of a trajectory-description prompt (open assistant turn) + caption + <|im_end|>."""
+                           image_positions: np.ndarray, motion: np.ndarray | None = None) -> Sequence:
+    """prompt_ids of a trajectory-description prompt (open assistant turn) + caption + <|im_end|>.
+
+    motion: (n_s,) train.motion labels of the trajectory's speed waypoints, set on its speed tokens: the last
+    n_s action tokens of the prompt (the trajectory follows the route's target tokens)."""
     answer = np.array([*caption_ids, vocab.special.im_end], np.int64)
     ids = np.concatenate([prompt_ids, answer])
     p = len(prompt_ids)
+    motion_at = motion_target = np.zeros(0, np.int64)
+    if motion is not None:
+        lay = vocab.layout
+        actions = np.flatnonzero((prompt_ids >= lay.action_start) & (prompt_ids < lay.action_stop))
+        n_s = vocab.schedule.n_speed
+        if len(motion) != n_s or len(actions) < vocab.schedule.n:
+            raise ValueError(f"understanding_sequence: expected {n_s} motion labels and a prompt with the trajectory's "
+                             f"{vocab.schedule.n} action tokens, got {len(motion)} labels and {len(actions)} action tokens")
+        motion_at, motion_target = actions[-n_s:], np.asarray(motion, np.int64)
     return Sequence(ids=ids, positions=np.arange(len(ids)), segments=np.full(len(ids), PREFIX),
                     action_at=np.zeros(0, np.int64), action_target=np.zeros(0, np.int64),
                     text_at=np.arange(p - 1, len(ids) - 1), text_target=answer, understanding=True,
-                    image_positions=image_positions)
+                    image_positions=image_positions, motion_at=motion_at, motion_target=motion_target)
 
 
 def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, options: SequenceOptions) -> Sequence:
@@ -193,7 +210,8 @@ def make_sequence(scene: Scene, vocab: Vocabulary, rng: np.random.Generator, opt
             scene = redream(scene, modes[int(rng.integers(len(modes)))], rng)
             truth_pts = scene.truth.points()
         prompt = vocab.prompt(scene, instruction_text=None, goals=False, trajectory=truth_pts)
-        return understanding_sequence(prompt.ids, vocab.text(caption(scene)), vocab, prompt.image_positions)
+        return understanding_sequence(prompt.ids, vocab.text(caption(scene)), vocab, prompt.image_positions,
+                                      motion_labels(scene.speed, scene.truth.speed))
     said = instruction(scene, rng)
     if rng.random() < options.p_commentary:
         prompt = vocab.prompt(scene, instruction_text=said, goals=False)
@@ -217,6 +235,8 @@ class Batch:
     text_at: torch.Tensor  # (Nt, 2)
     text_target: torch.Tensor  # (Nt,)
     text_understanding: torch.Tensor  # (Nt,) bool: the target belongs to an understanding sequence
+    motion_at: torch.Tensor  # (Nm, 2) [batch row, sequence index] of the understanding sequences' speed tokens
+    motion_target: torch.Tensor  # (Nm,) train.motion.MOTIONS
 
 
 def collate(seqs: list[Sequence], pad_id: int) -> Batch:
@@ -241,6 +261,8 @@ def collate(seqs: list[Sequence], pad_id: int) -> Batch:
         text_at=torch.from_numpy(where("text_at").astype(np.int64)),
         text_target=torch.from_numpy(np.concatenate([s.text_target for s in seqs]).astype(np.int64)),
         text_understanding=torch.from_numpy(np.concatenate([np.full(len(s.text_target), s.understanding) for s in seqs])),
+        motion_at=torch.from_numpy(where("motion_at").astype(np.int64)),
+        motion_target=torch.from_numpy(np.concatenate([s.motion_target for s in seqs]).astype(np.int64)),
     )
 
 

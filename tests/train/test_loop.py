@@ -9,6 +9,7 @@ from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.export.checkpoint import load_checkpoint
 from linkvla.train.cli import main
 from linkvla.train.loop import TrainConfig, Trainer, learning_rate, train
+from linkvla.train.objectives import LossConfig
 from linkvla.train.sequences import SequenceOptions
 
 # hazards=0: the loop's behaviour, not the default recipe's 2,000 extra scenes (a minute to find and draw)
@@ -32,7 +33,8 @@ def test_a_short_run_lowers_the_loss(tmp_path):
 
 
 def test_resume_equals_an_uninterrupted_run(tmp_path):
-    cfg = TrainConfig(scenes=6, hazards=0, steps=5, batch=3, warmup=2, log_every=1, save_every=1000)
+    cfg = TrainConfig(scenes=6, hazards=0, steps=5, batch=3, warmup=2, log_every=1, save_every=1000,
+                      loss=LossConfig(motion_weight=1.0))
     straight = train(cfg, tmp_path / "straight", TINY_TOKENIZER)
     half = TrainConfig(**{**cfg.__dict__, "time_limit_s": 1e-9})  # stops after each first step; not part of the recipe
     stopped = train(half, tmp_path / "resumed", TINY_TOKENIZER)
@@ -47,6 +49,8 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=name)
     for (name, a), b in zip(straight.grounding.state_dict().items(), resumed.grounding.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=f"grounding.{name}")
+    for (name, a), b in zip(straight.motion.state_dict().items(), resumed.motion.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=f"motion.{name}")
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, tmp_path / "straight", TINY_TOKENIZER)
 
@@ -107,6 +111,11 @@ def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
     assert main(["-o", str(tmp_path / "g0"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2",
                  "--no-progress", "--grounding", "0"]) == 0
     assert "grounding" not in _log(tmp_path / "g0")[-1]
+    assert main(["-o", str(tmp_path / "m"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2",
+                 "--no-progress", "--motion", "0.5"]) == 0
+    assert "motion" in _log(tmp_path / "m")[-1]
+    assert json.loads((tmp_path / "m" / "checkpoint" / "linkvla.json").read_text())["training"]["config"]["loss"][
+        "motion_weight"] == 0.5
     assert main(["-o", str(tmp_path / "bad"), "--steps", "2", "--grounding", "-1", "--no-progress"]) == 2
     assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "0", "--no-progress"]) == 1  # exists, no --resume
     assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2

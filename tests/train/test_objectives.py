@@ -131,6 +131,7 @@ def test_total_is_generation_plus_lambda_understanding():
         action_at=torch.tensor([[0, 1], [0, 2]]), action_target=torch.tensor([2, 0]),
         text_at=torch.tensor([[0, 3], [1, 0], [1, 1]]), text_target=torch.tensor([1, 2, 0]),
         text_understanding=torch.tensor([False, True, True]),
+        motion_at=torch.zeros(0, 2, dtype=torch.long), motion_target=torch.zeros(0, dtype=torch.long),
     )
     for lam in (0.0, 0.5, 2.0):
         out = losses(_Head(), hidden, batch, LossConfig(soft_labels=False, understanding_weight=lam), None)
@@ -148,5 +149,6 @@ def test_loss_config_rejects_nonsense():
         LossConfig(sigma=0.0)
     with pytest.raises(ValueError, match="grounding_class_weight > 0"):
         LossConfig(grounding_class_weight=0.0)
-    with pytest.raises(ValueError, match="grounding_weight >= 0"):
-        LossConfig(grounding_weight=-1.0)
+    for name in ("grounding_weight", "motion_weight"):
+        with pytest.raises(ValueError, match="grounding_weight and motion_weight >= 0"):
+            LossConfig(**{name: -1.0})
