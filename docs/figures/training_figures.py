@@ -5,7 +5,8 @@
 training-mask.png: sequence_mask of one generation sequence (prompt with commentary, the C2F block, the
 AR chain) of a synthetic scene, the tiny preset's tokenizer. training-grounding.png: the tiles of two
 scenes as the model sees them, each image token's box coloured by its grounding label
-(train/grounding.py). training-loss.png: RUN_DIR/loss.jsonl
+(train/grounding.py). training-motion.png: the speed over time of one dreamer trajectory per speed family,
+each speed waypoint marked by its motion label (train/motion.py). training-loss.png: RUN_DIR/loss.jsonl
 (default: the committed default model's run is not kept, so give the run directory linkvla-train wrote).
 """
 
@@ -23,9 +24,10 @@ from linkvla.export.config import preset  # noqa: E402
 from linkvla.export.default import default_model  # noqa: E402
 from linkvla.runtime.preprocess import preprocess  # noqa: E402
 from linkvla.sim.render import LABELS, render  # noqa: E402
-from linkvla.sim.scene import sample_scene  # noqa: E402
+from linkvla.sim.scene import redream, sample_scene  # noqa: E402
 from linkvla.train.data import image_spec  # noqa: E402
 from linkvla.train.grounding import token_labels  # noqa: E402
+from linkvla.train.motion import MOTIONS, motion_labels  # noqa: E402
 from linkvla.train.sequences import AR, BLOCK, SequenceOptions, Vocabulary, collate, make_sequence, sequence_mask  # noqa: E402
 
 HERE = Path(__file__).parent
@@ -92,11 +94,39 @@ def grounding_figure() -> None:
     fig.savefig(HERE / "training-grounding.png", dpi=110)
 
 
+def motion_figure() -> None:
+    """Mean speed over each 0.25 s interval, as motion_labels computes it, for one road under five families."""
+    base = sample_scene(4, "faster")
+    colours = dict(zip(MOTIONS, ("white", "tab:green", "tab:orange", "tab:red"), strict=True))
+    lines = {"faster": "tab:blue", "target_speed": "tab:purple", "none": "tab:brown", "slower": "tab:olive", "stop": "tab:pink"}
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    t = 0.25 * np.arange(0, 11)
+    for k, (mode, line) in enumerate(lines.items()):
+        scene = redream(base, mode, np.random.default_rng(k))  # "none": the expert's trajectory
+        pts = scene.truth.speed
+        v = np.linalg.norm(np.diff(np.vstack([np.zeros((1, 2)), pts]), axis=0), axis=1) / 0.25  # (10,)
+        labels = motion_labels(scene.speed, pts)
+        name = mode.replace("_", " ") + (f" ({scene.target_speed:.0f} m/s)" if scene.target_speed else "")
+        ax.step(t, np.concatenate([[scene.speed], v]), where="pre", lw=1, color=line, label=name)
+        ax.scatter(t[1:], v, c=[colours[MOTIONS[c]] for c in labels], s=28, zorder=3, edgecolor="black", lw=0.4)
+    for m, c in colours.items():
+        ax.scatter([], [], c=c, s=28, edgecolor="black", lw=0.4, label=f"label: {m}")
+    ax.set_xlabel("t (s): speed waypoints at 0.25 .. 2.5 s")
+    ax.set_ylabel("mean speed over the interval (m/s)")
+    ax.set_title(f"Motion labels (train/motion.py) on one road at {base.speed:.1f} m/s: the target speed holds "
+                 "where faster keeps speeding up", fontsize=8)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(HERE / "training-motion.png", dpi=110)
+
+
 def loss_figure(run: Path) -> None:
     log = [json.loads(line) for line in (run / "loss.jsonl").read_text().splitlines()]
     steps = np.array([r["step"] for r in log])
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    for term, style in (("action", "-"), ("commentary", "--"), ("understanding", ":"), ("grounding", "-.")):
+    for term, style in (("action", "-"), ("commentary", "--"), ("understanding", ":"), ("grounding", "-."),
+                        ("motion", (0, (3, 1, 1, 1, 1, 1)))):
         if term in log[0]:
             ax.plot(steps, [r[term] for r in log], style, label=term)
     ax.set_yscale("log")
@@ -116,6 +146,7 @@ def loss_figure(run: Path) -> None:
 if __name__ == "__main__":
     mask_figure()
     grounding_figure()
+    motion_figure()
     if len(sys.argv) > 1:
         loss_figure(Path(sys.argv[1]))
     print("wrote", *(p.name for p in HERE.glob("training-*.png")))
