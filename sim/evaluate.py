@@ -11,7 +11,8 @@ Scene reaction is its own column, outside the mean: scenes without instruction w
 lead car constant speed would fail (seeds.reaction_scenes), scored by sim.metrics.reaction.
 --explain also captions each held-out dreamer trajectory through the understanding path
 (Engine.explain) and counts how often the caption names the instruction's family (and, for lane
-changes, the side). Torch-free: it runs where the runtime runs.
+changes, the side), and what each family's missed captions name instead. Torch-free: it runs where the
+runtime runs.
 """
 
 from __future__ import annotations
@@ -81,10 +82,20 @@ def evaluate(engine: Engine, scenes: list[Scene], frames: list[np.ndarray], plan
     return cell
 
 
+def _read_as(text: str, scene: Scene) -> str:
+    """What a miss's caption names: another family, "lane_change, wrong side", or "no family"."""
+    family = family_of(text)
+    if family == scene.mode == "lane_change":
+        return "lane_change, wrong side"
+    return family or "no family"
+
+
 def explain_accuracy(engine: Engine, scenes: list[Scene], frames: list[np.ndarray]) -> dict:
-    """Share of held-out dreamer trajectories whose caption names the right family (lane changes: and side)."""
+    """Share of held-out dreamer trajectories whose caption names the right family (lane changes: and side),
+    and, per family, what its missed captions name instead ("missed", most often first)."""
     hits: dict[str, list[bool]] = {}
     examples: dict[str, str] = {}
+    missed: dict[str, dict[str, int]] = {}
     for scene, frame in zip(scenes, frames, strict=True):
         if scene.mode == "none":
             continue
@@ -93,8 +104,13 @@ def explain_accuracy(engine: Engine, scenes: list[Scene], frames: list[np.ndarra
         ok = family_of(text) == scene.mode and (scene.mode != "lane_change" or lane_side(text) == scene.direction)
         hits.setdefault(scene.mode, []).append(ok)
         examples.setdefault(scene.mode, text)
+        if not ok:
+            called, what = missed.setdefault(scene.mode, {}), _read_as(text, scene)
+            called[what] = called.get(what, 0) + 1
     rates = {m: 100.0 * float(np.mean(v)) for m, v in hits.items()}
-    return {"accuracy": rates, "mean_accuracy": float(np.mean(list(rates.values()))), "examples": examples}
+    missed = {m: dict(sorted(c.items(), key=lambda kv: (-kv[1], kv[0]))) for m, c in missed.items()}
+    return {"accuracy": rates, "mean_accuracy": float(np.mean(list(rates.values()))), "examples": examples,
+            "missed": missed}
 
 
 def table(results: dict) -> str:
@@ -164,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
             ex = plans["explain"]
             print(f"\n{name} explain: mean {ex['mean_accuracy']:.1f} % "
                   + ", ".join(f"{m} {v:.0f}" for m, v in ex["accuracy"].items()))
+            for mode, called in ex["missed"].items():
+                print(f"  {mode} missed as: " + ", ".join(f"{what} {n}" for what, n in called.items()))
     if args.json:
         args.json.write_text(json.dumps({"per_mode": args.per_mode, "per_hazard": args.per_hazard,
                                          "held_out_seed": HELD_OUT_SEED, "results": results}, indent=2) + "\n")

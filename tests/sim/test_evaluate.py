@@ -2,9 +2,10 @@
 and the instruction following the default model card reports (a regression guard on a small sample)."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
-from linkvla.sim.evaluate import main, table
+from linkvla.sim.evaluate import explain_accuracy, main, table
 from linkvla.sim.scene import DREAM_MODES, MODES
 from linkvla.sim.seeds import HELD_OUT_SEED, REACTIONS, held_out
 
@@ -38,7 +39,34 @@ def test_eval_cli_reports_every_mode_plan_and_the_explanation(bundles, tmp_path,
             # same preset score 35 % (C2F) and 40 % (AR) on 30 scenes per mode
             assert r["mean_success"] > 60, (name, plan, r["success"])
         assert plans["explain"]["mean_accuracy"] > 50
+        for mode, called in plans["explain"]["missed"].items():  # every miss is counted once, under its family
+            assert sum(called.values()) == round(8 * (1 - plans["explain"]["accuracy"][mode] / 100)), (name, mode)
     assert table(report["results"]).count("\n") == 5
+
+
+class _Captions:
+    """An engine whose captions are given in the order they will be asked for, one per captioned scene: a
+    caption asked for a scene that should not be captioned shifts every later one and exhausts the list."""
+
+    def __init__(self, texts: list[str]):
+        self.texts = iter(texts)
+
+    def explain(self, frame, **_):
+        return SimpleNamespace(text=next(self.texts))
+
+
+def test_explain_counts_hits_and_what_the_misses_name():
+    """By hand: 4 target speeds, 2 right, 1 read as faster, 1 naming no family; 2 lane changes, the wrong
+    side once; the "none" scene is not captioned."""
+    ts, lc, none = (held_out(n, (mode,)) for n, mode in ((4, "target_speed"), (2, "lane_change"), (1, "none")))
+    other = {"left": "right", "right": "left"}
+    texts = ["Drive at 7 m/s.", "Drive at 3 m/s.", "Drive faster.", "Hmm.",
+             f"Change to the {lc[0].direction} lane.", f"Change to the {other[lc[1].direction]} lane."]
+    scenes = none + ts + lc
+    out = explain_accuracy(_Captions(texts), scenes, [None] * len(scenes))
+    assert out["accuracy"] == {"target_speed": 50.0, "lane_change": 50.0} and out["mean_accuracy"] == 50.0
+    assert out["missed"] == {"target_speed": {"faster": 1, "no family": 1}, "lane_change": {"lane_change, wrong side": 1}}
+    assert out["examples"] == {"target_speed": "Drive at 7 m/s.", "lane_change": texts[4]}
 
 
 def test_eval_cli_errors(tmp_path, capsys):
