@@ -63,3 +63,12 @@ def test_a_batch_that_does_not_split_over_the_ranks_is_refused(tmp_path):
                            "-m", "linkvla.train.cli", "-o", str(tmp_path / "odd"), "--steps", "1", "--scenes", "4",
                            "--hazards", "0", "--batch", "3", "--no-progress"], capture_output=True, text=True, timeout=120)
     assert done.returncode != 0 and "--batch 3 must split evenly over the 2 ranks" in done.stderr
+
+
+def test_the_motion_term_splits_over_the_ranks_as_the_others_do(tmp_path):
+    """Its sum over the whole batch's count of speed tokens (train.motion): a share's own mean would differ."""
+    _train(tmp_path / "one", "--motion", "1", "--p-understanding", "0.5")
+    _train(tmp_path / "two", "--motion", "1", "--p-understanding", "0.5", ranks=2)
+    _assert_close(_weights(tmp_path / "one"), _weights(tmp_path / "two"))
+    last = [json.loads((tmp_path / run / "loss.jsonl").read_text().splitlines()[-1]) for run in ("one", "two")]
+    assert last[0]["motion"] > 0 and last[1]["motion"] == pytest.approx(last[0]["motion"], abs=1e-4)
