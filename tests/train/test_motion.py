@@ -11,16 +11,9 @@ from linkvla.sim.scene import redream, sample_scene
 from linkvla.train.loop import LossModule, TrainConfig
 from linkvla.train.motion import MOTIONS, LastLayerInput, MotionHead, motion_labels
 from linkvla.train.objectives import LossConfig, hidden_states
-from linkvla.train.sequences import SequenceOptions, Vocabulary, collate, make_sequence
+from linkvla.train.sequences import SequenceOptions, collate, make_sequence
 
 H, U, D, S = (MOTIONS.index(m) for m in ("holds", "speeds up", "slows down", "standing"))
-
-
-@pytest.fixture(scope="module")
-def vocab(tiny_model, tiny_tokenizer):
-    cfg = tiny_model.cfg
-    return Vocabulary(tokenizer=tiny_tokenizer, layout=tiny_model.layout, codebook=tiny_model.codebook,
-                      schedule=tiny_model.schedule, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
 
 
 def test_labels_by_hand_on_a_straight_road():

@@ -19,7 +19,6 @@ from linkvla.train.sequences import (
     PREFIX,
     REDREAM_MODES,
     SequenceOptions,
-    Vocabulary,
     collate,
     generation_sequence,
     make_sequence,
@@ -28,13 +27,6 @@ from linkvla.train.sequences import (
 )
 
 NO_JITTER = SequenceOptions(coarse_jitter=0.0)
-
-
-@pytest.fixture(scope="module")
-def vocab(tiny_model, tiny_tokenizer):
-    cfg = tiny_model.cfg
-    return Vocabulary(tokenizer=tiny_tokenizer, layout=tiny_model.layout, codebook=tiny_model.codebook,
-                      schedule=tiny_model.schedule, n_image_tokens=cfg.tiles_per_frame * cfg.tokens_per_tile)
 
 
 def test_mask_by_hand():
