@@ -79,7 +79,7 @@ class LossModule(torch.nn.Module):
             out["total"] = out["total"] + self.loss.grounding_weight * out["grounding"]
         if self.motion is not None:
             count = counts["motion"] if counts else len(batch.motion_target)
-            out["motion"] = self.motion.loss(self._stream.take(), batch.motion_at, batch.motion_target, max(count, 1))
+            out["motion"] = self.motion.loss(self._stream.take(), batch.motion_at, batch.motion_target, count)
             out["total"] = out["total"] + self.loss.motion_weight * out["motion"]
         return out
 

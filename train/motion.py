@@ -30,6 +30,9 @@ exported model is the paper's.
         holds      otherwise
 
 The sum over a fixed count (Nm) splits over data-parallel shards as the other terms do.
+
+Its one full run learnt the labels and left the captions where they were, with worse plans
+(docs/model-card.md, "Motion labels on the speed tokens"): an option, off in the recipe.
 """
 
 from __future__ import annotations
@@ -44,16 +47,21 @@ HOLD_MPS = 0.05  # a speed change per 0.25 s below this (0.2 m/s^2) is holding: 
 STANDING_MPS = 0.25
 
 
-def motion_labels(v0: float, speed_points: np.ndarray) -> np.ndarray:
-    """v0 m/s, speed waypoints (n_s, 2) metres from the ego origin -> (n_s,) int8 index into MOTIONS.
+def interval_speeds(speed_points: np.ndarray) -> np.ndarray:
+    """Speed waypoints (n_s, 2) metres from the ego origin -> (n_s,) v_k, m/s, of the module docstring.
 
     Distances are chord lengths between consecutive waypoints: on the world's curves (radius >= 40 m) they
     are within a millimetre of the arc, far below HOLD_MPS * 0.25 s."""
     pts = np.asarray(speed_points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"motion_labels: speed waypoints must be (n, 2) metres, got shape {pts.shape}")
+        raise ValueError(f"speed waypoints must be (n, 2) metres from the ego origin, got shape {pts.shape}")
     steps = np.diff(np.vstack([np.zeros((1, 2)), pts]), axis=0)  # (n_s, 2)
-    v = np.linalg.norm(steps, axis=1) / SPEED_INTERVAL_S  # (n_s,)
+    return np.linalg.norm(steps, axis=1) / SPEED_INTERVAL_S
+
+
+def motion_labels(v0: float, speed_points: np.ndarray) -> np.ndarray:
+    """v0 m/s, speed waypoints (n_s, 2) metres from the ego origin -> (n_s,) int8 index into MOTIONS."""
+    v = interval_speeds(speed_points)  # (n_s,)
     dv = np.diff(np.concatenate([[float(v0)], v]))  # (n_s,)
     labels = np.where(dv > HOLD_MPS, 1, np.where(dv < -HOLD_MPS, 2, 0))
     labels[v < STANDING_MPS] = 3

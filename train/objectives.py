@@ -39,7 +39,8 @@ class LossConfig:
     # mu: the image-grounding term (train.grounding); 0 trains without it, as the default did before 2026-12-16
     grounding_weight: float = 1.0
     grounding_class_weight: float = 8.0  # w_c of the classes other than background
-    # nu: the motion-grounding term (train.motion); 0 trains without it, as every default before 2026-12-17 (night)
+    # nu: the motion-grounding term (train.motion); 0, the recipe: its one full run left the captions where they
+    # were and cost the plans (docs/model-card.md)
     motion_weight: float = 0.0
 
     def __post_init__(self) -> None:

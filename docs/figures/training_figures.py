@@ -27,7 +27,7 @@ from linkvla.sim.render import LABELS, render  # noqa: E402
 from linkvla.sim.scene import redream, sample_scene  # noqa: E402
 from linkvla.train.data import image_spec  # noqa: E402
 from linkvla.train.grounding import token_labels  # noqa: E402
-from linkvla.train.motion import MOTIONS, motion_labels  # noqa: E402
+from linkvla.train.motion import MOTIONS, interval_speeds, motion_labels  # noqa: E402
 from linkvla.train.sequences import AR, BLOCK, SequenceOptions, Vocabulary, collate, make_sequence, sequence_mask  # noqa: E402
 
 HERE = Path(__file__).parent
@@ -104,7 +104,7 @@ def motion_figure() -> None:
     for k, (mode, line) in enumerate(lines.items()):
         scene = redream(base, mode, np.random.default_rng(k))  # "none": the expert's trajectory
         pts = scene.truth.speed
-        v = np.linalg.norm(np.diff(np.vstack([np.zeros((1, 2)), pts]), axis=0), axis=1) / 0.25  # (10,)
+        v = interval_speeds(pts)  # (10,)
         labels = motion_labels(scene.speed, pts)
         name = mode.replace("_", " ") + (f" ({scene.target_speed:.0f} m/s)" if scene.target_speed else "")
         ax.step(t, np.concatenate([[scene.speed], v]), where="pre", lw=1, color=line, label=name)
