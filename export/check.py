@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +65,11 @@ _DTYPES = {onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.INT64: "int64"}
 ORT_DEFAULT_DOMAIN_OPS = {"SimplifiedLayerNormalization"}
 
 
+# onnx 1.24 resolves a model's external data only when it checks a file path, and can check a path without
+# opening the data files; before 1.24 it checks a model in memory against the working directory's files.
+ONNX_CHECKS_FROM_PATH = tuple(int(v) for v in onnx.__version__.split(".")[:2]) >= (1, 24)
+
+
 def onnx_check(path: Path) -> None:
     proto = onnx.load(str(path), load_external_data=False)
     for node in proto.graph.node:
@@ -71,9 +77,16 @@ def onnx_check(path: Path) -> None:
             node.domain = "com.microsoft"
     if any(n.domain == "com.microsoft" for n in proto.graph.node) and not any(o.domain == "com.microsoft" for o in proto.opset_import):
         proto.opset_import.append(onnx.helper.make_opsetid("com.microsoft", 1))
-    # The in-memory check resolves external data against the working directory. Changing it is process-wide,
-    # acceptable for this offline command; the alternatives write into the bundle (which may be read-only) or
-    # copy weights.bin (the checker refuses symbolic links).
+    if ONNX_CHECKS_FROM_PATH:
+        # The patched structure alone goes to a scratch folder: its tensors keep their references, which the
+        # checker validates without opening weights.bin; the bundle's SHA-256 of every file checks the data.
+        # Nothing is written into the bundle, which may be read-only (the shipped default's is).
+        with tempfile.TemporaryDirectory(prefix="linkvla-check-") as scratch:
+            onnx.save(proto, str(Path(scratch) / path.name))
+            onnx.checker.check_model(str(Path(scratch) / path.name), check_external_data_files=False)
+        return
+    # Changing the working directory is process-wide, acceptable for this offline command; the alternatives
+    # write into the bundle or copy weights.bin (the checker refuses symbolic links).
     with contextlib.chdir(path.parent):
         onnx.checker.check_model(proto)
 

@@ -52,15 +52,17 @@ def _quiet():
 
 
 def optimize(src: Path, dst: Path, graph: str, heads: int, hidden: int) -> dict[str, int]:
-    """Fuse on the graph's structure: the weights stay in src's data file, which dst (written beside it) keeps
-    referencing. Loading them all would cost GBs at real size; the few a fusion reads (biases, norm weights)
-    numpy_helper loads on demand, relative to the working directory, hence the chdir."""
+    """Fuse on the graph's structure: the large weights stay in src's data file, which dst (written beside it)
+    keeps referencing. Loading them all would cost GBs at real size; the few tensors a fusion reads by value
+    are loaded first, from src's own folder (onnx >= 1.24 no longer resolves external data against the
+    working directory, and a working directory is no place to look for it)."""
     from onnxruntime.transformers.optimizer import optimize_model
 
     if dst.parent != src.parent:
         raise ValueError("optimize: dst must sit beside src so that its external-data references stay valid")
     structure = onnx.load(str(src), load_external_data=False)
-    with _quiet(), contextlib.chdir(src.parent):
+    load_values_fusions_read(structure, src.parent)
+    with _quiet():
         opt = optimize_model(structure, model_type=OPTIMIZER_MODEL_TYPE[graph], num_heads=heads, hidden_size=hidden,
                              opt_level=0)
         fused = {k: int(v) for k, v in opt.get_fused_operator_statistics().items() if v}
@@ -69,6 +71,30 @@ def optimize(src: Path, dst: Path, graph: str, heads: int, hidden: int) -> dict[
     with _quiet():  # it logs at INFO, which the int4 quantizer's import turns on for the root logger
         opt.save_model_to_file(str(dst))  # its saver also declares the com.microsoft opset of the fused ops
     return fused
+
+
+# Operators whose constant operand the fusions match by shape alone: the large weights, left on disk.
+READ_BY_SHAPE = frozenset({"MatMul", "Gemm", "Conv", "Gather"})
+
+
+def load_values_fusions_read(model: onnx.ModelProto, base_dir: Path) -> list[str]:
+    """Load into `model` the external initializers that some node other than a READ_BY_SHAPE one consumes:
+    norm weights, biases, a weight behind a Transpose (which the constant folding rewrites). Returns their
+    names. Every other external initializer keeps its reference into base_dir's data file."""
+    from onnx.external_data_helper import load_external_data_for_tensor, uses_external_data
+
+    consumers: dict[str, set[str]] = {}
+    for node in model.graph.node:
+        for name in node.input:
+            consumers.setdefault(name, set()).add(node.op_type)
+    loaded = []
+    for tensor in model.graph.initializer:
+        if uses_external_data(tensor) and not consumers.get(tensor.name, set()) <= READ_BY_SHAPE:
+            load_external_data_for_tensor(tensor, str(base_dir))
+            tensor.data_location = onnx.TensorProto.DEFAULT
+            del tensor.external_data[:]
+            loaded.append(tensor.name)
+    return loaded
 
 
 def _head_matmuls(model: onnx.ModelProto, widths: set[int]) -> list[str]:

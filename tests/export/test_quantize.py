@@ -120,3 +120,50 @@ def test_export_refuses_calibration_frames_it_cannot_use(tmp_path, capsys, case,
     assert export_main(args) == 1
     assert message in capsys.readouterr().err
     assert not (tmp_path / "bundle").exists()
+
+
+def _graph_with_external_weights(folder):
+    """y = (x @ W + b) @ T(V): W read by shape, b by an Add, V through a Transpose; every tensor on disk."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    w, b, v = (rng.standard_normal(s).astype(np.float32) for s in ((8, 16), (16,), (4, 16)))
+    graph = helper.make_graph(
+        [helper.make_node("MatMul", ["x", "W"], ["h"]), helper.make_node("Add", ["h", "b"], ["hb"]),
+         helper.make_node("Transpose", ["V"], ["Vt"], perm=[1, 0]), helper.make_node("MatMul", ["hb", "Vt"], ["y"])],
+        "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 8])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, 4])],
+        [numpy_helper.from_array(w, "W"), numpy_helper.from_array(b, "b"), numpy_helper.from_array(v, "V")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    folder.mkdir(exist_ok=True)
+    src = folder / "decode.onnx"
+    onnx.save(model, str(src), save_as_external_data=True, location="decode.onnx.data", size_threshold=0)
+    return src, (w, b, v)
+
+
+def test_fusions_load_only_the_values_they_read_from_the_models_own_folder(tmp_path, monkeypatch):
+    from linkvla.export.quantize import load_values_fusions_read
+
+    src, _ = _graph_with_external_weights(tmp_path)
+    model = onnx.load(str(src), load_external_data=False)
+    monkeypatch.chdir(tmp_path.parent)  # not the model's folder: nothing may resolve against the working directory
+    assert sorted(load_values_fusions_read(model, tmp_path)) == ["V", "b"]
+    on_disk = {t.name for t in model.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL}
+    assert on_disk == {"W"}  # the MatMul weight, the one that is GBs at real size, stays in the data file
+
+
+def test_the_optimized_graph_computes_what_its_source_does_wherever_it_is_run_from(tmp_path, monkeypatch):
+    import onnxruntime as ort
+    from linkvla.export.quantize import optimize
+
+    src, (w, b, v) = _graph_with_external_weights(tmp_path / "graphs")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    dst = src.with_name("decode.fused.onnx")
+    optimize(src, dst, "decode", heads=1, hidden=16)
+    x = np.random.default_rng(1).standard_normal((2, 8)).astype(np.float32)
+    (y,) = ort.InferenceSession(str(dst), providers=["CPUExecutionProvider"]).run(None, {"x": x})
+    np.testing.assert_allclose(y, (x @ w + b) @ v.T, rtol=1e-5, atol=1e-5)  # the arithmetic, by hand
+    fused = onnx.load(str(dst), load_external_data=False)
+    assert {t.name for t in fused.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL} == {"W"}
