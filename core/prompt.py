@@ -16,9 +16,11 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+import tokenizers
 from tokenizers import Tokenizer
 
 from .codebook import ActionCodebook
+from .text_tokenizer import TextTokenizer, text_tokenizer
 from .vocab import TokenLayout
 
 # The chat-template special tokens; InternVL2 adds the image ones to Qwen2's vocabulary.
@@ -39,7 +41,7 @@ class SpecialIds:
     img_context: int
 
     @classmethod
-    def from_tokenizer(cls, tokenizer: Tokenizer) -> "SpecialIds":
+    def from_tokenizer(cls, tokenizer: TextTokenizer) -> "SpecialIds":
         ids = {tok: tokenizer.token_to_id(tok) for tok in SPECIAL_TOKENS}
         missing = [tok for tok, i in ids.items() if i is None]
         if missing:
@@ -73,13 +75,18 @@ class PromptTemplate:
         return cls(**{k: d[k] for k in asdict(cls()) if k in d})
 
 
-def load_tokenizer(path: str | Path) -> Tokenizer:
+def load_tokenizer(path: str | Path) -> TextTokenizer:
+    """The tokenizer of a `tokenizers` JSON file, or of the tokenizer.json in a folder, ready to encode."""
     path = Path(path)
     if path.is_dir():
         path = path / "tokenizer.json"
     if not path.is_file():
         raise PromptError(f"no tokenizer file at {path}: expected a `tokenizers` JSON file (tokenizer.json)")
-    return Tokenizer.from_file(str(path))
+    try:
+        tokenizer = Tokenizer.from_file(str(path))
+    except Exception as e:  # noqa: BLE001 - `tokenizers` raises plain Exception for a file it cannot parse
+        raise PromptError(f"{path} is not a tokenizer file that tokenizers {tokenizers.__version__} reads: {e}") from None
+    return text_tokenizer(tokenizer)
 
 
 @dataclass(frozen=True)
@@ -89,7 +96,7 @@ class Prompt:
 
 
 def build_prompt(
-    tokenizer: Tokenizer,
+    tokenizer: TextTokenizer,
     layout: TokenLayout,
     codebook: ActionCodebook,
     *,
@@ -163,12 +170,12 @@ def _points(codebook: ActionCodebook, points, what: str, hint: str) -> np.ndarra
     return enc.indices
 
 
-def encode_text(tokenizer: Tokenizer, s: str) -> list[int]:
+def encode_text(tokenizer: TextTokenizer, s: str) -> list[int]:
     """The ids of plain text, without the tokenizer's special tokens around it."""
     return tokenizer.encode(s, add_special_tokens=False).ids
 
 
-def _clean_text(tokenizer: Tokenizer, s: str | None, what: str, encode: Callable[[str], Sequence[int]]) -> str:
+def _clean_text(tokenizer: TextTokenizer, s: str | None, what: str, encode: Callable[[str], Sequence[int]]) -> str:
     """User text with its whitespace collapsed, or PromptError if any of it would tokenize to one of the
     tokenizer's added tokens (the chat-template and image tokens, any others a checkpoint adds).
 

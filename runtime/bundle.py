@@ -12,10 +12,10 @@ from pathlib import Path
 
 from linkvla.core.bundle_format import BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST_FILE, sha256
 from linkvla.core.codebook import ActionCodebook
-from linkvla.core.prompt import SPECIAL_TOKENS, PromptTemplate, load_tokenizer
+from linkvla.core.prompt import SPECIAL_TOKENS, PromptError, PromptTemplate, load_tokenizer
 from linkvla.core.schedule import PlanSchedule
+from linkvla.core.text_tokenizer import TextTokenizer
 from linkvla.core.vocab import TokenLayout
-from tokenizers import Tokenizer
 
 
 class BundleError(RuntimeError):
@@ -92,12 +92,15 @@ class Bundle:
     def template(self) -> PromptTemplate:
         return PromptTemplate.from_dict(self.manifest["prompt"]["template"])
 
-    def tokenizer(self) -> Tokenizer:
+    def tokenizer(self) -> TextTokenizer:
         prompt = self.manifest["prompt"]
         if tuple(prompt["special_tokens"]) != SPECIAL_TOKENS:
             raise BundleError(f"{self.path}: the bundle's chat-template tokens {prompt['special_tokens']} are not this "
                               f"runtime's {list(SPECIAL_TOKENS)}; re-export it with this toolkit")
-        return load_tokenizer(self.path / prompt["tokenizer"])
+        try:
+            return load_tokenizer(self.path / prompt["tokenizer"])
+        except PromptError as e:
+            raise BundleError(f"{self.path}: {e}") from None
 
     @property
     def image(self) -> dict:

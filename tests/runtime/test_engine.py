@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -149,6 +150,19 @@ def test_bundle_errors_are_typed(bundles, tmp_path):
     (broken / "bundle.json").write_text(json.dumps(manifest))
     with pytest.raises(BundleError, match="bundle version 1 .*Re-export the model"):
         Engine.load(broken)
+
+
+def test_a_tokenizer_file_that_tokenizers_cannot_read_is_a_bundle_error(bundles, tmp_path):
+    """As a tokenizers older than 0.20 meets a tokenizer.json that 0.20 and later wrote: exit 2 in the CLI,
+    naming the file and the tokenizers release, rather than a traceback from deep in Engine.load."""
+    import tokenizers
+
+    broken = tmp_path / "b"
+    shutil.copytree(bundles["float32"], broken)
+    (broken / "tokenizer.json").write_text('{"model": {"type": "BPE", "merges": 3}}')
+    with pytest.raises(BundleError, match=f"tokenizer.json is not a tokenizer file that tokenizers "
+                                          f"{re.escape(tokenizers.__version__)} reads"):
+        Engine.load(broken, verify=False)
 
 
 @pytest.mark.parametrize("kwargs, error, message", [
