@@ -1,7 +1,10 @@
-"""The files the toolkit ships under core/assets/: the embedded default model and the tiny preset's tokenizer.
+"""The files the toolkit ships under core/assets/: the embedded default model, its int8 bundle and the tiny
+preset's tokenizer.
 
-They are data, found without importing torch, so the runtime can name the cached default bundle on a
-vehicle image that has no export extra; linkvla.export.default loads the model from here.
+They are data, found without importing torch. The int8 bundle (about 4 MB) is what `linkvla-run` plans with
+when no bundle is given, so a vehicle that installs the runtime alone plans without torch and without an
+export; linkvla.export.default loads the model itself from here, and `make default-bundle` exports the
+bundle again after the default is retrained.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from .bundle_format import sha256
 
 ASSETS = Path(__file__).parent / "assets"
 DEFAULT_MODEL_DIR = ASSETS / "default"  # the toolkit's checkpoint format: linkvla.json, model.safetensors, tokenizer.json
+DEFAULT_BUNDLE_DIR = ASSETS / "default-bundle"  # `linkvla-export --quantize` of DEFAULT_MODEL_DIR, as shipped
+DEFAULT_BUNDLE_RECIPE = "int8"  # the one recipe shipped; the others are exported into the cache on first use
 TINY_TOKENIZER = ASSETS / "tiny-tokenizer.json"  # rebuilt by `python -m linkvla.export.tokenizer`
 TINY_TEXT_VOCAB = 512  # the tiny tokenizer's 506 learned tokens + 6 chat-template special tokens
 

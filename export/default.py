@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from linkvla.core.embedded import DEFAULT_MODEL_DIR, TINY_TEXT_VOCAB, TINY_TOKENIZER, default_weights_id
-from linkvla.runtime.cache import bundle_problem, cached_bundle, default_bundle_dir
+from linkvla.runtime.cache import bundle_problem, cached_bundle, default_bundle_dir, shipped_bundle
 
 from .bundle import write_bundle
 from .check import check_golden_into_manifest
@@ -42,13 +42,15 @@ GRAPH_CACHE = "graphs"  # beside the cached bundles: the default model's traced 
 
 
 def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
-    """A bundle exported into the cache on first use, and exported again if the cached one fails its check
-    (a file missing, truncated or changed since export).
+    """The default's int8 bundle as the package ships it; any other, exported into the cache on first use,
+    and exported again if the cached one fails its check (a file missing, truncated or changed since export).
 
     model "default": the embedded default model; a preset name ("internvl2-1b"): that preset with random
     weights from seed 0, for profiling real sizes without a checkpoint. Processes that ask at once take
     turns on a lock file beside the bundle: one exports, the others then find its bundle.
     """
+    if (shipped := shipped_bundle(recipe, model)) is not None:
+        return shipped
     path = default_bundle_dir(recipe, model)
     with _export_lock(path):
         if cached_bundle(recipe, model) is not None:

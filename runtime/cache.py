@@ -1,7 +1,9 @@
-"""Where exported bundles are cached: ~/.cache/linkvla-edge (or $LINKVLA_CACHE), one folder per model and recipe.
+"""Where the bundles of the embedded default (and of the presets) are: the default's int8 bundle ships with
+the package (core/assets/default-bundle); every other one is exported once into ~/.cache/linkvla-edge (or
+$LINKVLA_CACHE), one folder per model and recipe.
 
-Torch-free: it only names folders. Filling one (exporting the embedded default or a preset) needs the
-export extra and lives in linkvla.export.default.ensure_default_bundle.
+Torch-free: it only names and checks folders. Filling one (exporting the embedded default or a preset) needs
+the export extra and lives in linkvla.export.default.ensure_default_bundle.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import os
 from pathlib import Path
 
 from linkvla.core.bundle_format import BUNDLE_VERSION, INT4_BLOCK
-from linkvla.core.embedded import MissingAssetError, default_weights_id
+from linkvla.core.embedded import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE, MissingAssetError, default_weights_id
 
 import linkvla
 
@@ -58,3 +60,24 @@ def bundle_problem(path: Path) -> str | None:
     except BundleError as e:
         return str(e)
     return None
+
+
+def default_bundle() -> Path:
+    """The embedded default's int8 bundle as the package ships it, checked. BundleError when it fails its
+    check: a damaged install, or a default retrained without exporting its bundle again."""
+    if (problem := bundle_problem(DEFAULT_BUNDLE_DIR)) is None:
+        from .bundle import Bundle
+
+        exported_from = Bundle.open(DEFAULT_BUNDLE_DIR, verify=False).manifest.get("source", {}).get("weights")
+        if exported_from == default_weights_id():
+            return DEFAULT_BUNDLE_DIR
+        problem = (f"it was exported from the weights {exported_from}, the embedded default's are "
+                   f"{default_weights_id()}; `make default-bundle` exports it again")
+    raise BundleError(f"the default bundle shipped with linkvla-edge ({DEFAULT_BUNDLE_DIR}) fails its check: {problem}. "
+                      "Reinstall linkvla-edge, or pass a bundle directory")
+
+
+def shipped_bundle(recipe: str = "int8", model: str = "default") -> Path | None:
+    """The bundle the package ships for this recipe and model (default_bundle), or None when it ships none:
+    then the cache holds it."""
+    return default_bundle() if (recipe, model) == (DEFAULT_BUNDLE_RECIPE, "default") else None

@@ -1,7 +1,7 @@
 """linkvla-run: plan on camera frames with a bundle, one JSON line per frame.
 
     linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --instruction "change to the left lane"
-    linkvla-run --images frames/ --overlay out/          # no BUNDLE: the embedded default, exported once
+    linkvla-run --images frames/ --overlay out/          # no BUNDLE: the embedded default, as shipped
     linkvla-run BUNDLE --video drive.mp4 --plan ar --json plans.jsonl
     linkvla-run BUNDLE --image frame.jpg --speed 6 --target 30,-4 --explain plan.json   # caption a trajectory
     linkvla-run BUNDLE --zenoh --listen tcp/127.0.0.1:7447 --can socketcan:can0     # the service (docs/bridge.md)
@@ -24,7 +24,7 @@ from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args,
 from linkvla.core.prompt import PromptError
 
 from .bundle import BundleError
-from .cache import bundle_problem, cached_bundle
+from .cache import default_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
@@ -33,24 +33,6 @@ from .preprocess import InputError
 from .sources import FrameIn, frames
 
 FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; the service (--zenoh) refuses them
-
-
-def default_bundle(recipe: str = "int8", model: str = "default") -> Path:
-    """The cached default bundle, exported on first use (which needs the export extra once), and exported
-    again when the cached one fails its check."""
-    problem = None
-    if (path := cached_bundle(recipe, model)) is not None:
-        if (problem := bundle_problem(path)) is None:
-            return path
-    try:
-        from linkvla.export.default import ensure_default_bundle
-    except ImportError as e:
-        if problem is not None:
-            raise BundleError(f"the cached bundle {path} fails its check ({problem}); delete it, or install the export "
-                              f"extra (pip install 'linkvla-edge[export]') to export it again ({e})") from None
-        raise BundleError(f"no bundle given, and exporting the {model} model needs the export extra ({e}); "
-                          "pip install 'linkvla-edge[export]' once, or pass a bundle directory") from None
-    return ensure_default_bundle(recipe, model)
 
 
 def replayed(args) -> Iterator[FrameIn]:
@@ -192,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
-        # default_bundle() hands back a bundle it has just verified or exported: hash its files only once
+        # default_bundle() hands back a bundle it has just verified: hash its files only once
         engine = Engine.load(args.bundle or default_bundle(), threads=args.threads, vision_backend=args.vision_backend,
                              prefill_chunk=args.prefill_chunk, verify=args.bundle is not None)
     except BundleError as e:

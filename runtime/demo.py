@@ -1,6 +1,6 @@
 """linkvla-demo: the main job on the embedded default model.
 
-Exports the default model (int8) once into the cache, draws three held-out scenes of the synthetic world
+Plans with the default model's shipped int8 bundle: draws three held-out scenes of the synthetic world
 it was trained on (linkvla.sim; docs/model-card.md), plans on each with the C2F plan under an instruction,
 says whether the plan follows it (the Action Dreaming criterion), captions the plan back through the
 action-understanding path, prints the waypoints and writes overlay pictures into ./demo-output/.
@@ -20,7 +20,7 @@ from linkvla.sim.render import render
 from linkvla.sim.scene import Trajectory
 from linkvla.sim.seeds import demo_scenes
 
-from .cli import default_bundle
+from .cache import default_bundle
 from .engine import Engine
 from .overlay import draw
 

@@ -23,7 +23,7 @@ from pathlib import Path
 from linkvla.sim.render import road_frame
 
 from .bundle import BundleError
-from .cache import cached_bundle, default_bundle_dir
+from .cache import cached_bundle, default_bundle_dir, shipped_bundle
 from .openvino_vision import BACKENDS
 from .profile_budget import check
 from .profile_run import ISA_FLAGS, run
@@ -33,8 +33,10 @@ PROFILE_FRAME_CURVATURE = 0.002  # the road every profile plans on: a gentle rig
 
 
 def profile_bundle(profile: Profile) -> Path:
-    """The profile's model from the cache, exported first if needed in a child process: an export peaks at
-    several GB at real size, which must not count as this process's peak memory."""
+    """The profile's model as shipped or from the cache, exported first if needed in a child process: an
+    export peaks at several GB at real size, which must not count as this process's peak memory."""
+    if (path := shipped_bundle(profile.quantization, profile.model)) is not None:
+        return path
     if (path := cached_bundle(profile.quantization, profile.model)) is not None:
         return path
     code = ("from linkvla.export.default import ensure_default_bundle; "

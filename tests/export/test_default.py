@@ -1,4 +1,5 @@
-"""The cached default bundle: exported once, even when several processes ask for it at the same time."""
+"""The default bundles: the shipped int8 one, and the cached others, exported once even when several processes
+ask for one at the same time, and again when the cached one fails its check."""
 
 from __future__ import annotations
 
@@ -27,3 +28,26 @@ def test_two_processes_asking_at_once_export_once_and_leave_one_good_bundle(tmp_
     assert [out.strip() for out, _, _ in results] == [str(bundle)] * 2
     assert bundle_problem(bundle) is None  # no staging left behind, every hash matches
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".linkvla-export-")]
+    # a cached bundle that fails its check is exported again, not used
+    weights = bundle / "weights.bin"
+    weights.write_bytes(weights.read_bytes()[:-100])
+    again = subprocess.run([sys.executable, "-c", ASK], env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"the cached bundle {bundle} fails its check" in again.stderr and "exporting it again" in again.stderr
+    assert again.stdout.strip() == str(bundle) and bundle_problem(bundle) is None
+
+
+def test_the_shipped_default_bundle_is_the_export_of_the_embedded_default():
+    """Its files match its manifest, its graphs meet the contract and their golden bounds, and PyTorch on the
+    embedded default's weights reproduces its golden outputs: a default retrained without `make
+    default-bundle` fails here."""
+    from linkvla.core.embedded import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE
+    from linkvla.export.check import check_bundle
+    from linkvla.export.default import default_source, ensure_default_bundle
+    from linkvla.runtime.bundle import Bundle
+
+    manifest = Bundle.open(DEFAULT_BUNDLE_DIR).manifest
+    assert manifest["source"] == default_source() and manifest["quantization"]["recipe"] == DEFAULT_BUNDLE_RECIPE
+    report = check_bundle(DEFAULT_BUNDLE_DIR)
+    assert any(line.startswith("source: PyTorch re-run of default model reproduces") for line in report.lines), report.lines
+    assert ensure_default_bundle(DEFAULT_BUNDLE_RECIPE) == DEFAULT_BUNDLE_DIR  # commands that ask get it, unexported

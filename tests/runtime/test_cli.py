@@ -73,35 +73,43 @@ def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
     assert e.value.code == 2 and "expected 0 (one call) or >= 16 tokens" in capsys.readouterr().err
 
 
-def test_without_a_bundle_the_default_is_exported_once_into_the_cache(tmp_path, capsys, monkeypatch, bundles, graph_cache):
-    import shutil
-
-    from linkvla.export.default import GRAPH_CACHE
+def test_without_a_bundle_it_plans_on_the_shipped_default_and_exports_nothing(tmp_path, capsys, monkeypatch):
+    from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
 
     monkeypatch.setenv("LINKVLA_CACHE", str(tmp_path / "cache"))
-    # the default's traced graphs, as a first export leaves them in the cache: this run skips the tracing
-    shutil.copytree(graph_cache, tmp_path / "cache" / GRAPH_CACHE)
     img = tmp_path / "f.png"
     cv2.imwrite(str(img), road_frame(0.0))
     assert run_main(["--image", str(img)]) == 0
-    err = capsys.readouterr().err
-    assert "exporting the default model" in err and "decoder: from the graph cache" in err
-    assert run_main(["--image", str(img)]) == 0
     out = capsys.readouterr()
     assert "exporting" not in out.err and json.loads(out.out)["tokens"]
+    assert not (tmp_path / "cache").exists()  # nothing was exported, nothing cached
+    from linkvla.runtime.cache import default_bundle
 
-    def bundles_in_cache():  # beside them: lock files and the graph cache
-        return [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".") and p.name != GRAPH_CACHE]
+    assert default_bundle() == DEFAULT_BUNDLE_DIR
 
-    (bundle,) = bundles_in_cache()
-    # a cached bundle that fails its check is exported again, not used
-    weights = bundle / "weights.bin"
-    weights.write_bytes(weights.read_bytes()[:-100])
-    assert run_main(["--image", str(img)]) == 0
-    out = capsys.readouterr()
-    assert f"the cached bundle {bundle} fails its check" in out.err and "exporting it again" in out.err
-    assert json.loads(out.out)["tokens"]
-    assert bundles_in_cache() == [bundle]
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda b: (b / "weights.bin").write_bytes((b / "weights.bin").read_bytes()[:-100]), "weights.bin"),
+    (lambda b: (b / "bundle.json").write_text((b / "bundle.json").read_text().replace(
+        '"weights": "', '"weights": "0')), "make default-bundle"),
+])
+def test_a_shipped_default_that_fails_its_check_is_refused_with_what_to_do(tmp_path, capsys, monkeypatch, damage,
+                                                                          message):
+    """A damaged install, or a default retrained without exporting its bundle again: exit 2, not a traceback."""
+    import shutil
+
+    from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
+    from linkvla.runtime import cache
+
+    shipped = tmp_path / "default-bundle"
+    shutil.copytree(DEFAULT_BUNDLE_DIR, shipped)
+    damage(shipped)
+    monkeypatch.setattr(cache, "DEFAULT_BUNDLE_DIR", shipped)
+    img = tmp_path / "f.png"
+    cv2.imwrite(str(img), road_frame(0.0))
+    assert run_main(["--image", str(img)]) == 2
+    err = capsys.readouterr().err
+    assert f"the default bundle shipped with linkvla-edge ({shipped}) fails its check" in err and message in err
 
 
 @pytest.mark.parametrize("damage, message", [
