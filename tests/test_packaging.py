@@ -1,14 +1,28 @@
-"""The wheel installs into a fresh virtual environment without torch, and the runtime imports there."""
+"""The wheel, and the runtime as a vehicle installs it: alone in a fresh venv (no torch, no extras), from the
+runtime's lock, from its lowest allowed versions, and offline from a wheelhouse; each plans on the shipped
+default bundle what the development environment plans.
 
+LINKVLA_RUNTIME_LOCK names another runtime resolution to test in place of requirements-runtime.lock: `make
+test-latest` passes the newest one.
+"""
+
+import json
+import os
+import re
 import subprocess
 import sys
 import venv
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+PROBE = Path(__file__).with_name("runtime_probe.py")
+LOCKS = {"locked": Path(os.environ.get("LINKVLA_RUNTIME_LOCK", ROOT / "requirements-runtime.lock")).resolve(),
+         "lowest": ROOT / "requirements-runtime-lowest.lock"}
+GOLDEN_C2F_MEAN_M = 0.5  # the bundle's own bound on waypoint deviation from PyTorch (export/check.py)
 
 
 def _run(cmd, **kw) -> subprocess.CompletedProcess:
@@ -17,21 +31,42 @@ def _run(cmd, **kw) -> subprocess.CompletedProcess:
     return out
 
 
+def _build_wheel(out: Path) -> subprocess.CompletedProcess:
+    # PYTHONDONTWRITEBYTECODE, set on some machines, makes distutils say it skips byte-compiling: not ours to judge
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return _run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", out, ROOT], env=env)
+
+
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory) -> Path:
+def built(tmp_path_factory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("dist")
-    _run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", out, ROOT])
+    log = _build_wheel(out)
     (whl,) = out.glob("linkvla_edge-*.whl")
-    return whl
+    return whl, log.stdout + log.stderr
 
 
-def test_wheel_maps_the_top_level_folders_onto_linkvla(wheel):
+@pytest.fixture(scope="module")
+def here() -> dict:
+    """The probe in this environment: the development lock's tokenizers 0.x, numpy and onnxruntime."""
+    sys.path.insert(0, str(PROBE.parent))
+    try:
+        from runtime_probe import probe
+    finally:
+        sys.path.remove(str(PROBE.parent))
+    return probe()
+
+
+def test_wheel_maps_the_top_level_folders_onto_linkvla(built):
+    wheel, _ = built
     names = set(zipfile.ZipFile(wheel).namelist())
+    bundle = json.loads((ROOT / "core" / "assets" / "default-bundle" / "bundle.json").read_text())
     for module in ("linkvla/__init__.py", "linkvla/core/codebook.py", "linkvla/export/model.py",
                    "linkvla/bridge/__init__.py", "linkvla/core/assets/tiny-tokenizer.json", "linkvla/sim/scene.py",
                    "linkvla/train/loop.py", "linkvla/core/assets/default/model.safetensors",
                    "linkvla/core/assets/default/linkvla.json", "linkvla/core/assets/default/tokenizer.json",
-                   "linkvla/bridge/assets/linkvla.dbc"):
+                   "linkvla/bridge/assets/linkvla.dbc", "linkvla/bridge/assets/zenoh-secure.json5",
+                   "linkvla/core/assets/default-bundle/bundle.json",
+                   *(f"linkvla/core/assets/default-bundle/{f}" for f in bundle["files"])):
         assert module in names
     assert not any(n.startswith(("core/", "export/", "runtime/", "bridge/", "sim/", "train/", "tests/")) for n in names)
     metadata = next(n for n in names if n.endswith("METADATA"))
@@ -40,28 +75,53 @@ def test_wheel_maps_the_top_level_folders_onto_linkvla(wheel):
     assert not any("torch" in line for line in core), core
 
 
-def test_runtime_imports_in_a_fresh_venv_without_torch(wheel, tmp_path):
-    env = tmp_path / "venv"
-    venv.create(env, with_pip=True)
-    py = env / "bin" / "python"
-    _run([py, "-m", "pip", "install", "-q", wheel])
-    probe = (
-        "import sys, numpy as np\n"
-        "import linkvla.runtime as rt\n"
-        "cb = rt.ActionCodebook()\n"
-        "assert len(cb) == 5656 and cb.decode(cb.encode(np.zeros((1, 2)))).tolist() == [[0.0, 0.0]]\n"
-        "import linkvla.sim as sim\n"
-        "from linkvla.core.embedded import default_weights_id\n"
-        "from linkvla.runtime.cache import default_bundle_dir\n"
-        "s = sim.sample_scene(1, 'stop')\n"
-        "assert sim.render(s).shape == (512, 1024, 3) and len(default_weights_id()) == 12\n"
-        "assert default_bundle_dir().name.endswith(default_weights_id())\n"
-        "assert 'torch' not in sys.modules\n"
-        "try:\n"
-        "    import torch\n"
-        "except ImportError:\n"
-        "    print('no torch')\n"
-    )
+def test_the_build_warns_of_nothing(built):
+    _, log = built
+    assert not re.findall(r".*[Ww]arning.*", log)
+
+
+def _runtime_venv(path: Path, wheel: Path, *requirements: str) -> Path:
+    """A fresh venv with the runtime's requirements and the wheel (without its dependencies), and its Python."""
+    venv.create(path, with_pip=True)
+    py = path / "bin" / "python"
+    if requirements:
+        _run([py, "-m", "pip", "install", "-q", *requirements])
+    _run([py, "-m", "pip", "install", "-q", "--no-deps", wheel])
+    return py
+
+
+def _same_plans(there: dict, here: dict) -> None:
+    assert not there["torch_installed"] and not there["torch_imported"]
+    assert [s["instruction"] for s in there["scenes"]] == [s["instruction"] for s in here["scenes"]]
+    for a, b in zip(there["scenes"], here["scenes"], strict=True):
+        assert a["prompt_ids"] == b["prompt_ids"], (there["tokenizers"], here["tokenizers"])  # the tokenizer's contract
+        for kind in ("c2f", "ar"):
+            deviation = np.linalg.norm(np.subtract(a[f"{kind}_path"], b[f"{kind}_path"]), axis=-1).mean()
+            assert deviation <= GOLDEN_C2F_MEAN_M and a[f"{kind}_valid"] == b[f"{kind}_valid"], (kind, deviation)
+        assert a["caption"], "no caption"
+
+
+@pytest.mark.parametrize("lock", sorted(LOCKS))
+def test_the_runtime_alone_plans_on_the_shipped_default_without_torch(built, here, tmp_path, lock):
+    """The vehicle's install: the runtime's dependencies at a lock's versions (tokenizers 1.x in today's lock,
+    0.x in the lowest), the wheel, no extras; it plans with no bundle given, so on the shipped default."""
+    py = _runtime_venv(tmp_path / "venv", built[0], "--require-hashes", "--no-deps", "-r", LOCKS[lock])
     # run outside the source tree: there the repository's own linkvla/ folder would shadow the wheel
-    out = _run([py, "-c", probe], cwd=tmp_path)
-    assert out.stdout.strip() == "no torch"
+    there = json.loads(_run([py, PROBE], cwd=tmp_path).stdout)
+    assert Path(there["bundle"]).is_relative_to(tmp_path / "venv")  # the wheel's own bundle, not the checkout's
+    _same_plans(there, here)
+    frame = tmp_path / "frame.png"
+    _run([py, "-c", f"import cv2; from linkvla.sim.render import road_frame; cv2.imwrite({str(frame)!r}, road_frame(0.0))"], cwd=tmp_path)
+    plan = json.loads(_run([tmp_path / "venv" / "bin" / "linkvla-run", "--image", frame], cwd=tmp_path).stdout)
+    assert plan["valid"] and len(plan["path"]) == 20 and len(plan["speed_waypoints"]) == 10
+
+
+def test_the_wheelhouse_installs_with_no_index_and_plans(here, tmp_path):
+    house = tmp_path / "wheelhouse"
+    _run([sys.executable, ROOT / "tools" / "wheelhouse.py", "--lock", LOCKS["locked"], "-o", house], cwd=tmp_path)
+    assert (house / "bundle" / "bundle.json").is_file() and len(list(house.glob("linkvla_edge-*.whl"))) == 1
+    # --isolated: no pip.conf and no PIP_* variables, so no index or other folder than the wheelhouse is seen
+    py = tmp_path / "venv" / "bin" / "python"
+    venv.create(py.parents[1], with_pip=True)
+    _run([py, "-m", "pip", "--isolated", "install", "-q", "--no-index", "--find-links", house, "linkvla-edge"])
+    _same_plans(json.loads(_run([py, PROBE, house / "bundle"], cwd=tmp_path).stdout), here)
