@@ -3,8 +3,13 @@
 A recording is a rosbag2 bag as `ros2 bag record -s mcap -o DRIVE` lays it out: the directory DRIVE with
 `metadata.yaml` and the MCAP file `DRIVE.mcap` (rosbag2 bag format 8: ROS 2 Iron and later read it). Foxglove opens the .mcap file; rosbag2
 and rosbags open the directory. Messages are CDR with ROS 2 Humble's definitions embedded in the file, so a
-reader needs no ROS installation. Replaying reads this toolkit's recordings and any rosbag2 recording with
-a sensor_msgs/CompressedImage topic.
+reader needs no ROS installation.
+
+What arrived as a ROS message (the service with --ros2) is recorded as it arrived: its topic, its type, its
+bytes, at its receive time; so is every message the node publishes. What arrived otherwise (a JPEG on a
+zenoh key, a file, a command-line input) is written as the ROS message that carries it (TOPICS). Replaying
+reads this toolkit's recordings and any rosbag2 recording with one sensor_msgs CompressedImage or Image
+topic (several: --camera-topic names one), and converts a raw Image when it replays it.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ CAN_TYPES = {
 }
 BAG_VERSION = 8
 BASE_LINK, CAMERA_FRAME = "base_link", "camera_front"
+CAMERA_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
 
 
 class RecordingError(ValueError):
@@ -74,15 +80,23 @@ class Recorder:
             self._writer.open()
         except WriterError as e:
             raise RecordingError(f"--record {self.path}: {e}; give a directory that does not exist yet") from None
-        self._conn = {name: self._writer.add_connection(topic, msgtype, typestore=self._ts)
-                      for name, (topic, msgtype) in TOPICS.items()}
-        self.counts = dict.fromkeys(TOPICS, 0)
+        self._conn: dict[tuple[str, str], object] = {}  # (topic, type) -> connection, added on its first message
+        self.counts: dict[str, int] = {}  # a TOPICS name, or the topic of a message recorded as it arrived
+
+    def _write(self, topic: str, msgtype: str, stamp_ns: int, data: bytes, counted_as: str) -> None:
+        with self._lock:
+            if (conn := self._conn.get((topic, msgtype))) is None:
+                conn = self._conn[topic, msgtype] = self._writer.add_connection(topic, msgtype, typestore=self._ts)
+            self._writer.write(conn, stamp_ns, data)
+            self.counts[counted_as] = self.counts.get(counted_as, 0) + 1
 
     def _put(self, name: str, stamp_ns: int, msg) -> None:
-        data = self._ts.serialize_cdr(msg, TOPICS[name][1])
-        with self._lock:
-            self._writer.write(self._conn[name], stamp_ns, data)
-            self.counts[name] += 1
+        topic, msgtype = TOPICS[name]
+        self._write(topic, msgtype, stamp_ns, self._ts.serialize_cdr(msg, msgtype), name)
+
+    def raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
+        """A ROS message as it was on the wire: its CDR bytes unchanged, at its receive (or publish) time."""
+        self._write(topic, msgtype, stamp_ns, data, topic)
 
     def _header(self, stamp_ns: int, frame_id: str):
         t = self._ts.types
@@ -97,15 +111,18 @@ class Recorder:
             orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))) for x, y in points]
         return t["nav_msgs/msg/Path"](header=header, poses=poses)
 
-    def frame(self, stamp_ns: int, image: np.ndarray, encoded: bytes | None, inputs: dict) -> None:
+    def frame(self, stamp_ns: int, image: np.ndarray, encoded: bytes | None, inputs: dict | None) -> None:
         """A camera frame (its JPEG / PNG bytes as received, else the image as lossless PNG) and the inputs
-        it is planned with: speed, target or command, instruction."""
+        it is planned with (speed, target or command, instruction), unless None: the service under --ros2
+        records inputs as they arrived, and the plan's JSON holds the ones it used."""
         t = self._ts.types
         fmt = "jpeg" if encoded is not None and encoded[:2] == b"\xff\xd8" else "png"
         if encoded is None or (fmt == "png" and encoded[:4] != b"\x89PNG"):
             encoded = cv2.imencode(".png", image)[1].tobytes()
         self._put("camera", stamp_ns, t["sensor_msgs/msg/CompressedImage"](
             header=self._header(stamp_ns, CAMERA_FRAME), format=fmt, data=np.frombuffer(encoded, np.uint8)))
+        if inputs is None:
+            return
         v3 = t["geometry_msgs/msg/Vector3"]
         self._put("speed", stamp_ns, t["geometry_msgs/msg/TwistStamped"](
             header=self._header(stamp_ns, BASE_LINK),
@@ -116,10 +133,13 @@ class Recorder:
             if inputs.get(name):
                 self._put(name, stamp_ns, t["std_msgs/msg/String"](data=inputs[name]))
 
-    def plan(self, stamp_ns: int, record: dict) -> None:
-        """The plan of the frame stamped `stamp_ns`: its path as nav_msgs/Path, all of it as JSON."""
-        self._put("plan", stamp_ns, self._path(stamp_ns, record["path"]))
-        self._put("plan_json", stamp_ns, self._ts.types["std_msgs/msg/String"](data=json.dumps({"stamp_ns": stamp_ns, **record})))
+    def plan(self, stamp_ns: int, record: dict, inputs: dict | None = None, path: bool = True) -> None:
+        """The plan of the frame stamped `stamp_ns`, as JSON with the inputs it was planned with, and its path as
+        nav_msgs/Path unless `path` is False (a ROS node's own Path is recorded as it published it)."""
+        if path:
+            self._put("plan", stamp_ns, self._path(stamp_ns, record["path"]))
+        body = {"stamp_ns": stamp_ns, **record, **({"inputs": inputs} if inputs is not None else {})}
+        self._put("plan_json", stamp_ns, self._ts.types["std_msgs/msg/String"](data=json.dumps(body)))
 
     def on_message_received(self, msg) -> None:
         """A CAN frame as sent (python-can Message), at its own timestamp."""
@@ -155,38 +175,39 @@ class RecordedFrame:
     log_ns: int = 0  # when the recording logged it
 
 
-def read_recording(path: str | Path, camera_topic: str = TOPICS["camera"][0]) -> Iterator[RecordedFrame]:
-    """The frames of a rosbag2 recording in time order, each with the latest inputs recorded at or before it
-    and the plan recorded for it. Topics of other types, and this toolkit's input topics where absent, are
-    left out (inputs then None: the caller's defaults apply)."""
+def read_recording(path: str | Path, camera_topic: str | None = None) -> Iterator[RecordedFrame]:
+    """The frames of a rosbag2 recording's camera topic in time order, each with the plan recorded for it and
+    the inputs that plan used (else the latest inputs recorded at or before the frame; None where the
+    recording has none: the caller's defaults apply). No camera_topic: the recording's one CompressedImage or
+    Image topic."""
     from rosbags.highlevel import AnyReader
     from rosbags.rosbag2.errors import ReaderError
 
     path = Path(path)
-    topics = {topic: name for name, (topic, _) in TOPICS.items()}
-    topics[camera_topic] = "camera"
     try:
         reader = AnyReader([path], default_typestore=typestore())
         reader.open()
     except (ReaderError, OSError) as e:
         raise RecordingError(f"--replay {path}: not a readable rosbag2 recording ({e})") from None
     try:
+        camera_topic = _camera_topic(path, reader.connections, camera_topic)
+        plans = {}  # frame stamp -> plan: a plan's log time may come before its frame's (other clocks)
+        plan_conns = [c for c in reader.connections if (c.topic, c.msgtype) == TOPICS["plan_json"]]
+        for conn, _, raw in reader.messages(connections=plan_conns) if plan_conns else ():  # [] would be every topic
+            record = json.loads(reader.deserialize(raw, conn.msgtype).data)
+            plans[record.get("stamp_ns")] = record
+        topics = {topic: name for name, (topic, _) in TOPICS.items() if name in ("speed", "target", "command", "instruction")}
+        topics[camera_topic] = "camera"
         conns = [c for c in reader.connections if c.topic in topics]
-        cams = [c for c in conns if topics[c.topic] == "camera"]
-        if not cams or cams[0].msgtype != "sensor_msgs/msg/CompressedImage":
-            have = sorted(f"{c.topic} ({c.msgtype})" for c in reader.connections)
-            raise RecordingError(f"--replay {path}: no sensor_msgs/msg/CompressedImage topic {camera_topic}; it has "
-                                 f"{have}; choose one with --camera-topic")
         inputs: dict = {"speed": None, "target": None, "command": None, "instruction": None}
-        pending: RecordedFrame | None = None  # held until the messages of its log time (its plan) have been read
+        pending: RecordedFrame | None = None  # held until the inputs of its log time have been read
         for conn, stamp, raw in reader.messages(connections=conns):
             if pending is not None and stamp > pending.log_ns:
-                yield pending
+                yield _with_plan(pending, plans)
                 pending = None
             name, msg = topics[conn.topic], reader.deserialize(raw, conn.msgtype)
             if name == "camera":
-                image = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_COLOR)
-                if image is not None:  # a corrupt frame in a foreign recording: skipped, as the service drops it
+                if (image := _camera_image(msg, conn.msgtype)) is not None:  # a corrupt frame is skipped, as the service drops it
                     pending = RecordedFrame(_stamp(msg.header, stamp), image, dict(inputs), log_ns=stamp)
             elif name == "speed":
                 inputs["speed"] = float(msg.twist.linear.x)
@@ -197,16 +218,48 @@ def read_recording(path: str | Path, camera_topic: str = TOPICS["camera"][0]) ->
                 inputs[name] = msg.data or None
                 if name == "command":
                     inputs["target"] = None
-            elif name == "plan_json" and pending is not None:
-                record = json.loads(msg.data)
-                if record.get("stamp_ns") == pending.stamp_ns:
-                    pending.plan = record
-            if pending is not None and name in ("speed", "target", "command", "instruction"):
+            if pending is not None and name != "camera":
                 pending.inputs = dict(inputs)  # recorded with the frame, at its time
         if pending is not None:
-            yield pending
+            yield _with_plan(pending, plans)
     finally:
         reader.close()
+
+
+def _camera_topic(path: Path, connections, wanted: str | None) -> str:
+    cameras = sorted({(c.topic, c.msgtype) for c in connections if c.msgtype in CAMERA_TYPES})
+    if wanted is not None:
+        if wanted in (topic for topic, _ in cameras):
+            return wanted
+        have = sorted(f"{c.topic} ({c.msgtype})" for c in connections)
+        raise RecordingError(f"--replay {path}: no {' or '.join(CAMERA_TYPES)} topic {wanted}; it has {have}")
+    if len({topic for topic, _ in cameras}) == 1:
+        return cameras[0][0]
+    if not cameras:
+        have = sorted(f"{c.topic} ({c.msgtype})" for c in connections)
+        raise RecordingError(f"--replay {path}: no {' or '.join(CAMERA_TYPES)} topic to plan on; it has {have}")
+    raise RecordingError(f"--replay {path}: it has {len(cameras)} camera topics, "
+                         f"{', '.join(f'{t} ({m})' for t, m in cameras)}: choose one with --camera-topic")
+
+
+def _camera_image(msg, msgtype: str) -> np.ndarray | None:
+    """The BGR image of a recorded camera message, or None where it does not decode."""
+    if msgtype == "sensor_msgs/msg/Image":
+        from .payloads import MalformedPayload
+        from .ros2 import image_to_bgr
+
+        try:
+            return image_to_bgr(msg)
+        except MalformedPayload:
+            return None
+    return cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def _with_plan(frame: RecordedFrame, plans: dict) -> RecordedFrame:
+    frame.plan = plans.get(frame.stamp_ns)
+    if frame.plan is not None and frame.plan.get("inputs") is not None:
+        frame.inputs = dict(frame.plan["inputs"])  # what it was planned with, wherever those inputs came from
+    return frame
 
 
 def _stamp(header, fallback_ns: int) -> int:

@@ -4,8 +4,9 @@ rmw_zenoh (ROS 2 Jazzy and later) maps each ROS entity onto zenoh as written dow
 sources (rmw_zenoh_cpp/src/detail/liveliness_utils.cpp, attachment_helpers.cpp, qos.cpp):
 - data on `<domain>/<topic without its outer slashes>/<pkg>::msg::dds_::<Type>_/<type hash>`, CDR with its
   encapsulation header; the type hash is RIHS01 of the message definition (rosbags computes it);
-- every sample with an attachment, zenoh's own serialization of (int64 sequence number, int64 source
-  timestamp in ns, 16-byte publisher gid): 32 bytes, little-endian;
+- every sample with an attachment, zenoh's own serializer (zenoh.ext) on (int64 sequence number, int64 source
+  timestamp in ns, the 16-byte publisher gid as a byte sequence): 8 + 8 + 1 (the length, LEB128) + 16 = 33
+  bytes, little-endian (attachment_helpers.cpp, AttachmentData::serialize_to_zbytes);
 - liveliness tokens for discovery: `@ros2_lv/<domain>/<zid>/<node id>/<entity id>/<NN|MP|MS>/<enclave>/
   <namespace>/<node>[/<topic>/<type>/<hash>/<qos>]`, names with '/' mangled to '%', QoS as
   `reliability:durability:history,depth:deadline s,ns:lifespan s,ns:liveliness,lease s,ns`, each field
@@ -16,9 +17,9 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +27,8 @@ import numpy as np
 from . import payloads
 
 ADMIN_SPACE = "@ros2_lv"
-ATTACHMENT = struct.Struct("<qq16s")  # sequence number, source timestamp (ns), gid
+GID_SIZE = 16  # RMW_GID_STORAGE_SIZE (rmw/types.h) since ROS 2 Iron
+ATTACHMENT_SIZE = 8 + 8 + 1 + GID_SIZE  # what zenoh's serializer makes of (int64, int64, 16-byte sequence)
 # rmw_zenoh's defaults (qos.cpp); a field equal to them is left empty in the token.
 RELIABLE, BEST_EFFORT, VOLATILE, KEEP_LAST = 1, 2, 2, 1
 DEFAULT_QOS = {"reliability": RELIABLE, "durability": VOLATILE, "history": KEEP_LAST, "depth": 42}
@@ -75,14 +77,55 @@ def data_key(domain: int, topic: str, msgtype: str, type_hash: str) -> str:
     return f"{domain}/{topic.strip('/')}/{dds_type(msgtype)}/{type_hash}"
 
 
+def entity_token(domain: int, zid: str, node_id: int, entity_id: int, kind: str, namespace: str, node: str,
+                 topic: str | None = None, msgtype: str | None = None, type_hash: str | None = None,
+                 qos: dict | None = None, enclave: str = "/") -> str:
+    """A liveliness token: a node's (kind NN, entity_id = node_id), or a publisher's (MP) or subscription's (MS)
+    with its absolute topic, type, type hash and QoS (liveliness_utils.cpp, Entity::keyexpr)."""
+    parts = [ADMIN_SPACE, str(domain), zid, str(node_id), str(entity_id), kind, mangle(enclave), mangle(namespace),
+             mangle(node)]
+    if topic is not None:
+        parts += [mangle(topic), dds_type(msgtype), type_hash, qos_string(qos)]
+    return "/".join(parts)
+
+
+def write_attachment(seq: int, source_timestamp_ns: int, gid: bytes) -> bytes:
+    """The attachment rmw_zenoh puts on every sample, written by zenoh's own serializer."""
+    from zenoh.ext import Int64, z_serialize
+
+    return z_serialize((Int64(seq), Int64(source_timestamp_ns), bytes(gid))).to_bytes()
+
+
+def read_attachment(data: bytes) -> tuple[int, int, bytes]:
+    """(sequence number, source timestamp ns, gid) of a ROS publisher's attachment, or MalformedPayload saying
+    what was expected (an older 32-byte attachment without the gid's length is one)."""
+    import zenoh
+    from zenoh.ext import Int64, ZDeserializeError, z_deserialize
+
+    expected = (f"expected rmw_zenoh's {ATTACHMENT_SIZE}-byte attachment (int64 sequence number, int64 source "
+                f"timestamp, {GID_SIZE}-byte gid, in zenoh's serialization)")
+    try:
+        seq, stamp, gid = z_deserialize(tuple[Int64, Int64, bytes], zenoh.ZBytes(data))
+    except ZDeserializeError:
+        raise payloads.MalformedPayload(f"attachment of {len(data)} bytes does not deserialize: {expected}") from None
+    if len(gid) != GID_SIZE or len(data) != ATTACHMENT_SIZE:  # zenoh's deserializer leaves trailing bytes unread
+        raise payloads.MalformedPayload(f"attachment of {len(data)} bytes with a {len(gid)}-byte gid: {expected}")
+    return int(seq), int(stamp), bytes(gid)
+
+
+# tap(topic, message type, time ns, CDR bytes): each message the node receives (well-formed) or publishes
+Tap = Callable[[str, str, int, bytes], None]
+
+
 class Ros2Node:
     """Tokens, typed publishers with attachments, and typed subscriptions that feed the service's inputs."""
 
     def __init__(self, session, *, domain: int = 0, namespace: str = "/", name: str = "linkvla",
-                 topics: RosTopics = RosTopics()):
+                 topics: RosTopics = RosTopics(), tap: Tap | None = None):
         from rosbags.typesys import Stores, get_typestore
 
         self.session, self.domain, self.namespace, self.name, self.topics = session, domain, namespace, name, topics
+        self.tap = tap  # the recorder's: messages as they were on the wire
         self.ts = get_typestore(Stores.ROS2_JAZZY)
         self.zid = str(session.info.zid())
         self._ids = itertools.count(1)
@@ -94,11 +137,8 @@ class Ros2Node:
     # ---- names ---------------------------------------------------------------------------------------
     def _entity(self, kind: str, entity_id: int, topic: str | None = None, msgtype: str | None = None,
                 qos: dict | None = None) -> str:
-        parts = [ADMIN_SPACE, str(self.domain), self.zid, str(self.node_id), str(entity_id), kind, mangle("/"),
-                 mangle(self.namespace), mangle(self.name)]
-        if topic is not None:
-            parts += [mangle(topic), dds_type(msgtype), self.ts.hash_rihs01(msgtype), qos_string(qos)]
-        return "/".join(parts)
+        return entity_token(self.domain, self.zid, self.node_id, entity_id, kind, self.namespace, self.name, topic,
+                            msgtype, None if msgtype is None else self.ts.hash_rihs01(msgtype), qos)
 
     def _token(self, key: str) -> None:
         self._tokens.append(self.session.liveliness().declare_token(key))
@@ -117,22 +157,34 @@ class Ros2Node:
         with self._lock:
             p["seq"] += 1
             seq = p["seq"]
-        data = bytes(self.ts.serialize_cdr(msg, p["type"]))
-        p["pub"].put(data, attachment=ATTACHMENT.pack(seq, time.time_ns(), p["gid"]))
+        data, now = bytes(self.ts.serialize_cdr(msg, p["type"])), time.time_ns()
+        p["pub"].put(data, attachment=write_attachment(seq, now, p["gid"]))
+        if self.tap is not None:
+            self.tap(p["topic"], p["type"], now, data)
 
     # ---- subscribing ---------------------------------------------------------------------------------
     def subscribe(self, topic: str, msgtype: str, callback, qos: dict = DEFAULT_QOS) -> None:
-        """callback(message, payload bytes); any type hash (Humble publishes TypeHashNotSupported)."""
+        """callback(message, payload bytes, error); any type hash (Humble publishes TypeHashNotSupported). A
+        sample whose attachment is not rmw_zenoh's, or whose CDR is not a `msgtype`, comes with message None
+        and the error; one without an attachment (a plain zenoh put on the key) is taken."""
         topic = full_name(self.namespace, topic)
         key = f"{self.domain}/{topic.strip('/')}/{dds_type(msgtype)}/*"
 
         def on_sample(sample):
-            payload = sample.payload.to_bytes()
+            payload, received = sample.payload.to_bytes(), time.time_ns()
+            try:
+                if sample.attachment is not None:
+                    read_attachment(sample.attachment.to_bytes())
+            except payloads.MalformedPayload as e:
+                callback(None, payload, f"{topic}: {e}")
+                return
             try:
                 msg = self.ts.deserialize_cdr(payload, msgtype)
             except Exception as e:  # noqa: BLE001 - rosbags raises assorted errors on a malformed CDR
                 callback(None, payload, f"{topic}: not a {msgtype} ({type(e).__name__}: {e})")
                 return
+            if self.tap is not None:
+                self.tap(topic, msgtype, received, payload)
             callback(msg, payload, None)
 
         self._subs.append(self.session.declare_subscriber(key, on_sample))

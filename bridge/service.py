@@ -92,7 +92,8 @@ class PlanService:
                  cot: bool = False, initial: InitialState = NO_INPUTS_YET, recorder=None, ros2=None):
         self.engine, self.session, self.keys, self.sender, self.plan_kind = engine, session, keys, sender, plan
         self.cot = cot
-        self.recorder = recorder  # bridge/recording.Recorder: each planned frame, its inputs and its plan
+        self.recorder = recorder  # bridge/recording.Recorder: each planned frame, its inputs and its plan; under
+        # --ros2 also every ROS message as it arrived and as the node published it
         self.ros2_options = ros2  # bridge/config.Ros2Options: also a ROS 2 node under rmw_zenoh
         self.ros = None
         self.counters = Counters()
@@ -142,7 +143,8 @@ class PlanService:
         from . import ros2
 
         o = self.ros2_options
-        node = self.ros = ros2.Ros2Node(self.session, domain=o.domain, namespace=o.namespace)
+        node = self.ros = ros2.Ros2Node(self.session, domain=o.domain, namespace=o.namespace,
+                                        tap=self.recorder.raw if self.recorder is not None else None)
         t = node.topics
         node.advertise("plan", t.plan, "nav_msgs/msg/Path")
         node.advertise("speed_profile", t.speed_profile, "nav_msgs/msg/Path")
@@ -152,14 +154,14 @@ class PlanService:
             if error:
                 self._malformed(error)
             else:
-                self._deliver(payload, None)  # decode_frame reads the CDR CompressedImage itself
+                self._deliver(payload, None, from_ros=True)  # decode_frame reads the CDR CompressedImage itself
 
         def on_image(msg, payload, error):
             try:
                 if error:
                     raise payloads.MalformedPayload(error)
                 stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-                self._deliver(payloads.encode_raw(ros2.image_to_bgr(msg), 0, stamp), None)
+                self._deliver(payloads.encode_raw(ros2.image_to_bgr(msg), 0, stamp), None, from_ros=True)
             except payloads.MalformedPayload as e:
                 self._malformed(f"{t.camera_raw}: {e}")
 
@@ -212,13 +214,14 @@ class PlanService:
     def _on_frame(self, sample) -> None:
         self._deliver(sample.payload.to_bytes(), sample.attachment.to_bytes() if sample.attachment is not None else None)
 
-    def _deliver(self, payload: bytes, attachment: bytes | None) -> None:
-        """A frame into the one-slot mailbox: a frame still waiting there is replaced and counted as dropped."""
+    def _deliver(self, payload: bytes, attachment: bytes | None, from_ros: bool = False) -> None:
+        """A frame into the one-slot mailbox: a frame still waiting there is replaced and counted as dropped.
+        from_ros: it came as a ROS message, which the recorder (if any) already holds as it arrived."""
         with self._cond:
             self.counters.frames_in += 1
             if self._mailbox is not None:
                 self.counters.frames_dropped += 1
-            self._mailbox = (payload, attachment, time.monotonic(), time.time_ns())
+            self._mailbox = (payload, attachment, time.monotonic(), time.time_ns(), from_ros)
             self._cond.notify()
 
     def _on_sample(self, sample) -> None:
@@ -281,12 +284,12 @@ class PlanService:
                     self._cond.wait(timeout=0.5)
                 if self._stop.is_set():
                     return
-                payload, attachment, arrived, arrived_ns = self._mailbox
+                payload, attachment, arrived, arrived_ns, from_ros = self._mailbox
                 self._mailbox = None
                 inputs = dict(self._inputs)
-            self._plan_one(payload, attachment, arrived, arrived_ns, inputs)
+            self._plan_one(payload, attachment, arrived, arrived_ns, inputs, from_ros)
 
-    def _plan_one(self, payload, attachment, arrived, arrived_ns, inputs) -> None:
+    def _plan_one(self, payload, attachment, arrived, arrived_ns, inputs, from_ros=False) -> None:
         try:
             frame = payloads.decode_frame(payload, attachment)
         except payloads.MalformedPayload as e:
@@ -320,8 +323,11 @@ class PlanService:
             self.ros.publish("speed_profile", self.ros.path(stamp, record["speed_waypoints"], dt_ns=int(SPEED_INTERVAL_S * 1e9)))
         if self.recorder is not None:  # after publishing: recording never delays a plan
             stamp = record["frame_stamp_ns"]
-            self.recorder.frame(stamp, frame.image, payload if frame.kind in ("jpeg", "png") else None, inputs)
-            self.recorder.plan(stamp, record)
+            if not from_ros:
+                # under --ros2 the inputs' ROS topics hold them as they arrived; the plan's JSON, the ones used
+                self.recorder.frame(stamp, frame.image, payload if frame.kind in ("jpeg", "png") else None,
+                                    inputs if self.ros is None else None)
+            self.recorder.plan(stamp, record, inputs, path=self.ros is None)
         if self.sender is not None:
             self._trajectory_id = (self._trajectory_id + 1) % 256
             self.sender.submit(PlanFrameInput(

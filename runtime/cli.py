@@ -37,11 +37,11 @@ FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; 
 
 def replayed(args) -> Iterator[FrameIn]:
     """A recording's frames, paced at --rate times the recorded speed (max: as fast as they plan)."""
-    from linkvla.bridge.recording import TOPICS, RecordingError, read_recording
+    from linkvla.bridge.recording import RecordingError, read_recording
 
     try:
         start = first = None
-        for i, f in enumerate(read_recording(args.replay, args.camera_topic or TOPICS["camera"][0])):
+        for i, f in enumerate(read_recording(args.replay, args.camera_topic)):
             if args.rate != "max":
                 start, first = (start or time.monotonic()), (first if first is not None else f.stamp_ns)
                 time.sleep(max(0.0, start + (f.stamp_ns - first) / 1e9 / args.rate - time.monotonic()))
@@ -100,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=_rate, default=None, metavar="R|max",
                    help="--replay at R times the recorded speed (default 1.0), or max: as fast as it plans")
     p.add_argument("--camera-topic", default=None, metavar="TOPIC",
-                   help="--replay: the CompressedImage topic (default this toolkit's /linkvla/camera/image/compressed)")
+                   help="--replay: the camera topic, CompressedImage or Image (default: the recording's one camera topic)")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
     p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime",
@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
                         compared.append(record["replay"])
                     if recorder is not None:
                         recorder.frame(stamp, frame, f.encoded, inputs)
-                        recorder.plan(stamp, record)
+                        recorder.plan(stamp, record, inputs)
                 if args.overlay and trajectory is None:
                     cv2.imwrite(str(args.overlay / f"{Path(name).stem.replace('#', '_')}.png"),
                                 draw(frame, plan, engine.bundle.image["camera"]))
@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
             sink.close()
         if recorder is not None:
             recorder.close()
-            print(f"linkvla-run: recorded {args.record} ({recorder.counts['camera']} frames)", file=sys.stderr)
+            print(f"linkvla-run: recorded {args.record} ({recorder.counts.get('camera', 0)} frames)", file=sys.stderr)
     return 1 if failed else 0
 
 

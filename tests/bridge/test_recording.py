@@ -80,13 +80,14 @@ def test_a_recorded_run_opens_in_both_readers_and_replays_to_the_same_plans(bund
     assert [r["tokens"] for r in _lines(capsys)[0]] != [r["tokens"] for r in planned]
 
 
-def test_a_foreign_recording_replays_from_its_camera_topic(bundles, tmp_path, capsys):
+def _foreign_bag(path, camera_topics):
+    """A recording of another stack: JPEG frames on its own camera topics, a speed of a type not read here."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    ts, bag = typestore(), tmp_path / "autoware"
+    ts = typestore()
     t = ts.types
-    with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        cam = w.add_connection("/sensing/camera/front/image_raw/compressed", "sensor_msgs/msg/CompressedImage", typestore=ts)
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        cams = [w.add_connection(topic, "sensor_msgs/msg/CompressedImage", typestore=ts) for topic in camera_topics]
         w.add_connection("/vehicle/status/velocity_status", "std_msgs/msg/Float32", typestore=ts)
         for k in range(2):
             stamp = 1_700_000_000_000_000_000 + k * 100_000_000
@@ -94,14 +95,31 @@ def test_a_foreign_recording_replays_from_its_camera_topic(bundles, tmp_path, ca
                                               frame_id="camera")
             data = np.frombuffer(cv2.imencode(".jpg", road_frame(0.002 * k))[1].tobytes(), np.uint8)
             msg = t["sensor_msgs/msg/CompressedImage"](header=header, format="jpeg", data=data)
-            w.write(cam, stamp, ts.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
-    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--rate", "max"]) == 2
-    assert "no sensor_msgs/msg/CompressedImage topic /linkvla/camera/image/compressed" in capsys.readouterr().err
-    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--camera-topic",
-                     "/sensing/camera/front/image_raw/compressed", "--rate", "10", "--speed", "4"]) == 0
+            for cam in cams:
+                w.write(cam, stamp, ts.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
+    return path
+
+
+def test_a_foreign_recording_replays_from_its_one_camera_topic(bundles, tmp_path, capsys):
+    bag = _foreign_bag(tmp_path / "autoware", ["/sensing/camera/front/image_raw/compressed"])
+    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--rate", "10", "--speed", "4"]) == 0
     lines, err = _lines(capsys)
     assert [r["stamp_ns"] for r in lines] == [1_700_000_000_000_000_000, 1_700_000_000_100_000_000]
     assert all(len(r["tokens"]) == 30 and "replay" not in r for r in lines)  # nothing recorded to compare with
+    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--camera-topic", "/front"]) == 2
+    err = capsys.readouterr().err
+    assert "no sensor_msgs/msg/CompressedImage or sensor_msgs/msg/Image topic /front" in err
+    assert "/sensing/camera/front/image_raw/compressed (sensor_msgs/msg/CompressedImage)" in err
+
+
+def test_a_recording_with_several_camera_topics_asks_which_to_replay(bundles, tmp_path, capsys):
+    topics = ["/sensing/camera/front/image_raw/compressed", "/sensing/camera/rear/image_raw/compressed"]
+    bag = _foreign_bag(tmp_path / "two", topics)
+    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--rate", "max"]) == 2
+    err = capsys.readouterr().err
+    assert "2 camera topics" in err and all(t in err for t in topics) and "choose one with --camera-topic" in err
+    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--rate", "max", "--camera-topic", topics[1]]) == 0
+    assert len(_lines(capsys)[0]) == 2
 
 
 def test_can_frames_classic_and_fd_are_recorded_as_sent(tmp_path):

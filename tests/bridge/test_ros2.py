@@ -1,8 +1,13 @@
 """The service as a ROS 2 node under rmw_zenoh, against a test client that behaves as an rmw_zenoh node does:
-tokens, typed keys and attachments as the ros2/rmw_zenoh sources write them (docs/bridge.md, "ROS 2")."""
+tokens, typed keys and attachments as the ros2/rmw_zenoh sources write them (docs/bridge.md, "ROS 2").
+
+The oracles are not bridge/ros2.py: attachments are written and read with zenoh-python's own serializer
+(zenoh.ext), and keys, tokens and QoS strings are checked against rmw_zenoh's own examples, copied below as
+data with their source (docs/facts.md, "rmw_zenoh on the wire")."""
 
 import json
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -14,9 +19,29 @@ from linkvla.bridge import ros2
 from linkvla.sim.render import road_frame
 
 zenoh = pytest.importorskip("zenoh")
+from linkvla.bridge.payloads import MalformedPayload  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
+from zenoh.ext import Int64, z_deserialize, z_serialize  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_JAZZY)
+
+# ros2/rmw_zenoh, docs/design.md: "Topic and Service name mapping to Zenoh key expressions" and "Graph Cache",
+# the examples of demo_nodes_cpp's talker and listener, verbatim.
+RMW_ZENOH_KEY = "0/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+RMW_ZENOH_KEY_NAMESPACED = \
+    "0/robot1/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+RMW_ZENOH_LISTENER_NODE = "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/0/NN/%/%/listener"
+RMW_ZENOH_LISTENER_SUBSCRIPTION = (
+    "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/10/MS/%/%/listener/%chatter/std_msgs::msg::dds_::String_/"
+    "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,10:,:,:,,")
+RMW_ZENOH_TALKER_PUBLISHER = (
+    "@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/"
+    "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,7:,:,:,,")
+# rmw_zenoh_cpp/src/detail/attachment_helpers.cpp, AttachmentData::serialize_to_zbytes: zenoh::ext::Serializer on
+# the int64 sequence number, the int64 source timestamp and the std::array<uint8_t, 16> gid, which zenoh-cpp
+# writes as a sequence, its length in LEB128 first (include/zenoh/api/ext/serialization.hxx). For sequence
+# number 7, timestamp 123 and gid 00..0f:
+RMW_ZENOH_ATTACHMENT = bytes.fromhex("0700000000000000" "7b00000000000000" "10" "000102030405060708090a0b0c0d0e0f")
 
 
 def test_names_qos_and_type_hashes_as_rmw_zenoh_writes_them():
@@ -34,11 +59,36 @@ def test_names_qos_and_type_hashes_as_rmw_zenoh_writes_them():
     assert TS.hash_rihs01("std_msgs/msg/String") == "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
     assert TS.hash_rihs01("geometry_msgs/msg/Vector3") == \
         "RIHS01_cc12fe83e4c02719f1ce8070bfd14aecd40f75a96696a67a2a1f37f7dbb0765d"
-    # the attachment is zenoh's serialization of (int64, int64, 16 bytes): no lengths, little-endian
-    from zenoh.ext import Int64, UInt8, z_serialize
 
+
+def test_keys_and_tokens_are_the_ones_of_rmw_zenohs_own_examples():
+    string = TS.hash_rihs01("std_msgs/msg/String")
+    assert ros2.data_key(0, "/chatter", "std_msgs/msg/String", string) == RMW_ZENOH_KEY
+    assert ros2.data_key(0, "/robot1/chatter", "std_msgs/msg/String", string) == RMW_ZENOH_KEY_NAMESPACED
+    assert ros2.entity_token(2, "aac3178e146ba6f1fc6e6a4085e77f21", 0, 0, "NN", "/", "listener") == RMW_ZENOH_LISTENER_NODE
+    depth = lambda n: {**ros2.DEFAULT_QOS, "depth": n}  # noqa: E731 - rclcpp's reliable, volatile, keep-last default
+    assert ros2.entity_token(2, "aac3178e146ba6f1fc6e6a4085e77f21", 0, 10, "MS", "/", "listener", "/chatter",
+                             "std_msgs/msg/String", string, depth(10)) == RMW_ZENOH_LISTENER_SUBSCRIPTION
+    assert ros2.entity_token(2, "8b20917502ee955ac4476e0266340d5c", 0, 10, "MP", "/", "talker", "/chatter",
+                             "std_msgs/msg/String", string, depth(7)) == RMW_ZENOH_TALKER_PUBLISHER
+
+
+def test_the_attachment_is_rmw_zenohs_33_bytes_as_zenohs_own_serializer_writes_them():
     gid = bytes(range(16))
-    assert ros2.ATTACHMENT.pack(7, 123, gid) == z_serialize((Int64(7), Int64(123), tuple(UInt8(b) for b in gid))).to_bytes()
+    assert z_serialize((Int64(7), Int64(123), gid)).to_bytes() == RMW_ZENOH_ATTACHMENT  # the oracle reads the layout so too
+    assert ros2.write_attachment(7, 123, gid) == RMW_ZENOH_ATTACHMENT
+    assert ros2.read_attachment(z_serialize((Int64(-5), Int64(2**62), gid)).to_bytes()) == (-5, 2**62, gid)
+
+
+@pytest.mark.parametrize("data, message", [
+    (struct.pack("<qq16s", 7, 123, bytes(16)), "32 bytes with a 0-byte gid"),  # the layout before, without the gid's length
+    (RMW_ZENOH_ATTACHMENT[:12], "12 bytes does not deserialize"),
+    (RMW_ZENOH_ATTACHMENT + b"\0", "34 bytes"),
+    (RMW_ZENOH_ATTACHMENT[:16] + b"\x0f" + bytes(15), "15-byte gid"),
+])
+def test_an_attachment_that_is_not_rmw_zenohs_is_refused_saying_what_was_expected(data, message):
+    with pytest.raises(MalformedPayload, match=f"{message}.*expected rmw_zenoh's 33-byte attachment"):
+        ros2.read_attachment(data)
 
 
 def test_image_messages_become_bgr_frames():
@@ -75,9 +125,16 @@ def _header(stamp_ns):
                                     frame_id="camera")
 
 
+def _dds(msgtype):
+    """nav_msgs/msg/Path -> nav_msgs::msg::dds_::Path_, as in rmw_zenoh's examples above."""
+    pkg, kind, name = msgtype.split("/")
+    return f"{pkg}::{kind}::dds_::{name}_"
+
+
 class RmwZenohClient:
-    """What an rmw_zenoh node does on the wire: its node token, an MP token per publisher, an MS token per
-    subscription, typed keys, and the 32-byte attachment on every sample."""
+    """What an rmw_zenoh node does on the wire, written from rmw_zenoh's design document and zenoh.ext alone: its
+    node token, an MP token per publisher, an MS token per subscription, typed keys, and the 33-byte attachment
+    on every sample."""
 
     def __init__(self, session):
         self.s, self.zid, self.tokens, self.seq = session, str(session.info.zid()), [], 0
@@ -85,30 +142,56 @@ class RmwZenohClient:
         self.tokens.append(session.liveliness().declare_token(f"@ros2_lv/0/{self.zid}/1/1/NN/%/%/camera_driver"))
 
     def _entity(self, kind, n, topic, msgtype):
-        return (f"@ros2_lv/0/{self.zid}/1/{n}/{kind}/%/%/camera_driver/{ros2.mangle(topic)}/{ros2.dds_type(msgtype)}/"
+        return (f"@ros2_lv/0/{self.zid}/1/{n}/{kind}/%/%/camera_driver/{topic.replace('/', '%')}/{_dds(msgtype)}/"
                 f"{TS.hash_rihs01(msgtype)}/::,10:,:,:,,")
 
-    def publish(self, topic, msgtype, msg):
+    def publish(self, topic, msgtype, msg, attachment=None):
+        """Returns the CDR bytes sent. attachment: other bytes in place of rmw_zenoh's."""
         self.tokens.append(self.s.liveliness().declare_token(self._entity("MP", 10 + len(self.tokens), topic, msgtype)))
         self.seq += 1
-        self.s.put(ros2.data_key(0, topic, msgtype, TS.hash_rihs01(msgtype)), bytes(TS.serialize_cdr(msg, msgtype)),
-                   attachment=ros2.ATTACHMENT.pack(self.seq, time.time_ns(), self.gid))
+        data = bytes(TS.serialize_cdr(msg, msgtype))
+        if attachment is None:
+            attachment = z_serialize((Int64(self.seq), Int64(time.time_ns()), self.gid)).to_bytes()
+        self.s.put(f"0/{topic.strip('/')}/{_dds(msgtype)}/{TS.hash_rihs01(msgtype)}", data, attachment=attachment)
+        return data
 
     def subscribe(self, topic, msgtype, out):
+        """Each sample into out as (attachment bytes, message)."""
         self.tokens.append(self.s.liveliness().declare_token(self._entity("MS", 10 + len(self.tokens), topic, msgtype)))
 
-        def on(sample):  # as rmw_zenoh's subscription: a sample without a valid attachment is not a ROS message
+        def on(sample):
             att = sample.attachment.to_bytes() if sample.attachment is not None else b""
-            if len(att) == ros2.ATTACHMENT.size:
-                out.append((ros2.ATTACHMENT.unpack(att), TS.deserialize_cdr(sample.payload.to_bytes(), msgtype)))
-        return self.s.declare_subscriber(f"0/{topic.strip('/')}/{ros2.dds_type(msgtype)}/*", on)
+            out.append((att, TS.deserialize_cdr(sample.payload.to_bytes(), msgtype)))
+        return self.s.declare_subscriber(f"0/{topic.strip('/')}/{_dds(msgtype)}/*", on)
 
 
-def test_the_service_is_a_ros2_node_that_plans_on_ros_frames(bundles, tmp_path, loopback):
+def _attachments(samples) -> list[tuple[int, int, bytes]]:
+    """Each sample's attachment as zenoh.ext reads (int64, int64, bytes), after checking it is 33 bytes."""
+    assert all(len(att) == 33 for att, _ in samples), sorted({len(att) for att, _ in samples})
+    return [z_deserialize(tuple[Int64, Int64, bytes], zenoh.ZBytes(att)) for att, _ in samples]
+
+
+def _bag(path) -> dict:
+    """(topic, type) -> the raw CDR of each message, as rosbags' reader gives them."""
+    from linkvla.bridge.recording import typestore
+    from rosbags.highlevel import AnyReader
+
+    out = {}
+    with AnyReader([path], default_typestore=typestore()) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault((conn.topic, conn.msgtype), []).append(bytes(raw))
+    return out
+
+
+def test_the_service_is_a_ros2_node_that_plans_on_ros_frames_and_records_what_arrived(bundles, tmp_path, loopback,
+                                                                                        capsys):
+    from linkvla.runtime.cli import main as run_main
+
     free_port, peer_config = loopback
-    port = free_port()
+    port, bag = free_port(), tmp_path / "drive"
     proc = subprocess.Popen([sys.executable, "-m", "linkvla.runtime.cli", str(bundles["int8"]), "--zenoh", "--ros2",
-                             "--vehicle-id", "ros", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
+                             "--vehicle-id", "ros", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
+                             "--record", str(bag)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     try:
         assert json.loads(proc.stdout.readline())["serving"] == "linkvla/ros"
@@ -134,39 +217,56 @@ def test_the_service_is_a_ros2_node_that_plans_on_ros_frames(bundles, tmp_path, 
         # inputs and a CompressedImage frame, as a ROS camera driver and a navigation node would send them
         T = TS.types
         v3 = T["geometry_msgs/msg/Vector3"]
-        client.publish("/linkvla/ego/twist", "geometry_msgs/msg/TwistStamped", T["geometry_msgs/msg/TwistStamped"](
-            header=_header(1), twist=T["geometry_msgs/msg/Twist"](linear=v3(x=7.5, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0))))
+
+        def twist(speed):
+            return T["geometry_msgs/msg/TwistStamped"](header=_header(1), twist=T["geometry_msgs/msg/Twist"](
+                linear=v3(x=speed, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0)))
+
+        sent = {"twist": client.publish("/linkvla/ego/twist", "geometry_msgs/msg/TwistStamped", twist(7.5))}
         time.sleep(0.3)
         stamp = 1_765_000_000_123_000_000
         jpeg = np.frombuffer(cv2.imencode(".jpg", road_frame(0.002))[1].tobytes(), np.uint8)
-        client.publish("/linkvla/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
-                       T["sensor_msgs/msg/CompressedImage"](header=_header(stamp), format="jpeg", data=jpeg))
+        sent["compressed"] = client.publish("/linkvla/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
+                                            T["sensor_msgs/msg/CompressedImage"](header=_header(stamp), format="jpeg", data=jpeg))
         assert _until(lambda: plans and profiles and json_plans)
-        (seq, source_ts, gid), path = plans[0]
+        (seq, source_ts, gid), = _attachments(plans)
         assert seq == 1 and abs(source_ts - time.time_ns()) < 60e9 and len(gid) == 16
+        path = plans[0][1]
         assert path.header.frame_id == "base_link" and len(path.poses) == 20
         assert path.header.stamp.sec * 10**9 + path.header.stamp.nanosec == stamp  # the camera frame's time
         np.testing.assert_allclose([[p.pose.position.x, -p.pose.position.y] for p in path.poses], json_plans[0]["path"],
                                    atol=1e-6)  # REP-103: y left
-        _, profile = profiles[0]
+        profile = profiles[0][1]
         assert [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec - stamp for p in profile.poses] == \
             [250_000_000 * (k + 1) for k in range(10)]
+        # a speed whose attachment is not rmw_zenoh's (the older 32 bytes) is counted as malformed and not applied
+        client.publish("/linkvla/ego/twist", "geometry_msgs/msg/TwistStamped", twist(3.0),
+                       attachment=struct.pack("<qq16s", 9, time.time_ns(), client.gid))
+
+        def status():
+            return json.loads(list(session.get("linkvla/ros/status", timeout=2.0))[0].ok.payload.to_bytes())
+
+        assert _until(lambda: status()["malformed"] == 1)
+        assert "attachment of 32 bytes" in status()["last_error"] and status()["inputs"]["speed"] == 7.5
         # a raw sensor_msgs/Image (rgb8) plans too
         rgb = cv2.cvtColor(road_frame(0.001), cv2.COLOR_BGR2RGB)
-        client.publish("/linkvla/camera/image", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
+        sent["image"] = client.publish("/linkvla/camera/image", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
             header=_header(stamp + 10**8), height=rgb.shape[0], width=rgb.shape[1], encoding="rgb8", is_bigendian=0,
             step=rgb.shape[1] * 3, data=rgb.reshape(-1)))
-        assert _until(lambda: len(plans) >= 2)
-        assert plans[1][0][0] == 2 and plans[1][0][2] == gid  # the next sequence number, the same publisher
+        assert _until(lambda: len(plans) >= 2 and len(profiles) >= 2)
+
         # /diagnostics is periodic (1 Hz) and on another key than the plans: the one received last may have been
         # sent before the second plan, so wait for one that counts it
-        def status():
+        def diagnosed():
             return {kv.key: kv.value for kv in diags[-1][1].status[0].values} if diags else {}
 
-        assert _until(lambda: int(status().get("plans_out", 0)) >= 2)
-        assert status()["health"] == "ok"
-        query = list(session.get("linkvla/ros/status", timeout=2.0))
-        assert json.loads(query[0].ok.payload.to_bytes())["inputs"]["speed"] == 7.5  # the ROS speed was applied
+        assert _until(lambda: int(diagnosed().get("plans_out", 0)) >= 2)
+        assert diagnosed()["health"] == "ok"
+        # every sample of every publisher carries rmw_zenoh's attachment; each publisher counts its own samples
+        for samples in (plans, profiles, diags):
+            seqs = [a[0] for a in _attachments(samples)]
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), seqs
+        assert len({a[2] for samples in (plans, profiles, diags) for a in _attachments(samples)}) == 3  # three gids
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
         assert proc.returncode == 0, err[-2000:]
@@ -179,6 +279,23 @@ def test_the_service_is_a_ros2_node_that_plans_on_ros_frames(bundles, tmp_path, 
     finally:
         if proc.poll() is None:
             proc.kill()
+    # the recording holds each message as it arrived (its topic, its type, its bytes) and all the node published
+    recorded = _bag(bag)
+    assert recorded[("/linkvla/camera/image/compressed", "sensor_msgs/msg/CompressedImage")] == [sent["compressed"]]
+    assert recorded[("/linkvla/camera/image", "sensor_msgs/msg/Image")] == [sent["image"]]
+    assert recorded[("/linkvla/ego/twist", "geometry_msgs/msg/TwistStamped")] == [sent["twist"]]  # not the malformed one
+    assert len(recorded[("/linkvla/plan", "nav_msgs/msg/Path")]) == 2  # as published, not written again
+    assert len(recorded[("/linkvla/speed_profile", "nav_msgs/msg/Path")]) == 2
+    assert len(recorded[("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")]) >= 2  # 1 Hz and the one at stop
+    assert len(recorded[("/linkvla/plan/json", "std_msgs/msg/String")]) == 2
+    # two camera topics: replay asks which, and each replays to the plans made from it
+    assert run_main([str(bundles["int8"]), "--replay", str(bag), "--rate", "max"]) == 2
+    err = capsys.readouterr().err
+    assert "2 camera topics" in err and "/linkvla/camera/image (sensor_msgs/msg/Image)" in err and "--camera-topic" in err
+    for topic, planned in (("/linkvla/camera/image/compressed", json_plans[0]), ("/linkvla/camera/image", json_plans[1])):
+        assert run_main([str(bundles["int8"]), "--replay", str(bag), "--rate", "max", "--camera-topic", topic]) == 0
+        (line,) = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith("{")]
+        assert line["replay"]["tokens_equal"] and line["tokens"] == planned["tokens"], topic
 
 
 def test_bad_ros_options_are_refused(capsys):
