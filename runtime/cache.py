@@ -65,10 +65,13 @@ def bundle_problem(path: Path) -> str | None:
 def default_bundle() -> Path:
     """The embedded default's int8 bundle as the package ships it, checked. BundleError when it fails its
     check: a damaged install, or a default retrained without exporting its bundle again."""
-    if (problem := bundle_problem(DEFAULT_BUNDLE_DIR)) is None:
-        from .bundle import Bundle
+    from .bundle import Bundle
 
-        exported_from = Bundle.open(DEFAULT_BUNDLE_DIR, verify=False).manifest.get("source", {}).get("weights")
+    try:
+        exported_from = Bundle.open(DEFAULT_BUNDLE_DIR, verify=True).manifest.get("source", {}).get("weights")
+    except BundleError as e:
+        problem = str(e)
+    else:
         if exported_from == default_weights_id():
             return DEFAULT_BUNDLE_DIR
         problem = (f"it was exported from the weights {exported_from}, the embedded default's are "
