@@ -34,7 +34,7 @@ def probe(bundle: str | None = None) -> dict:
         scenes.append({"instruction": said, "prompt_ids": prompt.ids.tolist(),
                        **{f"{kind}_path": p.path.tolist() for kind, p in plans.items()},
                        **{f"{kind}_valid": p.valid for kind, p in plans.items()},
-                       "caption": caption.text, "caption_ids": caption.tokens.tolist()})
+                       "caption": caption.text})
     return {"tokenizers": tokenizers.__version__, "bundle": str(engine.bundle.path), "scenes": scenes,
             "torch_imported": "torch" in sys.modules}
 

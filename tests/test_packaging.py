@@ -84,8 +84,7 @@ def _runtime_venv(path: Path, wheel: Path, *requirements: str) -> Path:
     """A fresh venv with the runtime's requirements and the wheel (without its dependencies), and its Python."""
     venv.create(path, with_pip=True)
     py = path / "bin" / "python"
-    if requirements:
-        _run([py, "-m", "pip", "install", "-q", *requirements])
+    _run([py, "-m", "pip", "install", "-q", *requirements])
     _run([py, "-m", "pip", "install", "-q", "--no-deps", wheel])
     return py
 
