@@ -26,6 +26,15 @@ FAMILIES: dict[str, tuple[str, ...]] = {
 }
 
 
+def phrase(mode: str, variant: int = 0, *, side: str | None = None, target_speed: float | None = None,
+           obj: tuple[str, str] | None = None) -> str:
+    """Paraphrase `variant` (modulo their number; 0 is canonical) of a family, filled in: side "left" / "right",
+    target_speed m/s, obj (colour, kind). The closed-loop world (sim/world.py) speaks through this too."""
+    options = FAMILIES[mode]
+    return options[variant % len(options)].format(side=side, speed=f"{target_speed:.0f}" if target_speed else "",
+                                                  object=f"{obj[0]} {obj[1]}" if obj else "")
+
+
 def _fill(template: str, scene: Scene) -> str:
     obj = scene.objects[scene.target_object] if scene.target_object is not None else None
     return template.format(side=scene.direction, speed=f"{scene.target_speed:.0f}" if scene.target_speed else "",
