@@ -72,20 +72,23 @@ def frames(world: World, tr: Trace) -> list[np.ndarray]:
     return out
 
 
-def write_video(path: Path, world: World, tr: Trace, fps: float = 10.0) -> Path:
-    """An .mp4 or .gif of a recorded trace."""
-    pics = frames(world, tr)
+def write_video(path: Path, world: World, tr: Trace, fps: float = 10.0, every: int = 1, width: int | None = None,
+                seconds: float | None = None) -> Path:
+    """An .mp4 or .gif of a recorded trace: every `every`-th plan, scaled to `width` px, the first `seconds`."""
+    pics = [p for (t, *_), p in zip(tr.frames, frames(world, tr), strict=True) if seconds is None or t <= seconds][::every]
     if not pics:
         raise ValueError(f"write_video: the trace of route {world.seed} holds no recorded frames; drive it with record=True")
+    if width is not None:
+        pics = [cv2.resize(p, (width, p.shape[0] * width // p.shape[1]), interpolation=cv2.INTER_AREA) for p in pics]
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".gif":
         anim = cv2.Animation()
-        anim.frames, anim.durations = pics, [int(1000 / fps)] * len(pics)
+        anim.frames, anim.durations = pics, [int(1000 * every / fps)] * len(pics)
         if not cv2.imwriteanimation(str(path), anim):
             raise OSError(f"write_video: OpenCV could not write {path}")
         return path
     h, w = pics[0].shape[:2]
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps / every, (w, h))
     if not out.isOpened():
         raise OSError(f"write_video: OpenCV could not open {path} for mp4v")
     for p in pics:

@@ -1,0 +1,153 @@
+"""The closed-loop tables and the latency curve of docs/drive.md, rendered from the committed reports.
+
+    .venv/bin/python docs/figures/drive_figures.py            # prints the tables, writes drive-latency.png
+    .venv/bin/python docs/figures/drive_figures.py --tables   # the tables only (tests/sim/test_drive_docs.py)
+
+Reports: docs/reports/drive/*.json, each written by the linkvla-drive command it records. The curve is DS against
+a fixed latency (curve-c2f-int8-*ms.json) with each profile's measured p50 marked, and the paper's Bench2Drive
+points beside it (docs/facts.md, "Closed-loop scores"): a different world and a GPU, for the shape only.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+REPORTS = Path(__file__).resolve().parents[1] / "reports" / "drive"
+OUT = Path(__file__).with_name("drive-latency.png")
+PAPER = {"LinkVLA C2F": (48, 91.01), "LinkVLA AR": (361, 90.66), "SimLingo": (34, 85.07), "Orion": (65, 77.74)}
+MAIN = ("default-c2f-int8", "default-ar-int8", "default-c2f-float32", "default-c2f-int4")
+
+
+def load(name: str) -> dict:
+    return json.loads((REPORTS / f"{name}.json").read_text())
+
+
+def _row(label: str, s: dict, routes: int) -> str:
+    inf = s["infractions_per_route"]
+    instr = "-" if s["instruction_success"] is None else f"{s['instruction_success']:.1f}"
+    return (f"| {label} | {routes} | **{s['driving_score']:.1f}** | {s['success_rate']:.0f} | {s['route_completion']:.1f} | "
+            f"{s['comfort']:.0f} | {s['efficiency']:.0f} | {instr} | "
+            f"{inf['collision_vehicle'] + inf['collision_static']:.2f} | {inf['stop_run']:.2f} | {inf['timeout']:.2f} | "
+            f"{100 * s['off_road_share']:.1f} | {s['latency_ms_p50']:.1f} |")
+
+
+HEAD = ("| planner | routes | DS | SR % | RC % | comfort % | efficiency % | instructions % | collisions / route | "
+        "stop runs / route | timeouts / route | off road % | latency p50 ms |\n" + "|---" * 13 + "|")
+
+
+def main_table() -> str:
+    """The default's bundles and plans at their measured latency, the baselines of the first run beside them."""
+    rows = [HEAD]
+    first = load(MAIN[0])
+    for name in MAIN:
+        r = load(name)
+        for planner, s in r["summary"].items():
+            if planner in ("expert", "lane keeping") and name != MAIN[0]:
+                continue
+            rows.append(_row(planner, s, s["routes"]))
+    rows.append(f"\n{first['cpu']['model']}, {first['date'][:10]}; commands in each report's `command`.")
+    return "\n".join(rows)
+
+
+def _model(report: dict) -> tuple[str, list[dict]]:
+    return next((k, v) for k, v in report["routes"].items() if k not in ("expert", "lane keeping"))
+
+
+def same_routes_table() -> str:
+    """Each recipe and plan against int8 C2F on the very routes it drove (their seeds), DS and SR."""
+    base = {r["seed"]: r for r in _model(load(MAIN[0]))[1]}
+    rows = ["| bundle, plan | routes | DS | int8 C2F on the same routes | difference | SR % | int8 C2F SR % |",
+            "|---" * 7 + "|"]
+    for name in (*MAIN[1:], "faults-c2f-int8"):
+        label, routes = _model(load(name))
+        label += ", with faults" if name.startswith("faults") else ""
+        mine = [r for r in routes if r["seed"] in base]
+        ds = sum(r["driving_score"] for r in mine) / len(mine)
+        ds0 = sum(base[r["seed"]]["driving_score"] for r in mine) / len(mine)
+        sr = 100 * sum(r["success"] for r in mine) / len(mine)
+        sr0 = 100 * sum(base[r["seed"]]["success"] for r in mine) / len(mine)
+        rows.append(f"| {label} | {len(mine)} | {ds:.1f} | {ds0:.1f} | {ds - ds0:+.1f} | {sr:.0f} | {sr0:.0f} |")
+    return "\n".join(rows)
+
+
+def curve() -> list[tuple[float, dict]]:
+    out = []
+    for p in REPORTS.glob("curve-c2f-int8-*ms.json"):
+        m = re.fullmatch(r"curve-c2f-int8-(\d+)ms", p.stem)
+        if m:
+            out.append((float(m.group(1)), json.loads(p.read_text())["summary"]))
+    return sorted(out, key=lambda x: x[0])
+
+
+def curve_table() -> str:
+    rows = ["| fixed latency ms | routes | DS | SR % | RC % | instructions % | fallback % of ticks |", "|---" * 7 + "|"]
+    for ms, summ in curve():
+        s = next(iter(summ.values()))
+        instr = "-" if s["instruction_success"] is None else f"{s['instruction_success']:.1f}"  # none issued
+        rows.append(f"| {ms:g} | {s['routes']} | **{s['driving_score']:.1f}** | {s['success_rate']:.0f} | "
+                    f"{s['route_completion']:.1f} | {instr} | {100 * s['fallback_share']:.1f} |")
+    return "\n".join(rows)
+
+
+def extras_table() -> str:
+    """Profiles' latencies, plans followed as made, faults: each against the same routes at its own setting."""
+    rows = [HEAD]
+    for name, label in (("profile-internvl2-1b-2core", "real size, onnxruntime"),
+                        ("profile-internvl2-1b-2core-openvino", "real size, vision on OpenVINO"),
+                        ("curve-c2f-int8-500ms", "500 ms, plans shifted"),
+                        ("curve-c2f-int8-500ms-noshift", "500 ms, plans as made"),
+                        ("faults-c2f-int8", "camera out 8-9 s, planner stalled 15-17 s")):
+        if (REPORTS / f"{name}.json").is_file():
+            r = load(name)
+            for planner, s in r["summary"].items():  # the baselines too where they ran at the profile's latency
+                if planner in ("expert", "lane keeping") and not name.startswith("profile-"):
+                    continue
+                rows.append(_row(f"{planner}, {label} ({r['settings']['latency']})", s, s["routes"]))
+    return "\n".join(rows)
+
+
+def figure() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = curve()
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    xs = [max(ms, 10.0) for ms, _ in pts]
+    ax.plot(xs, [next(iter(s.values()))["driving_score"] for _, s in pts], "o-", color="tab:blue",
+            label="default C2F int8, this world (fixed latency)")
+    for name, color in (("profile-internvl2-1b-2core", "tab:red"), ("profile-internvl2-1b-2core-openvino", "tab:orange")):
+        if (REPORTS / f"{name}.json").is_file():
+            r = load(name)
+            s = next(v for k, v in r["summary"].items() if k not in ("expert", "lane keeping"))  # the model's
+            ax.axvline(s["latency_ms_p50"], color=color, ls="--", lw=1)
+            ax.plot([s["latency_ms_p50"]], [s["driving_score"]], "s", color=color,
+                    label=f"{name.removeprefix('profile-')}: measured p50 {s['latency_ms_p50']:.0f} ms")
+    tiny = load(MAIN[0])
+    s = next(v for k, v in tiny["summary"].items() if k not in ("expert", "lane keeping"))
+    ax.plot([max(s["latency_ms_p50"], 10.0)], [s["driving_score"]], "*", ms=12, color="tab:green",
+            label=f"default at its measured latency ({s['latency_ms_p50']:.1f} ms)")
+    for label, (ms, ds) in PAPER.items():
+        ax.plot([ms], [ds], "x", color="grey")
+        ax.annotate(f"{label} (paper, Bench2Drive, GPU)", (ms, ds), fontsize=7, color="grey",
+                    xytext=(4, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_xlabel("planner latency, ms (0 ms drawn at 10)")
+    ax.set_ylabel("driving score")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.set_title("Does it still drive at this latency? (12 routes per point)")
+    fig.tight_layout()
+    fig.savefig(OUT, dpi=110)
+
+
+if __name__ == "__main__":
+    print(main_table(), same_routes_table(), curve_table(), extras_table(), sep="\n\n")
+    if "--tables" not in sys.argv:
+        figure()
+        print(f"wrote {OUT}")

@@ -1,0 +1,20 @@
+"""docs/drive.md's tables are what the committed reports render (docs/figures/drive_figures.py): a number typed
+by hand, or a report changed without the page, fails here."""
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _figures():
+    spec = importlib.util.spec_from_file_location("drive_figures", ROOT / "docs" / "figures" / "drive_figures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_every_table_in_the_page_is_rendered_from_its_report():
+    figures, page = _figures(), (ROOT / "docs" / "drive.md").read_text()
+    for table in (figures.main_table(), figures.same_routes_table(), figures.curve_table(), figures.extras_table()):
+        assert table in page, f"docs/drive.md lacks this table as the reports render it:\n{table}"
