@@ -6,6 +6,13 @@
     metrics.py   the Action Dreaming success criteria, ADE and FDE
     evaluate.py  linkvla-eval: a held-out set through the onnxruntime runtime
 
+The closed loop (docs/drive.md; scipy and tqdm from the drive extra):
+    route.py, world.py, orders.py, events.py   the road, what is on it, its rules and instructions
+    vehicle.py, controller.py                  SimLingo's bicycle model and controller
+    planners.py, latency.py, drive.py          who plans, how long it takes, the loop in simulated time
+    scoring.py, video.py                       Bench2Drive's scores; videos of routes
+    drive_cli.py, gym_env.py                   linkvla-drive; the linkvla/Drive-v0 Gymnasium environment
+
 Torch-free, so a bundle can be evaluated on the vehicle computer's own image.
 """
 

@@ -20,12 +20,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .events import Event
 from .language import phrase
 from .scene import LANE_WIDTH
 
 if TYPE_CHECKING:
     from .route import Route
-    from .world import Event, World
+    from .world import World
 
 LANE_DONE_M = 0.8
 TIMEOUT_S = {"lane_change": 12.0, "target_speed": 10.0, "faster": 5.0, "slower": 5.0, "stop": 8.0}
@@ -72,14 +73,10 @@ class Order:
         return phrase(self.mode, self.variant, side=self.direction, target_speed=self.target_speed, obj=obj)
 
     def _judge(self, t: float, followed: bool, **detail) -> list[Event]:
-        from .world import Event
-
         self.done = followed
         return [Event(t, "order_done" if followed else "order_failed", {"family": self.family, **detail})]
 
     def advance(self, world: World, t: float, dt: float, s_ego: float, d_ego: float, speed: float) -> list[Event]:
-        from .world import Event
-
         if self.issued is None:
             if s_ego < self.s or world.active_order() is not None:
                 return []

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .events import Event
 from .orders import Order, sample_orders
 from .render import CAR_COLORS, CAR_WIDTH, OBJECT_SIZE, Thing, View
 from .route import Route, sample_route
-from .scene import LANE_WIDTH, OBJECT_COLORS, OBJECT_KINDS, Looks, smoothstep
+from .scene import OBJECT_COLORS, OBJECT_KINDS, Looks, smoothstep
 
 EGO_LENGTH, EGO_WIDTH = 4.5, CAR_WIDTH  # m: the ego's footprint, and every car's
 STOP_SPEED = 0.1  # m/s: standing still (the CARLA leaderboard's stop-sign test)
@@ -96,13 +97,6 @@ class StopLine:
     cleared: bool = False
 
 
-@dataclass(frozen=True)
-class Event:
-    t: float
-    kind: str  # collision_vehicle, collision_static, stop_run, stop_obeyed, order_issued, order_done, order_failed
-    detail: dict = field(default_factory=dict)
-
-
 def _box(centre: np.ndarray, heading: float, length: float, width: float) -> np.ndarray:
     """(4, 2) corners of a footprint."""
     t = np.array([math.cos(heading), math.sin(heading)])
@@ -166,7 +160,7 @@ class World:
 
     def view(self, pose: Pose, s_ego: float, frame: int) -> View:
         """What the front camera sees from a pose (sim.render.draw draws it); `frame` varies the sensor noise."""
-        ahead = self.route.theta[int(s_ego / 0.1)]
+        _, (ahead,) = self.route.at([s_ego])
         s = np.linspace(s_ego + 0.3, s_ego + VIEW_RANGE, 240)
         _, th = self.route.at(s)
         s = s[np.abs(th - ahead) < 0.45 * math.pi]  # a quarter turn at most, as a Scene's frame
@@ -287,6 +281,3 @@ def sample_world(seed: int, length: float = 250.0) -> World:
     return World(seed=seed, route=route, looks=looks, cruise=cruise, start_lane=start_lane, cars=cars, props=props,
                  stops=stops, orders=orders)
 
-
-__all__ = ["DWELL", "EGO_LENGTH", "EGO_WIDTH", "LANE_WIDTH", "Car", "Event", "Pose", "Prop", "StopLine", "World",
-           "overlap", "sample_world"]
