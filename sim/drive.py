@@ -69,7 +69,6 @@ class Trace:
 class _Capture:
     obs: Observation
     view: View | None  # drawn only if the planner takes this frame: a newer one may replace it first
-    started: float = 0.0
 
 
 def shift_plan(wp: Waypoints, then: Pose, now: Pose, age: float) -> tuple[np.ndarray, np.ndarray]:
@@ -125,7 +124,6 @@ def drive(world: World, planner, latency: Latency, *, camera_hz: float = 10.0, s
         tr.invalid += not wp.valid
         tr.planner_ms.append(1e3 * wall)
         tr.latency_s.append(took)
-        cap.started = now
         return now + took, cap, wp
 
     def keep(plan: tuple[_Capture, Waypoints]) -> None:

@@ -27,7 +27,7 @@ from linkvla.core.camera import SIMLINGO_CAMERA
 
 from .drive import TICK_S, route_end, tick
 from .render import draw
-from .scoring import PENALTY, driving_score
+from .scoring import PENALTY, driving_score, infractions
 from .vehicle import Vehicle
 from .world import Pose, World, sample_world
 
@@ -65,13 +65,8 @@ class DriveEnv(gym.Env):
                 "target": np.clip(inputs["target"], -1e3, 1e3).astype(np.float32)}
 
     def _score(self) -> float:
-        counts = {k: 0 for k in PENALTY}
-        for e in self.world.events:
-            if e.kind in counts:
-                counts[e.kind] += 1
-        counts["timeout"] = int(self.end == "timeout")
         rc = min(100.0, 100.0 * max(self.s, 0.0) / self.world.route.length)
-        return driving_score(rc, counts, min(1.0, self.off_road / self.world.route.length))
+        return driving_score(rc, infractions(self.world, self.end), min(1.0, self.off_road / self.world.route.length))
 
     def _info(self, events: list) -> dict:
         return {"instruction": self.world.instruction(), "route_completion": min(100.0, 100.0 * self.s / self.world.route.length),

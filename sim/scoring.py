@@ -95,26 +95,32 @@ def driving_score(rc: float, infractions: dict[str, int], off_road_share: float)
     return score * (1.0 - off_road_share)
 
 
+def infractions(world: World, end: str) -> dict[str, int]:
+    """Each penalised kind's count on a route so far: the world's events, and a timeout if it ended in one."""
+    counts = {k: 0 for k in PENALTY}
+    for e in world.events:
+        if e.kind in counts:
+            counts[e.kind] += 1
+    counts["timeout"] = int(end == "timeout")
+    return counts
+
+
 def score(world: World, tr: Trace, planner: str, seconds: float = 0.0) -> RouteResult:
     route = world.route
     s, d = tr.array("s"), tr.array("d")
     rc = min(100.0, 100.0 * max(0.0, float(s.max())) / route.length)
-    infractions = {k: 0 for k in PENALTY}
-    for e in world.events:
-        if e.kind in infractions:
-            infractions[e.kind] += 1
-    infractions["timeout"] = int(tr.end == "timeout")
+    counts = infractions(world, tr.end)
     edges = route.edges()
     off = (d < edges[0]) | (d > edges[-1])
     step = np.abs(np.diff(np.concatenate([[0.0], s])))
     off_share = float(min(1.0, step[off].sum() / route.length))
     orders = [{"family": o.family, "text": o.text(world), "followed": bool(o.done)}
               for o in world.orders if o.issued is not None]
-    clean = not any(infractions.values()) and off_share == 0.0
+    clean = not any(counts.values()) and off_share == 0.0
     lat = np.asarray(tr.latency_s) * 1e3
     return RouteResult(
-        seed=world.seed, planner=planner, end=tr.end, route_completion=round(rc, 2), infractions=infractions,
-        off_road_share=round(off_share, 4), driving_score=round(driving_score(rc, infractions, off_share), 2),
+        seed=world.seed, planner=planner, end=tr.end, route_completion=round(rc, 2), infractions=counts,
+        off_road_share=round(off_share, 4), driving_score=round(driving_score(rc, counts, off_share), 2),
         success=bool(tr.end == "finished" and clean), comfort=round(comfort(tr), 1),
         efficiency=round(100.0 * float(tr.array("v").mean()) / world.cruise, 1), orders=orders, plans=tr.plans,
         invalid_plans=tr.invalid, fallback_share=round(float(np.mean(tr.fallback)), 4),

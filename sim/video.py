@@ -55,11 +55,11 @@ def _inset(world: World, tr: Trace, k: int) -> np.ndarray:
     return img
 
 
-def frames(world: World, tr: Trace) -> list[np.ndarray]:
-    """One composed picture per recorded plan."""
+def frames(world: World, tr: Trace, recorded: list | None = None) -> list[np.ndarray]:
+    """One composed picture per recorded plan (those of `recorded`, a selection of tr.frames, when given)."""
     out = []
     ticks = np.asarray(tr.t)
-    for t, frame, wp, said in tr.frames:
+    for t, frame, wp, said in tr.frames if recorded is None else recorded:
         k = int(min(np.searchsorted(ticks, t), len(ticks) - 1))
         img = plan_overlay(frame, wp.path, wp.speed)
         inset = _inset(world, tr, k)
@@ -75,7 +75,7 @@ def frames(world: World, tr: Trace) -> list[np.ndarray]:
 def write_video(path: Path, world: World, tr: Trace, fps: float = 10.0, every: int = 1, width: int | None = None,
                 seconds: float | None = None) -> Path:
     """An .mp4 or .gif of a recorded trace: every `every`-th plan, scaled to `width` px, the first `seconds`."""
-    pics = [p for (t, *_), p in zip(tr.frames, frames(world, tr), strict=True) if seconds is None or t <= seconds][::every]
+    pics = frames(world, tr, [f for f in tr.frames if seconds is None or f[0] <= seconds][::every])
     if not pics:
         raise ValueError(f"write_video: the trace of route {world.seed} holds no recorded frames; drive it with record=True")
     if width is not None:

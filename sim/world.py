@@ -162,9 +162,9 @@ class World:
         """What the front camera sees from a pose (sim.render.draw draws it); `frame` varies the sensor noise."""
         _, (ahead,) = self.route.at([s_ego])
         s = np.linspace(s_ego + 0.3, s_ego + VIEW_RANGE, 240)
-        _, th = self.route.at(s)
-        s = s[np.abs(th - ahead) < 0.45 * math.pi]  # a quarter turn at most, as a Scene's frame
         c, th = self.route.at(s)
+        keep = np.abs(th - ahead) < 0.45 * math.pi  # a quarter turn at most, as a Scene's frame
+        s, c, th = s[keep], c[keep], th[keep]
         normal = np.stack([-np.sin(th), np.cos(th)], axis=1)
         edges = self.route.edges()
         quads = []
