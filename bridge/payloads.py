@@ -27,6 +27,7 @@ ATTACHMENT = struct.Struct("<IQ")  # seq u32, stamp_ns u64
 PLAN_MAGIC = b"LVPL"
 PLAN_HEADER = struct.Struct("<4sBBBBIQQIff")  # magic, version 1, valid, n_path, n_speed, seq, frame ns, plan ns, latency us, desired speed, heading
 MAX_FRAME_BYTES = 20 * 1024 * 1024
+MAX_TARGET_POINTS = 8  # a navigation input is a few route points; more is a sender's bug
 
 
 class MalformedPayload(ValueError):
@@ -131,20 +132,33 @@ def decode_speed(payload: bytes) -> float:
     return value
 
 
-def decode_target(payload: bytes) -> tuple[float, float]:
-    """'x,y' or {"x": .., "y": ..}, metres, ego frame (x forward, y right)."""
+def decode_target(payload: bytes) -> tuple[tuple[float, float], ...]:
+    """The navigation target points, metres, ego frame (x forward, y right), nearest first:
+    'x,y', [x, y] or {"x": .., "y": ..} for one point; 'x1,y1;x2,y2' or [[x1, y1], [x2, y2]] for several (the model was
+    trained with two: the route points about 20 and 36 m ahead)."""
     text = _text(payload, "target")
+    expected = ('target must be "x,y", "x1,y1;x2,y2", {"x": .., "y": ..} or [[x1, y1], [x2, y2]] in metres, '
+                f"got {text[:60]!r}")
     try:
         if text.startswith("{"):
             d = json.loads(text)
-            x, y = _number(d["x"]), _number(d["y"])
+            points = [(_number(d["x"]), _number(d["y"]))]
+        elif text.startswith("["):
+            items = json.loads(text)
+            if len(items) == 2 and not any(isinstance(v, list) for v in items):
+                items = [items]  # [x, y]: one point
+            points = [(_number(x), _number(y)) for x, y in items]
         else:
-            x, y = (float(v) for v in text.split(","))
+            points = [tuple(float(v) for v in pair.split(",")) for pair in text.split(";")]
     except (ValueError, KeyError, TypeError):
-        raise MalformedPayload(f'target must be "x,y" or {{"x": .., "y": ..}} in metres, got {text[:40]!r}') from None
-    if not (math.isfinite(x) and math.isfinite(y)):
+        raise MalformedPayload(expected) from None
+    if not points or any(len(p) != 2 for p in points):
+        raise MalformedPayload(expected)
+    if len(points) > MAX_TARGET_POINTS:
+        raise MalformedPayload(f"target has {len(points)} points; at most {MAX_TARGET_POINTS} are read")
+    if not all(math.isfinite(v) for p in points for v in p):
         raise MalformedPayload("target must be finite")
-    return x, y
+    return tuple(points)
 
 
 def decode_text(payload: bytes, what: str, limit: int = 500) -> str:

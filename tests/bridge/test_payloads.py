@@ -37,13 +37,33 @@ def test_malformed_frames_say_what_is_wrong(image, make, message):
 
 def test_scalar_inputs():
     assert pl.decode_speed(b"6.5") == 6.5 and pl.decode_speed(b'{"speed": 3}') == 3.0
-    assert pl.decode_target(b"30,-4") == (30.0, -4.0) and pl.decode_target(b'{"x": 1, "y": 2}') == (1.0, 2.0)
     for bad, fn in ((b"fast", pl.decode_speed), (b"-3", pl.decode_speed), (b"nan", pl.decode_speed),
                     (b"30", pl.decode_target), (b"\xff\xfe", pl.decode_target)):
         with pytest.raises(pl.MalformedPayload):
             fn(bad)
     with pytest.raises(pl.MalformedPayload, match="UTF-8"):
         pl.decode_text(b"go \xff faster", "instruction")
+
+
+@pytest.mark.parametrize("payload, points", [
+    (b"30,-4", [(30.0, -4.0)]),
+    (b'{"x": 1, "y": 2}', [(1.0, 2.0)]),
+    (b"[30, -4]", [(30.0, -4.0)]),
+    (b"20,0.5;36,-1.25", [(20.0, 0.5), (36.0, -1.25)]),  # the two route points the world gives the model
+    (b"[[20, 0.5], [36, -1.25]]", [(20.0, 0.5), (36.0, -1.25)]),
+])
+def test_a_target_is_one_point_or_several(payload, points):
+    assert list(pl.decode_target(payload)) == points
+
+
+@pytest.mark.parametrize("payload, message", [
+    (b"30", "target must be"), (b"30,-4;", "target must be"), (b"[[1, 2, 3]]", "target must be"),
+    (b"[]", "target must be"), (b"[[true, 1]]", "target must be"), (b"nan,1", "finite"),
+    (b";".join([b"1,2"] * 9), "at most 8"),
+])
+def test_a_malformed_target_says_what_is_expected(payload, message):
+    with pytest.raises(pl.MalformedPayload, match=message):
+        pl.decode_target(payload)
 
 
 def _record():

@@ -136,6 +136,17 @@ def test_ros_compressed_image_and_inputs_on_their_keys(harness):
     assert plan["frame_kind"] == "ros" and plan["frame_stamp_ns"] == 42_000_000_001
 
 
+def test_a_target_of_two_route_points_plans_as_the_engine_does_with_them(harness, engine):
+    harness.client.put(harness.keys.speed, b"6")
+    harness.client.put(harness.keys.target, b"20,0.5;36,-1.5")
+    harness.wait_status(lambda s: s["inputs"]["target"] == [[20.0, 0.5], [36.0, -1.5]])
+    harness.camera.put(JPEG)
+    (plan,) = harness.wait(1)
+    want = engine.plan(pl.decode_frame(JPEG).image, speed=6.0, target=[(20.0, 0.5), (36.0, -1.5)])
+    one = engine.plan(pl.decode_frame(JPEG).image, speed=6.0, target=[(20.0, 0.5)])
+    assert plan["tokens"] == want.tokens.tolist() and want.tokens.tolist() != one.tokens.tolist()
+
+
 def test_malformed_payloads_are_counted_and_dropped_and_the_next_frame_still_plans(harness):
     raw = pl.encode_raw(road_frame(0.0), 1, 1)
     bad_frames = (JPEG[:300], raw[:-10], b"\x00\x01\x00\x00" + os.urandom(64), bytes(50 * 1024 * 1024))
@@ -283,7 +294,7 @@ def test_inputs_on_several_keys_are_applied_in_the_order_they_were_sent(harness)
         c.put(k.command, f"turn {i}".encode())  # sent last: it must win over the target sent just before
         if i % 2:  # and in the other order: the target must win
             c.put(k.target, f"{20 + i % 7},0".encode())
-        want_target = [20.0 + i % 7, 0.0] if i % 2 else None
+        want_target = [[20.0 + i % 7, 0.0]] if i % 2 else None
         status = harness.wait_status(lambda s, i=i, want=want_target: s["inputs"]["instruction"] == f"round {i}"
                                      and s["inputs"]["target"] == want)
         assert status["inputs"] == {"speed": float(i % 20), "instruction": f"round {i}", "target": want_target,
