@@ -19,6 +19,7 @@ from linkvla.core.can_layout import (
     PLAN_FD,
     PLAN_STATES,
     POINT,
+    POINT_SCALE_M,
     SPEED_POINT,
     STATE_NAMES,
     STATUS,
@@ -46,7 +47,7 @@ def _values(states) -> str:
 
 
 def build() -> str:
-    xy = dict(signed=True, scale=0.01, lo=-327.68, hi=327.67, unit="m")
+    xy = dict(signed=True, scale=POINT_SCALE_M, lo=-32768 * POINT_SCALE_M, hi=32767 * POINT_SCALE_M, unit="m")
     header = [_message(HEADER, 8), *_e2e(), _sig("Status", 12, 4), _sig("TrajectoryId", 16, 8),
               _sig("NumPoints", 24, 8), _sig("PlanAge", 32, 16, unit="ms"),
               _sig("DesiredSpeed", 48, 16, scale=0.01, hi=655.35, unit="m/s")]

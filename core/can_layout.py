@@ -21,6 +21,10 @@ STATE_NAMES = {VALID: "VALID", INVALID_DEADLINE: "INVALID_DEADLINE", INVALID_PLA
                STARTING: "STARTING", STOPPING: "STOPPING"}
 PLAN_STATES = (VALID, INVALID_DEADLINE, INVALID_PLAN)
 
+# metres per raw step of a waypoint's X and Y (16-bit signed signals: +-327.67 m): a plan read off the bus
+# is the plan rounded to this
+POINT_SCALE_M = 0.01
+
 # waypoint kinds of LINKVLA_PLAN_POINT
 PATH_POINT, SPEED_POINT = 0, 1
 

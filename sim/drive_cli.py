@@ -4,25 +4,33 @@
     linkvla-drive BUNDLE --routes 20 --plan ar --latency 200
     linkvla-drive --latency profiles/internvl2-1b-2core.toml --json drive.json --videos 3
     linkvla-drive --fault camera:8:1 --fault stall:15:2
+    linkvla-drive --through-service --latency 100 --fault can:12:1
 
 Each route (sim/world.py) is driven by the model and, in the same run, by the privileged expert (the
 upper bound) and by lane keeping at constant speed (the lower bound), each through SimLingo's controller
 (sim/controller.py). --latency: "measured" (each plan applies after the wall time it took), a number of
 milliseconds, a profile TOML with a [measured] table, or a linkvla-profile JSON report (p50 / p99 of the
 whole frame); docs/drive.md says what each score means and how the world decides.
+
+--through-service plans each frame as a vehicle does, through `linkvla-run --zenoh`'s service: the frame and
+its inputs over zenoh (two peers on 127.0.0.1), the plan back off a python-can virtual bus, decoded with the
+DBC (bridge/vehicle_link.py). A can fault takes that bus down: the service's sends fail and the car falls back.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import subprocess
 import sys
 import time
 import tomllib
+from dataclasses import asdict
 from pathlib import Path
 
+from linkvla.core.can_layout import POINT_SCALE_M
 from linkvla.runtime.bundle import BundleError
 from linkvla.runtime.cache import default_bundle
 from linkvla.runtime.engine import PLANS, Engine
@@ -71,9 +79,37 @@ def parse_fault(text: str) -> Fault:
         fault = Fault(kind, float(start), float(seconds))
     except ValueError:
         raise UsageError(f"--fault {text}: expected KIND:START:SECONDS, e.g. camera:8:1 or stall:15:2") from None
-    if kind not in ("camera", "stall") or fault.seconds <= 0 or fault.start < 0:
-        raise UsageError(f"--fault {text}: KIND is camera or stall, START >= 0 and SECONDS > 0")
+    if kind not in ("camera", "stall", "can") or fault.seconds <= 0 or fault.start < 0:
+        raise UsageError(f"--fault {text}: KIND is camera, stall or can, START >= 0 and SECONDS > 0")
     return fault
+
+
+class _ServiceEngine:
+    """The engine a ModelPlanner calls, answered by the service through a VehicleLink; inputs the runtime would
+    refuse raise PromptError here too, so an off-grid target is an invalid plan either way (the service itself
+    keeps its previous input instead and the vehicle would never learn of it)."""
+
+    def __init__(self, engine: Engine, link, plan: str) -> None:
+        self.engine, self.link, self.kind, self.seq = engine, link, plan, 0
+
+    def plan(self, image, *, speed: float, target, instruction: str | None, plan: str):
+        if plan != self.kind:
+            raise ValueError(f"the service plans {self.kind}, not {plan}")
+        self.engine.check_inputs(speed=speed, target=target, instruction=instruction)
+        self.seq += 1
+        return self.link.plan(image, seq=self.seq, stamp_ns=0, speed=speed, target=target, instruction=instruction)
+
+
+def _service_planner(engine: Engine, link, bus, plan: str, name: str, faults: tuple[Fault, ...]):
+    """A ModelPlanner whose frames go through the service; a can fault takes the service's bus down in its window."""
+    from .planners import ModelPlanner
+
+    class ServicePlanner(ModelPlanner):
+        def __call__(self, obs):
+            bus.down = any(f.kind == "can" and f.start <= obs.t < f.start + f.seconds for f in faults)
+            return super().__call__(obs)
+
+    return ServicePlanner(_ServiceEngine(engine, link, plan), plan, name)
 
 
 def _revision() -> str:
@@ -100,61 +136,18 @@ def table(summaries: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="linkvla-drive", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
-    p.add_argument("bundle", nargs="?", type=Path, help="bundle directory (default: the shipped int8 default)")
-    p.add_argument("--routes", type=int, default=50, help="routes to drive (default 50)")
-    p.add_argument("--seed", type=int, default=0, help="which set of routes (default 0)")
-    p.add_argument("--plan", choices=PLANS, default="c2f", help="C2F (default) or AR decoding")
-    p.add_argument("--latency", default="measured", help="measured (default), MS, PROFILE.toml or REPORT.json")
-    p.add_argument("--camera-hz", type=float, default=10.0, help="camera frame rate (default 10)")
-    p.add_argument("--no-shift", action="store_true",
-                   help="follow each plan as if it were made now (default: move it by the motion since its frame)")
-    p.add_argument("--max-age", type=float, default=2.5, help="s a plan may be followed after its frame (default 2.5)")
-    p.add_argument("--fault", action="append", default=[], help="KIND:START:SECONDS, camera or stall; repeatable")
-    p.add_argument("--no-baselines", action="store_true", help="drive the model only")
-    p.add_argument("--json", type=Path, help="write the report (settings, summaries, every route) to this file")
-    p.add_argument("--videos", type=int, default=0, help="MP4s of the model's N lowest-scoring routes")
-    p.add_argument("--video-dir", type=Path, default=Path("drive-videos"), help="where the videos go")
-    p.add_argument("--threads", type=int, default=2, help="cores and onnxruntime threads (default 2)")
-    p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime")
-    return p
+def _drive_routes(args, planners: dict, model: str, latency: Latency,
+                  faults: tuple[Fault, ...]) -> tuple[dict[str, list], list]:
+    """Every planner on every route: (results per planner, the model's lowest routes for the videos)."""
+    from tqdm import tqdm  # the drive extra, which main() has found installed
 
+    from .drive import drive
+    from .scoring import score
+    from .world import sample_world
 
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:  # the drive extra: scipy (controller, comfort) and tqdm; the vehicle runtime installs neither
-        from tqdm import tqdm
-
-        from .drive import drive
-        from .planners import ExpertPlanner, LaneKeepPlanner, ModelPlanner
-        from .scoring import score, summary
-        from .video import write_video
-        from .world import sample_world
-    except ModuleNotFoundError as e:
-        print(f"linkvla-drive: {e.name} is missing: install the drive extra, pip install 'linkvla-edge[drive]'",
-              file=sys.stderr)
-        return 2
-    try:
-        if args.routes < 1 or args.camera_hz <= 0 or args.max_age <= 0 or args.videos < 0:
-            raise UsageError("--routes >= 1, --camera-hz > 0, --max-age > 0 and --videos >= 0")
-        latency = parse_latency(args.latency)
-        faults = tuple(parse_fault(f) for f in args.fault)
-        restrict_cores(args.threads)
-        bundle = args.bundle if args.bundle is not None else default_bundle()
-        engine = Engine.load(bundle, threads=args.threads, vision_backend=args.vision_backend)
-    except (UsageError, BundleError) as e:
-        print(f"linkvla-drive: {e}", file=sys.stderr)
-        return 2
-    model = f"{Path(bundle).name} {args.plan} ({engine.bundle.manifest['quantization']['recipe']})"
-    planners = {model: lambda: ModelPlanner(engine, args.plan, model)}
-    if not args.no_baselines:
-        planners.update({"expert": ExpertPlanner, "lane keeping": LaneKeepPlanner})
     seeds = [ROUTE_SEED + args.seed * 10_000 + i for i in range(args.routes)]
     results: dict[str, list] = {name: [] for name in planners}
     worst: list[tuple[float, int, object, object]] = []  # (DS, seed, world, trace) of the model's lowest routes
-    t0 = time.perf_counter()
     with tqdm(total=len(seeds) * len(planners), desc="linkvla-drive", unit="route", file=sys.stderr) as bar:
         for seed in seeds:
             for name, make in planners.items():
@@ -168,10 +161,94 @@ def main(argv: list[str] | None = None) -> int:
                     worst = sorted(worst + [(r.driving_score, seed, world, trace)], key=lambda w: w[:2])[:args.videos]
                 bar.set_postfix_str(f"{name}: DS {r.driving_score:.0f}")
                 bar.update()
+    return results, worst
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="linkvla-drive", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    p.add_argument("bundle", nargs="?", type=Path, help="bundle directory (default: the shipped int8 default)")
+    p.add_argument("--routes", type=int, default=50, help="routes to drive (default 50)")
+    p.add_argument("--seed", type=int, default=0, help="which set of routes (default 0)")
+    p.add_argument("--plan", choices=PLANS, default="c2f", help="C2F (default) or AR decoding")
+    p.add_argument("--latency", default="measured", help="measured (default), MS, PROFILE.toml or REPORT.json")
+    p.add_argument("--camera-hz", type=float, default=10.0, help="camera frame rate (default 10)")
+    p.add_argument("--no-shift", action="store_true",
+                   help="follow each plan as if it were made now (default: move it by the motion since its frame)")
+    p.add_argument("--max-age", type=float, default=2.5, help="s a plan may be followed after its frame (default 2.5)")
+    p.add_argument("--fault", action="append", default=[],
+                   help="KIND:START:SECONDS, camera, stall or can (with --through-service); repeatable")
+    p.add_argument("--through-service", action="store_true",
+                   help="plan through linkvla-run --zenoh's service, reading plans back off CAN (loopback zenoh, virtual bus)")
+    p.add_argument("--can-resolution", action="store_true",
+                   help=f"round each in-process plan to the CAN layout's {POINT_SCALE_M:g} m, as --through-service reads it")
+    p.add_argument("--no-baselines", action="store_true", help="drive the model only")
+    p.add_argument("--json", type=Path, help="write the report (settings, summaries, every route) to this file")
+    p.add_argument("--videos", type=int, default=0, help="MP4s of the model's N lowest-scoring routes")
+    p.add_argument("--video-dir", type=Path, default=Path("drive-videos"), help="where the videos go")
+    p.add_argument("--threads", type=int, default=2, help="cores and onnxruntime threads (default 2)")
+    p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:  # the drive extra: scipy (controller, comfort) and tqdm; the vehicle runtime installs neither
+        import tqdm  # noqa: F401
+
+        from .planners import ExpertPlanner, LaneKeepPlanner, ModelPlanner
+        from .scoring import summary
+        from .video import write_video
+    except ModuleNotFoundError as e:
+        print(f"linkvla-drive: {e.name} is missing: install the drive extra, pip install 'linkvla-edge[drive]'",
+              file=sys.stderr)
+        return 2
+    try:
+        if args.routes < 1 or args.camera_hz <= 0 or args.max_age <= 0 or args.videos < 0:
+            raise UsageError("--routes >= 1, --camera-hz > 0, --max-age > 0 and --videos >= 0")
+        latency = parse_latency(args.latency)
+        faults = tuple(parse_fault(f) for f in args.fault)
+        if any(f.kind == "can" for f in faults) and not args.through_service:
+            raise UsageError("a can fault takes the service's CAN bus down: it needs --through-service")
+        if args.can_resolution and args.through_service:
+            raise UsageError("--can-resolution rounds plans made in process; --through-service reads them off the "
+                             "bus, rounded already")
+        restrict_cores(args.threads)
+        bundle = args.bundle if args.bundle is not None else default_bundle()
+        engine = Engine.load(bundle, threads=args.threads, vision_backend=args.vision_backend)
+    except (UsageError, BundleError) as e:
+        print(f"linkvla-drive: {e}", file=sys.stderr)
+        return 2
+    model = f"{Path(bundle).name} {args.plan} ({engine.bundle.manifest['quantization']['recipe']})"
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        if args.can_resolution:
+            model += f" at {POINT_SCALE_M:g} m"
+        planners = {model: lambda: ModelPlanner(engine, args.plan, model,
+                                                resolution=POINT_SCALE_M if args.can_resolution else None)}
+        if args.through_service:
+            try:
+                from linkvla.bridge.vehicle_link import loopback
+            except ModuleNotFoundError as e:
+                print(f"linkvla-drive: {e.name} is missing: --through-service needs the bridge extra, "
+                      "pip install 'linkvla-edge[bridge]'", file=sys.stderr)
+                return 2
+            link, service, bus = stack.enter_context(loopback(engine, plan=args.plan))
+            model += " via service"
+            planners = {model: lambda: _service_planner(engine, link, bus, args.plan, model, faults)}
+        if not args.no_baselines:
+            planners.update({"expert": ExpertPlanner, "lane keeping": LaneKeepPlanner})
+        results, worst = _drive_routes(args, planners, model, latency, faults)
+        through = None
+        if args.through_service:
+            through = {"vehicle": {**asdict(link.counters), "can_errors": len(link.counters.can_errors),
+                                   "first_can_errors": link.counters.can_errors[:5]},
+                       "service": service.status()}
     summaries = {name: summary(rs) for name, rs in results.items()}
     print(f"linkvla-drive: {args.routes} routes (seed {args.seed}), {args.plan}, latency {latency.label()}, camera "
           f"{args.camera_hz:g} Hz, plans {'as made' if args.no_shift else 'shifted to the present'}"
-          f"{', faults ' + ' '.join(args.fault) if faults else ''}; {time.perf_counter() - t0:.0f} s")
+          f"{', faults ' + ' '.join(args.fault) if faults else ''}"
+          f"{', through the service (zenoh + CAN)' if args.through_service else ''}; {time.perf_counter() - t0:.0f} s")
     print(table(summaries))
     videos = [str(write_video(args.video_dir / f"route-{seed}.mp4", world, trace)) for _, seed, world, trace in worst]
     for v in videos:
@@ -183,9 +260,12 @@ def main(argv: list[str] | None = None) -> int:
                   "settings": {"bundle": str(bundle), "plan": args.plan, "latency": latency.label(),
                                "camera_hz": args.camera_hz, "shift": not args.no_shift, "max_age_s": args.max_age,
                                "faults": args.fault, "routes": args.routes, "seed": args.seed, "threads": args.threads,
-                               "vision_backend": engine.phases.backends.get("vision")},
+                               "vision_backend": engine.phases.backends.get("vision"),
+                               "through_service": args.through_service, "can_resolution": args.can_resolution},
                   "seconds": round(time.perf_counter() - t0, 1), "summary": summaries,
                   "routes": {name: [r.to_dict() for r in rs] for name, rs in results.items()}, "videos": videos}
+        if through is not None:
+            report["through_service"] = through
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0

@@ -6,6 +6,8 @@
                                               p50 and p99 of the whole frame
     Fault("camera", start, seconds)           no camera frames in the window
     Fault("stall", start, seconds)            a plan started in the window finishes its latency after the window
+    Fault("can", start, seconds)              the service's CAN bus refuses every frame in the window: only
+                                              a planner through the service acts on it (linkvla-drive --through-service)
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class Latency:
 
 @dataclass(frozen=True)
 class Fault:
-    kind: str  # "camera": no frames in the window; "stall": a plan started in it ends its latency after the window
+    kind: str  # "camera": no frames in the window; "stall": a plan started in it ends its latency after the
+    # window; "can": the service's bus is down in it (read by the planner that goes through the service)
     start: float  # s of simulated time
     seconds: float

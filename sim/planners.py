@@ -135,13 +135,20 @@ class ExpertPlanner:
         return _waypoints(obs, d_target, blend, v)
 
 
+def round_to(points: np.ndarray, step: float) -> np.ndarray:
+    """Points rounded to a multiple of `step` m, each the float nearest k * step, as a CAN reader decodes them
+    (k / (1 / step): k * step would be off by an ulp, and the closed loop amplifies any difference)."""
+    return np.rint(np.asarray(points, float) / step) / round(1.0 / step)
+
+
 class ModelPlanner:
-    """A bundle through the runtime: what a vehicle runs."""
+    """A bundle through the runtime: what a vehicle runs. resolution: round each plan to it (m), as a plan
+    read off CAN is rounded to the layout's POINT_SCALE_M, so that the loop in process drives as through the bus."""
 
     sees = True
 
-    def __init__(self, engine, plan: str = "c2f", name: str | None = None) -> None:
-        self.engine, self.plan = engine, plan
+    def __init__(self, engine, plan: str = "c2f", name: str | None = None, resolution: float | None = None) -> None:
+        self.engine, self.plan, self.resolution = engine, plan, resolution
         self.name = name or f"model {plan}"
 
     def __call__(self, obs: Observation) -> Waypoints:
@@ -150,5 +157,7 @@ class ModelPlanner:
                                  instruction=obs.instruction, plan=self.plan)
         except PromptError as e:  # a target off the action grid, once the car is far off its route: no plan
             return Waypoints(path=np.zeros((N_PATH, 2)), speed=np.zeros((N_SPEED, 2)), valid=False, reason=str(e))
-        return Waypoints(path=p.path, speed=p.speed, valid=p.valid, reason=p.reason,
+        path, speed = (p.path, p.speed) if self.resolution is None else (
+            round_to(p.path, self.resolution), round_to(p.speed, self.resolution))
+        return Waypoints(path=path, speed=speed, valid=p.valid, reason=p.reason,
                          extra={"planner_ms": p.timings_ms.get("total", 0.0)})

@@ -2,8 +2,19 @@
 
 import json
 
+import numpy as np
 import pytest
-from linkvla.sim.drive_cli import main, parse_latency
+from linkvla.core.can_layout import POINT_SCALE_M
+from linkvla.runtime import Engine
+from linkvla.runtime.cache import default_bundle
+from linkvla.sim.drive import FALLBACK_BRAKE, drive
+from linkvla.sim.drive_cli import _service_planner, main, parse_latency
+from linkvla.sim.latency import Fault, Latency
+from linkvla.sim.planners import ModelPlanner
+from linkvla.sim.vehicle import BRAKE_DECEL
+
+pytest.importorskip("zenoh")
+from linkvla.bridge.vehicle_link import loopback  # noqa: E402
 
 
 def test_one_route_with_baselines_writes_a_report(tmp_path, capsys):
@@ -35,7 +46,9 @@ def test_a_profile_gives_its_measured_p50_and_p99(tmp_path):
 @pytest.mark.parametrize("argv, says", [(["--latency", "soon"], "expected 'measured', milliseconds"),
                                         (["--latency", "-5"], "must be >= 0 ms"),
                                         (["--fault", "camera:1"], "expected KIND:START:SECONDS"),
-                                        (["--fault", "rain:1:1"], "KIND is camera or stall"),
+                                        (["--fault", "rain:1:1"], "KIND is camera, stall or can"),
+                                        (["--fault", "can:1:1"], "needs --through-service"),
+                                        (["--through-service", "--can-resolution"], "rounded already"),
                                         (["--routes", "0"], "--routes >= 1")])
 def test_bad_flags_exit_2_and_say_what_was_expected(argv, says, capsys):
     assert main(argv) == 2
@@ -47,3 +60,36 @@ def test_a_profile_without_measured_numbers_is_refused(tmp_path, capsys):
     p.write_text('name = "x"\n')
     assert main(["--latency", str(p)]) == 2
     assert "needs a [measured] table" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def engine():
+    return Engine.load(default_bundle())
+
+
+def _through_service(engine, world, faults=()):
+    with loopback(engine) as (link, service, bus):
+        trace = drive(world, _service_planner(engine, link, bus, "c2f", "service", faults), Latency("fixed", ms=100),
+                      faults=faults)
+        return trace, service.status(), link.counters
+
+
+def test_a_route_through_the_service_and_can_drives_as_in_process_at_the_buss_resolution(engine, straight_world):
+    """The only difference the wire makes is the DBC's 1 cm: rounded so in process, the loop drives the same."""
+    trace, status, counters = _through_service(engine, straight_world(length=60.0))
+    here = drive(straight_world(length=60.0), ModelPlanner(engine, resolution=POINT_SCALE_M), Latency("fixed", ms=100))
+    assert trace.end == here.end == "finished" and trace.plans == here.plans == counters.plans == status["plans_out"]
+    for name in ("x", "y", "yaw", "v", "fallback"):
+        np.testing.assert_array_equal(trace.array(name), here.array(name), err_msg=name)
+    assert status["can_send_errors"] == 0 and not counters.can_errors and counters.no_plan == 0
+
+
+def test_can_send_errors_in_the_loop_bring_a_comfortable_stop_not_the_stale_plan(engine, straight_world):
+    fault = Fault("can", 2.0, 1.0)
+    trace, status, counters = _through_service(engine, straight_world(length=60.0), faults=(fault,))
+    t, fallback, accel = trace.array("t"), trace.array("fallback").astype(bool), trace.array("accel")
+    window = (t > fault.start + 0.15) & (t < fault.start + fault.seconds)  # the first lost plan applies 0.1 s in
+    assert status["can_send_errors"] > 0 and counters.no_plan > 0
+    assert fallback[window].all() and not fallback[t > fault.start + fault.seconds + 0.5].any()
+    assert accel[window].min() >= -FALLBACK_BRAKE * BRAKE_DECEL - 0.01  # the fallback's 2.5 m/s^2, no harder
+    assert trace.end == "finished"
