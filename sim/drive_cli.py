@@ -27,7 +27,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from linkvla.core.can_layout import POINT_SCALE_M
@@ -136,32 +136,110 @@ def table(summaries: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
-def _drive_routes(args, planners: dict, model: str, latency: Latency,
-                  faults: tuple[Fault, ...]) -> tuple[dict[str, list], list]:
-    """Every planner on every route: (results per planner, the model's lowest routes for the videos)."""
-    from tqdm import tqdm  # the drive extra, which main() has found installed
+@dataclass(frozen=True)
+class Run:
+    """How every route of a run is driven: all a worker process needs to set itself up (it loads its own engine)."""
 
-    from .drive import drive
+    bundle: str
+    plan: str
+    threads: int  # onnxruntime threads of each engine
+    vision_backend: str
+    latency: Latency
+    faults: tuple[Fault, ...]
+    camera_hz: float
+    shift: bool
+    max_age: float
+    baselines: bool
+    videos: int
+    video_dir: str
+    through_service: bool
+    can_resolution: bool
+
+
+@dataclass
+class Driven:
+    """What drive_routes returns: per planner the routes in the order of its seeds, the videos of the model's
+    lowest routes (DS, seed, path), and under --through-service the vehicle's and the service's counters."""
+
+    results: dict[str, list]
+    videos: list[tuple[float, int, str]] = field(default_factory=list)
+    through: list[dict] = field(default_factory=list)
+
+
+def model_name(engine: Engine, run: Run) -> str:
+    name = f"{Path(run.bundle).name} {run.plan} ({engine.bundle.manifest['quantization']['recipe']})"
+    return name + (f" at {POINT_SCALE_M:g} m" if run.can_resolution else "") + (" via service" if run.through_service else "")
+
+
+def drive_routes(run: Run, seeds: list[int], progress=None, engine: Engine | None = None) -> Driven:
+    """Every planner on every seed in this process; progress(planner, DS) after each route."""
+    from .drive import drive  # the drive extra, which main() has found installed
+    from .planners import ExpertPlanner, LaneKeepPlanner, ModelPlanner
     from .scoring import score
+    from .video import write_video
     from .world import sample_world
 
-    seeds = [ROUTE_SEED + args.seed * 10_000 + i for i in range(args.routes)]
-    results: dict[str, list] = {name: [] for name in planners}
+    engine = engine or Engine.load(run.bundle, threads=run.threads, vision_backend=run.vision_backend)
+    model = model_name(engine, run)
+    out = Driven(results={})
     worst: list[tuple[float, int, object, object]] = []  # (DS, seed, world, trace) of the model's lowest routes
-    with tqdm(total=len(seeds) * len(planners), desc="linkvla-drive", unit="route", file=sys.stderr) as bar:
+    with contextlib.ExitStack() as stack:
+        planners = {model: lambda: ModelPlanner(engine, run.plan, model,
+                                                resolution=POINT_SCALE_M if run.can_resolution else None)}
+        if run.through_service:
+            from linkvla.bridge.vehicle_link import loopback
+
+            link, service, bus = stack.enter_context(loopback(engine, plan=run.plan))
+            planners = {model: lambda: _service_planner(engine, link, bus, run.plan, model, run.faults)}
+        if run.baselines:
+            planners.update({"expert": ExpertPlanner, "lane keeping": LaneKeepPlanner})
+        out.results = {name: [] for name in planners}
         for seed in seeds:
             for name, make in planners.items():
                 world, t1 = sample_world(seed), time.perf_counter()
-                record = args.videos > 0 and name == model
-                trace = drive(world, make(), latency, camera_hz=args.camera_hz, shift=not args.no_shift,
-                              max_age=args.max_age, faults=faults, record=record, seed=seed)
+                record = run.videos > 0 and name == model
+                trace = drive(world, make(), run.latency, camera_hz=run.camera_hz, shift=run.shift,
+                              max_age=run.max_age, faults=run.faults, record=record, seed=seed)
                 r = score(world, trace, name, time.perf_counter() - t1)
-                results[name].append(r)
+                out.results[name].append(r)
                 if record:
-                    worst = sorted(worst + [(r.driving_score, seed, world, trace)], key=lambda w: w[:2])[:args.videos]
-                bar.set_postfix_str(f"{name}: DS {r.driving_score:.0f}")
-                bar.update()
-    return results, worst
+                    worst = sorted(worst + [(r.driving_score, seed, world, trace)], key=lambda w: w[:2])[:run.videos]
+                if progress is not None:
+                    progress((name, r.driving_score))
+        if run.through_service:
+            out.through.append({"vehicle": {**asdict(link.counters), "can_errors": len(link.counters.can_errors),
+                                            "first_can_errors": link.counters.can_errors[:5]},
+                                "service": service.status()})
+    out.videos = [(ds, seed, str(write_video(Path(run.video_dir) / f"route-{seed}.mp4", world, trace)))
+                  for ds, seed, world, trace in worst]
+    return out
+
+
+def _drive_parallel(run: Run, seeds: list[int], jobs: int, progress) -> Driven:
+    """drive_routes on `jobs` worker processes, each with every jobs-th seed; their routes merged back into seed
+    order, and of their videos the `run.videos` lowest kept (the others deleted)."""
+    import multiprocessing
+    import queue
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")  # not fork: this process already runs onnxruntime's threads
+    parts: list[Driven] = []
+    with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+        updates = manager.Queue()
+        futures = [pool.submit(drive_routes, run, seeds[i::jobs], updates.put) for i in range(jobs)]
+        while not all(f.done() for f in futures) or not updates.empty():
+            try:
+                progress(updates.get(timeout=0.5))
+            except queue.Empty:
+                continue
+        parts = [f.result() for f in futures]  # a worker's exception is raised here
+    order = {seed: i for i, seed in enumerate(seeds)}
+    results = {name: sorted((r for p in parts for r in p.results[name]), key=lambda r: order[r.seed])
+               for name in parts[0].results}
+    videos = sorted((v for p in parts for v in p.videos), key=lambda v: v[:2])
+    for _, _, path in videos[run.videos:]:
+        Path(path).unlink()
+    return Driven(results=results, videos=videos[:run.videos], through=[t for p in parts for t in p.through])
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -187,6 +265,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=int, default=0, help="MP4s of the model's N lowest-scoring routes")
     p.add_argument("--video-dir", type=Path, default=Path("drive-videos"), help="where the videos go")
     p.add_argument("--threads", type=int, default=2, help="cores and onnxruntime threads (default 2)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="routes driven by this many processes at once, the --threads cores shared out among them (default 1)")
     p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime")
     return p
 
@@ -194,11 +274,9 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:  # the drive extra: scipy (controller, comfort) and tqdm; the vehicle runtime installs neither
-        import tqdm  # noqa: F401
+        from tqdm import tqdm
 
-        from .planners import ExpertPlanner, LaneKeepPlanner, ModelPlanner
         from .scoring import summary
-        from .video import write_video
     except ModuleNotFoundError as e:
         print(f"linkvla-drive: {e.name} is missing: install the drive extra, pip install 'linkvla-edge[drive]'",
               file=sys.stderr)
@@ -213,44 +291,44 @@ def main(argv: list[str] | None = None) -> int:
         if args.can_resolution and args.through_service:
             raise UsageError("--can-resolution rounds plans made in process; --through-service reads them off the "
                              "bus, rounded already")
+        if not 1 <= args.jobs <= args.threads:
+            raise UsageError(f"--jobs {args.jobs}: each job takes a core of --threads {args.threads}; give 1 to {args.threads}")
+        if args.through_service:
+            try:
+                import linkvla.bridge.vehicle_link  # noqa: F401
+            except ModuleNotFoundError as e:
+                raise UsageError(f"{e.name} is missing: --through-service needs the bridge extra, "
+                                 "pip install 'linkvla-edge[bridge]'") from None
         restrict_cores(args.threads)
         bundle = args.bundle if args.bundle is not None else default_bundle()
         engine = Engine.load(bundle, threads=args.threads, vision_backend=args.vision_backend)
     except (UsageError, BundleError) as e:
         print(f"linkvla-drive: {e}", file=sys.stderr)
         return 2
-    model = f"{Path(bundle).name} {args.plan} ({engine.bundle.manifest['quantization']['recipe']})"
+    run = Run(bundle=str(bundle), plan=args.plan, threads=max(1, args.threads // args.jobs),
+              vision_backend=args.vision_backend, latency=latency, faults=faults, camera_hz=args.camera_hz,
+              shift=not args.no_shift, max_age=args.max_age, baselines=not args.no_baselines, videos=args.videos,
+              video_dir=str(args.video_dir), through_service=args.through_service, can_resolution=args.can_resolution)
+    seeds = [ROUTE_SEED + args.seed * 10_000 + i for i in range(args.routes)]
     t0 = time.perf_counter()
-    with contextlib.ExitStack() as stack:
-        if args.can_resolution:
-            model += f" at {POINT_SCALE_M:g} m"
-        planners = {model: lambda: ModelPlanner(engine, args.plan, model,
-                                                resolution=POINT_SCALE_M if args.can_resolution else None)}
-        if args.through_service:
-            try:
-                from linkvla.bridge.vehicle_link import loopback
-            except ModuleNotFoundError as e:
-                print(f"linkvla-drive: {e.name} is missing: --through-service needs the bridge extra, "
-                      "pip install 'linkvla-edge[bridge]'", file=sys.stderr)
-                return 2
-            link, service, bus = stack.enter_context(loopback(engine, plan=args.plan))
-            model += " via service"
-            planners = {model: lambda: _service_planner(engine, link, bus, args.plan, model, faults)}
-        if not args.no_baselines:
-            planners.update({"expert": ExpertPlanner, "lane keeping": LaneKeepPlanner})
-        results, worst = _drive_routes(args, planners, model, latency, faults)
-        through = None
-        if args.through_service:
-            through = {"vehicle": {**asdict(link.counters), "can_errors": len(link.counters.can_errors),
-                                   "first_can_errors": link.counters.can_errors[:5]},
-                       "service": service.status()}
+    n_planners = 1 + 2 * run.baselines
+    with tqdm(total=len(seeds) * n_planners, desc="linkvla-drive", unit="route", file=sys.stderr) as bar:
+        def progress(update: tuple[str, float]) -> None:
+            bar.set_postfix_str(f"{update[0]}: DS {update[1]:.0f}")
+            bar.update()
+
+        if args.jobs == 1:
+            driven = drive_routes(run, seeds, progress, engine=engine)
+        else:
+            driven = _drive_parallel(run, seeds, args.jobs, progress)
+    results = driven.results
     summaries = {name: summary(rs) for name, rs in results.items()}
     print(f"linkvla-drive: {args.routes} routes (seed {args.seed}), {args.plan}, latency {latency.label()}, camera "
           f"{args.camera_hz:g} Hz, plans {'as made' if args.no_shift else 'shifted to the present'}"
           f"{', faults ' + ' '.join(args.fault) if faults else ''}"
           f"{', through the service (zenoh + CAN)' if args.through_service else ''}; {time.perf_counter() - t0:.0f} s")
     print(table(summaries))
-    videos = [str(write_video(args.video_dir / f"route-{seed}.mp4", world, trace)) for _, seed, world, trace in worst]
+    videos = [path for _, _, path in driven.videos]
     for v in videos:
         print(f"  video: {v}")
     if args.json:
@@ -261,11 +339,12 @@ def main(argv: list[str] | None = None) -> int:
                                "camera_hz": args.camera_hz, "shift": not args.no_shift, "max_age_s": args.max_age,
                                "faults": args.fault, "routes": args.routes, "seed": args.seed, "threads": args.threads,
                                "vision_backend": engine.phases.backends.get("vision"),
-                               "through_service": args.through_service, "can_resolution": args.can_resolution},
+                               "through_service": args.through_service, "can_resolution": args.can_resolution,
+                               "jobs": args.jobs},
                   "seconds": round(time.perf_counter() - t0, 1), "summary": summaries,
                   "routes": {name: [r.to_dict() for r in rs] for name, rs in results.items()}, "videos": videos}
-        if through is not None:
-            report["through_service"] = through
+        if driven.through:
+            report["through_service"] = driven.through
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0

@@ -1,6 +1,7 @@
 """linkvla-drive end to end on the shipped default (one route), and its refusals."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ from linkvla.core.can_layout import POINT_SCALE_M
 from linkvla.runtime import Engine
 from linkvla.runtime.cache import default_bundle
 from linkvla.sim.drive import FALLBACK_BRAKE, drive
-from linkvla.sim.drive_cli import _service_planner, main, parse_latency
+from linkvla.sim.drive_cli import ROUTE_SEED, Run, _service_planner, drive_routes, main, parse_latency
 from linkvla.sim.latency import Fault, Latency
 from linkvla.sim.planners import ModelPlanner
 from linkvla.sim.vehicle import BRAKE_DECEL
@@ -17,20 +18,31 @@ pytest.importorskip("zenoh")
 from linkvla.bridge.vehicle_link import loopback  # noqa: E402
 
 
-def test_one_route_with_baselines_writes_a_report(tmp_path, capsys):
+def test_two_jobs_write_the_report_one_process_would(tmp_path, capsys):
     out = tmp_path / "drive.json"
-    assert main(["--routes", "1", "--latency", "100", "--json", str(out), "--videos", "1",
+    assert main(["--routes", "2", "--jobs", "2", "--latency", "100", "--json", str(out), "--videos", "1",
                  "--video-dir", str(tmp_path / "v")]) == 0
     table = capsys.readouterr().out
     report = json.loads(out.read_text())
     assert set(report["summary"]) == set(report["routes"]) and len(report["summary"]) == 3
     assert "| expert |" in table and "| lane keeping |" in table
     model = next(k for k in report["summary"] if k not in ("expert", "lane keeping"))
-    route = report["routes"][model][0]
-    assert route["latency_ms_p50"] == 100.0 and route["plans"] > 0 and set(route["infractions"]) == {
-        "collision_vehicle", "collision_static", "stop_run", "timeout"}
-    assert report["settings"]["latency"] == "100 ms" and report["cpu"]["model"]
-    assert (tmp_path / "v").is_dir() and report["videos"] and (tmp_path / "v" / report["videos"][0].split("/")[-1]).stat().st_size > 0
+    routes = report["routes"][model]
+    seeds = [ROUTE_SEED, ROUTE_SEED + 1]
+    assert [r["seed"] for r in routes] == seeds and all(r["latency_ms_p50"] == 100.0 and r["plans"] > 0 for r in routes)
+    assert set(routes[0]["infractions"]) == {"collision_vehicle", "collision_static", "stop_run", "timeout"}
+    assert report["settings"]["latency"] == "100 ms" and report["settings"]["jobs"] == 2 and report["cpu"]["model"]
+    # one video, of the model's lower route; the other job's is deleted
+    worst = min(routes, key=lambda r: (r["driving_score"], r["seed"]))["seed"]
+    assert [p.name for p in (tmp_path / "v").iterdir()] == [f"route-{worst}.mp4"] == [Path(v).name for v in report["videos"]]
+    # the second job drove the second route as this process does on its own (a fixed latency: deterministic)
+    run = Run(bundle=report["settings"]["bundle"], plan="c2f", threads=1, vision_backend="onnxruntime",
+              latency=Latency("fixed", ms=100), faults=(), camera_hz=10.0, shift=True, max_age=2.5, baselines=False,
+              videos=0, video_dir=str(tmp_path), through_service=False, can_resolution=False)
+    (alone,) = drive_routes(run, seeds[1:]).results[model]
+    timings = ("seconds", "planner_ms_p50")
+    assert {k: v for k, v in alone.to_dict().items() if k not in timings} == {
+        k: v for k, v in routes[1].items() if k not in timings}
 
 
 def test_a_profile_gives_its_measured_p50_and_p99(tmp_path):
@@ -49,7 +61,8 @@ def test_a_profile_gives_its_measured_p50_and_p99(tmp_path):
                                         (["--fault", "rain:1:1"], "KIND is camera, stall or can"),
                                         (["--fault", "can:1:1"], "needs --through-service"),
                                         (["--through-service", "--can-resolution"], "rounded already"),
-                                        (["--routes", "0"], "--routes >= 1")])
+                                        (["--routes", "0"], "--routes >= 1"),
+                                        (["--jobs", "3"], "give 1 to 2")])
 def test_bad_flags_exit_2_and_say_what_was_expected(argv, says, capsys):
     assert main(argv) == 2
     assert says in capsys.readouterr().err
