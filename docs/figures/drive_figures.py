@@ -109,6 +109,53 @@ def extras_table() -> str:
     return "\n".join(rows)
 
 
+# the same 12 routes at a fixed 100 ms, in process and through linkvla-run --zenoh's service and CAN; then both
+# at their measured latency, where the wire's own time counts
+SERVICE = (("curve-c2f-int8-100ms", "in process"),
+           ("curve-c2f-int8-100ms-cm", "in process, plans rounded to the bus's 0.01 m (`--can-resolution`)"),
+           ("service-c2f-int8-100ms", "through the service: zenoh in, CAN out (`--through-service`)"),
+           ("faults-can-c2f-int8", "through the service, the CAN bus down 8-9 s (`--fault can:8:1`)"),
+           ("service-inprocess-measured", "in process"),
+           ("service-c2f-int8-measured", "through the service"))
+TIMINGS = ("planner", "seconds", "planner_ms_p50", "latency_ms_p50")  # what a route's result is, less its timings
+
+
+def _outcome(route: dict) -> dict:
+    return {k: v for k, v in route.items() if k not in TIMINGS}
+
+
+def _median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2]) / 2
+
+
+def service_table() -> str:
+    """Each run against the same routes through the service at the same latency setting: how many routes came out
+    with the very same result, and how far apart their DS were."""
+    refs = {"100 ms": "service-c2f-int8-100ms", "measured": "service-c2f-int8-measured"}
+    rows = ["| run | latency | routes | DS | SR % | collisions / route | fallback % of ticks | "
+            "routes with the same result as through the service | mean \\|ΔDS\\| per route | plan ms p50 |",
+            "|---" * 10 + "|"]
+    for name, label in SERVICE:
+        if not (REPORTS / f"{name}.json").is_file():
+            continue
+        r = load(name)
+        routes = _model(r)[1]
+        n = len(routes)
+        ref_name = refs[r["settings"]["latency"]]
+        same = gap = "-"
+        if name != ref_name and r["settings"]["faults"] == []:
+            ref = {x["seed"]: x for x in _model(load(ref_name))[1]}
+            same = f"{sum(_outcome(x) == _outcome(ref[x['seed']]) for x in routes)} of {n}"
+            gap = f"{sum(abs(x['driving_score'] - ref[x['seed']]['driving_score']) for x in routes) / n:.1f}"
+        col = sum(x["infractions"]["collision_vehicle"] + x["infractions"]["collision_static"] for x in routes) / n
+        rows.append(f"| {label} | {r['settings']['latency']} | {n} | **{sum(x['driving_score'] for x in routes) / n:.1f}** | "
+                    f"{100 * sum(x['success'] for x in routes) / n:.0f} | {col:.2f} | "
+                    f"{100 * sum(x['fallback_share'] for x in routes) / n:.1f} | {same} | {gap} | "
+                    f"{_median([x['planner_ms_p50'] for x in routes]):.1f} |")
+    return "\n".join(rows)
+
+
 def figure() -> None:
     import matplotlib
 
@@ -147,7 +194,7 @@ def figure() -> None:
 
 
 if __name__ == "__main__":
-    print(main_table(), same_routes_table(), curve_table(), extras_table(), sep="\n\n")
+    print(main_table(), same_routes_table(), curve_table(), extras_table(), service_table(), sep="\n\n")
     if "--tables" not in sys.argv:
         figure()
         print(f"wrote {OUT}")
