@@ -1,6 +1,7 @@
 """linkvla-drive: closed-loop routes in the synthetic world, with the planner's latency in simulated time.
 
     linkvla-drive                                       # the shipped default, 50 routes, measured latency
+    linkvla-drive --jobs 1                              # one process planning on both cores, not a route per core
     linkvla-drive BUNDLE --routes 20 --plan ar --latency 200
     linkvla-drive --latency profiles/internvl2-1b-2core.toml --json drive.json --videos 3
     linkvla-drive --fault camera:8:1 --fault stall:15:2
@@ -265,8 +266,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=int, default=0, help="MP4s of the model's N lowest-scoring routes")
     p.add_argument("--video-dir", type=Path, default=Path("drive-videos"), help="where the videos go")
     p.add_argument("--threads", type=int, default=2, help="cores and onnxruntime threads (default 2)")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="routes driven by this many processes at once, the --threads cores shared out among them (default 1)")
+    p.add_argument("--jobs", type=int, help="routes driven by this many processes at once, the --threads cores shared "
+                   "out among them (default: one per core; --jobs 1 plans on all of them, as a vehicle would)")
     p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime")
     return p
 
@@ -291,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.can_resolution and args.through_service:
             raise UsageError("--can-resolution rounds plans made in process; --through-service reads them off the "
                              "bus, rounded already")
+        args.jobs = args.threads if args.jobs is None else args.jobs
         if not 1 <= args.jobs <= args.threads:
             raise UsageError(f"--jobs {args.jobs}: each job takes a core of --threads {args.threads}; give 1 to {args.threads}")
         if args.through_service:
@@ -340,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
                                "faults": args.fault, "routes": args.routes, "seed": args.seed, "threads": args.threads,
                                "vision_backend": engine.phases.backends.get("vision"),
                                "through_service": args.through_service, "can_resolution": args.can_resolution,
-                               "jobs": args.jobs},
+                               "jobs": args.jobs, "threads_per_job": run.threads},
                   "seconds": round(time.perf_counter() - t0, 1), "summary": summaries,
                   "routes": {name: [r.to_dict() for r in rs] for name, rs in results.items()}, "videos": videos}
         if driven.through:

@@ -156,6 +156,43 @@ def service_table() -> str:
     return "\n".join(rows)
 
 
+# how long a run takes: one process planning on both cores against one route per core (--jobs), each pair the
+# same routes and planners
+TIMES = ("default-c2f-int8", "default-c2f-int8-jobs2", "service-inprocess-measured", "jobs2-inprocess-measured")
+
+
+def time_table() -> str:
+    rows = ["| report | date | routes | planners | jobs x threads | seconds | model DS | model plan ms p50 |",
+            "|---" * 8 + "|"]
+    for name in TIMES:
+        r = load(name)
+        st = r["settings"]
+        jobs = st.get("jobs", 1)  # written since --jobs came; the runs before it drove in one process
+        label, _ = _model(r)
+        s = r["summary"][label]
+        rows.append(f"| {name} | {r['date'][:10]} | {st['routes']} | {len(r['summary'])} | "
+                    f"{jobs} x {st.get('threads_per_job', st['threads'] // jobs)} | **{r['seconds']:.0f}** | "
+                    f"{s['driving_score']:.1f} | {s['planner_ms_p50']:.1f} |")
+    return "\n".join(rows)
+
+
+def noise_table() -> str:
+    """The same 12 routes at 100 ms, planned with 2 onnxruntime threads in one process and with 1 in each of two
+    jobs: the float sums differ in their last bits, and so do the routes."""
+    rows = ["| run | routes | DS | sd of a route's DS | standard error of the mean | routes with the same result | "
+            "mean \\|ΔDS\\| per route |", "|---" * 7 + "|"]
+    base = _model(load("curve-c2f-int8-100ms"))[1]
+    for name, label in (("curve-c2f-int8-100ms", "one process, 2 threads"), ("noise-c2f-int8-100ms-jobs2", "two jobs, 1 thread each")):
+        routes = _model(load(name))[1]
+        ds = [x["driving_score"] for x in routes]
+        n, mean = len(ds), sum(ds) / len(ds)
+        sd = (sum((d - mean) ** 2 for d in ds) / (n - 1)) ** 0.5
+        same = sum(_outcome(x) == _outcome(y) for x, y in zip(routes, base, strict=True))
+        gap = sum(abs(x["driving_score"] - y["driving_score"]) for x, y in zip(routes, base, strict=True)) / n
+        rows.append(f"| {label} | {n} | **{mean:.1f}** | {sd:.1f} | {sd / n ** 0.5:.1f} | {same} of {n} | {gap:.1f} |")
+    return "\n".join(rows)
+
+
 def figure() -> None:
     import matplotlib
 
@@ -194,7 +231,8 @@ def figure() -> None:
 
 
 if __name__ == "__main__":
-    print(main_table(), same_routes_table(), curve_table(), extras_table(), service_table(), sep="\n\n")
+    print(main_table(), same_routes_table(), curve_table(), extras_table(), service_table(), time_table(),
+          noise_table(), sep="\n\n")
     if "--tables" not in sys.argv:
         figure()
         print(f"wrote {OUT}")

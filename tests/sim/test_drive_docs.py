@@ -17,5 +17,6 @@ def _figures():
 def test_every_table_in_the_page_is_rendered_from_its_report():
     figures, page = _figures(), (ROOT / "docs" / "drive.md").read_text()
     for table in (figures.main_table(), figures.same_routes_table(), figures.curve_table(), figures.extras_table(),
-                  figures.service_table()):
+                  figures.service_table(), figures.time_table(),
+                  figures.noise_table()):
         assert table in page, f"docs/drive.md lacks this table as the reports render it:\n{table}"
