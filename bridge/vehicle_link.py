@@ -5,7 +5,7 @@ and the tests drive the service as a car would:
     out   ego/speed, nav/target (the route points, 'x1,y1;x2,y2') and instruction (empty clears it), each
           when it changes, then the camera frame as raw LVRW: lossless, so the service plans on the very
           pixels an in-process planner would see
-    back  the CAN frames on a python-can bus, checked and decoded with the DBC (candump.Checker: E2E CRC and
+    back  the CAN frames on a python-can bus, checked and decoded with the DBC (can_check.Checker: E2E CRC and
           counter), reassembled into the 20 path and 10 speed waypoints at the layout's 1 cm
 The service applies inputs in the order they arrive (one subscriber on <prefix>/**), so the inputs put
 before a frame are the ones that frame is planned with.
@@ -38,8 +38,8 @@ from linkvla.core.schedule import N_PATH, N_SPEED
 from linkvla.runtime.engine import Engine
 
 from . import payloads
+from .can_check import Checker
 from .canbus import CanSender
-from .candump import Checker
 from .config import InitialState
 from .service import Keys, PlanService
 

@@ -88,12 +88,12 @@ def test_only_the_admitted_identities_reach_the_planner_and_read_its_plans(bundl
         stranger.put(keys.camera, JPEG, attachment=pl.ATTACHMENT.pack(666, 666))
         time.sleep(1.5)
         s = status()
-        assert s["frames_in"] == 0 and s["malformed"] == 0 and s["inputs"]["target"] != [5.0, 25.0]  # never reached it
+        assert s["frames_in"] == 0 and s["malformed"] == 0 and s["inputs"]["target"] != [[5.0, 25.0]]  # never reached it
         clients["linkvla-inputs"].put(keys.target, b"25,-3")
         clients["linkvla-inputs"].put(keys.camera, JPEG, attachment=pl.ATTACHMENT.pack(7, 7))
         assert _until(lambda: plans["linkvla-controller"]), "the controller got no plan"
         assert [p["seq"] for p in plans["linkvla-controller"]] == [7]
-        assert status()["inputs"]["target"] == [25.0, -3.0]
+        assert status()["inputs"]["target"] == [[25.0, -3.0]]
         time.sleep(0.5)
         assert plans["stranger"] == [] and plans["linkvla-inputs"] == []  # the plan is the controller's to read
     finally:

@@ -7,7 +7,7 @@ import can
 import numpy as np
 import pytest
 from linkvla.bridge import canbus
-from linkvla.bridge.candump import Checker
+from linkvla.bridge.can_check import Checker
 from linkvla.bridge.candump import main as dump_main
 from linkvla.core import can_layout as layout
 

@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import pytest
 from linkvla.bridge import payloads as pl
+from linkvla.bridge.can_check import Checker
 from linkvla.bridge.canbus import CanSender
-from linkvla.bridge.candump import Checker
 from linkvla.bridge.config import InitialState
 from linkvla.bridge.service import Keys, PlanService
 from linkvla.runtime import Engine
