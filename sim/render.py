@@ -98,7 +98,7 @@ def _stop_quad(scene: Scene) -> np.ndarray:
     band = np.array([scene.stop_line, scene.stop_line + 0.6])
     cb, nb = lane_centre(scene.curvature, band)
     edges = _lane_edges(scene)
-    return np.vstack([cb + edges[0] * nb, (cb + edges[-1] * nb)[::-1]])
+    return scene.to_ego(np.vstack([cb + edges[0] * nb, (cb + edges[-1] * nb)[::-1]]))
 
 
 def _lane_edges(scene: Scene) -> list[float]:
@@ -114,7 +114,7 @@ def _far_to_near(scene: Scene) -> list[tuple[float, RoadObject | None]]:
 
 def _ground(scene: Scene, s: float, offset: float = 0.0) -> np.ndarray:
     c, n = lane_centre(scene.curvature, np.array([s]))
-    return c[0] + offset * n[0]
+    return scene.to_ego(c[0] + offset * n[0])
 
 
 def scene_view(scene: Scene, rng: np.random.Generator) -> View:
@@ -123,6 +123,7 @@ def scene_view(scene: Scene, rng: np.random.Generator) -> View:
     s_max = min(90.0, 0.45 * math.pi / max(abs(scene.curvature), 1e-6))
     s = np.linspace(0.3, s_max, 240)
     c, n = lane_centre(scene.curvature, s)
+    c, n = scene.to_ego(c), scene.to_ego(n, direction=True)  # off the lane centre: sim/recovery.py
     things = []
     for _, obj in _far_to_near(scene):
         if obj is None:

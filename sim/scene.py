@@ -79,8 +79,24 @@ class Scene:
     target_speed: float | None = None  # target_speed: instructed m/s
     target_object: int | None = None  # objects: index into objects
     accel: float = 0.0  # dreamer's acceleration for the speed modes, m/s^2
+    shift_length: float | None = None  # lane_change: metres the dreamer's shift takes, from 2 m ahead
+    # The ego's pose on its lane: lateral offset from the lane centre (m, right positive) and heading from the lane's
+    # direction (rad, right positive). (0, 0) but for sim/recovery.py's views; everything else stays in the lane's
+    # frame (lane centre, lead, objects, stop line), while targets and trajectories are in the ego's, as the model
+    # gets them, and render() places the road by the pose.
+    pose: tuple[float, float] = (0.0, 0.0)
     expert: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
     dreamer: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
+
+    def to_ego(self, points: np.ndarray, direction: bool = False) -> np.ndarray:
+        """Lane-frame points (..., 2) in the ego's frame by its pose (the same array at pose (0, 0)); direction:
+        vectors (normals), rotated only."""
+        d0, psi = self.pose
+        if d0 == 0.0 and psi == 0.0:
+            return points
+        q = np.asarray(points, float) - (0.0 if direction else np.array([0.0, d0]))
+        c, s = np.cos(psi), np.sin(psi)
+        return np.stack([q[..., 0] * c + q[..., 1] * s, q[..., 1] * c - q[..., 0] * s], axis=-1)
 
     @property
     def truth(self) -> Trajectory:
@@ -164,7 +180,7 @@ def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n
         direction = str(rng.choice(sides))
         sign, start, length = (-1.0 if direction == "left" else 1.0), 2.0, float(rng.uniform(10.0, 16.0))
         shift = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0, 0.0)
-        return shift, {"direction": direction}
+        return shift, {"direction": direction, "shift_length": length}
     if mode == "faster":
         a = float(rng.uniform(1.0, 2.5))
         return trajectory(curvature, _keep_lane, v0, a), {"accel": a}
@@ -190,7 +206,7 @@ def redream(scene: Scene, mode: str, rng: np.random.Generator) -> Scene:
     what the instruction says, whatever the scene, so its trajectory needs nothing the picture shows."""
     dreamer, dreamed = dream(mode, rng, curvature=scene.curvature, v0=scene.speed, n_lanes=scene.n_lanes,
                              ego_lane=scene.ego_lane, keep=scene.expert)
-    cleared = {"direction": None, "target_speed": None, "target_object": None, "accel": 0.0}
+    cleared = {"direction": None, "target_speed": None, "target_object": None, "accel": 0.0, "shift_length": None}
     return replace(scene, mode=mode, dreamer=dreamer, **{**cleared, **dreamed})
 
 

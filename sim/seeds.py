@@ -4,6 +4,8 @@ own block above it, so the evaluation set, the bundles' golden cases and the dem
     0 .. HELD_OUT_SEED - 1                                   training (linkvla-train asserts it stays below)
     0 .. n - 1 of those                                      the frames that calibrate a bundle's int8 vision
                                                              graph (training data: no held-out scene is seen)
+    RECOVERY_TRAIN_SEED .. + n - 1                           training scenes seen from off the lane centre
+                                                             (sim/recovery.py, linkvla-train --recovery)
     HAZARD_TRAIN_SEED .. HELD_OUT_SEED - 1                   scanned for training scenes without instruction
                                                              that need a reaction (linkvla-train --hazards)
     HELD_OUT_SEED + EVAL_BLOCK * mode index + i              linkvla-eval, i < REACTION_OFFSET per mode
@@ -15,11 +17,15 @@ own block above it, so the evaluation set, the bundles' golden cases and the dem
 
 from __future__ import annotations
 
+import numpy as np
+
 from .metrics import reaction_needed
+from .recovery import sample_displaced
 from .scene import MODES, Scene, sample_scene
 
 HELD_OUT_SEED = 1_000_000
 EVAL_BLOCK = 100_000  # seeds per mode of the evaluation set: 7 modes fill 0 .. 699,999 above HELD_OUT_SEED
+RECOVERY_TRAIN_SEED = 400_000
 HAZARD_TRAIN_SEED = 500_000
 REACTION_OFFSET = 50_000  # the second half of the "none" block, scanned for scenes a hazard makes a test
 GOLDEN_OFFSET = 900_000
@@ -68,6 +74,15 @@ def reaction_scenes(per_hazard: int) -> list[Scene]:
 def hazard_training_scenes(per_hazard: int) -> list[Scene]:
     """Training scenes of the same kind, from training seeds above any ordinary pool."""
     return _needing_reaction(range(HAZARD_TRAIN_SEED, HELD_OUT_SEED), per_hazard, "hazard_training_scenes")
+
+
+def recovery_training_scenes(n: int) -> list[Scene]:
+    """n training scenes, each displaced off its lane centre (and now and then to a crawl) by draws of its own."""
+    if not 0 <= n <= HAZARD_TRAIN_SEED - RECOVERY_TRAIN_SEED:
+        raise ValueError(f"recovery_training_scenes: n must be 0 .. {HAZARD_TRAIN_SEED - RECOVERY_TRAIN_SEED} (the "
+                         f"hazard scenes' seeds follow), got {n}")
+    seeds = range(RECOVERY_TRAIN_SEED, RECOVERY_TRAIN_SEED + n)
+    return [sample_displaced(sample_scene(s), np.random.default_rng([s, 0x5EC0])) for s in seeds]
 
 
 def calibration_scenes(n: int) -> list[Scene]:

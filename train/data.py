@@ -81,10 +81,10 @@ class HazardSearch:
 
 
 def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None,
-               extra: Sequence[Scene] | HazardSearch = (), workers: int = 1) -> ScenePool:
-    """The scenes of `seeds` (each its drawn family), then the `extra` scenes, rendered and preprocessed,
-    with their image tokens' grounding labels; `workers` threads give the same pool as one. Extra scenes
-    still being searched for are waited for once the seeds' are rendered."""
+               extra: Sequence[Scene] | HazardSearch = (), workers: int = 1, also: Sequence[Scene] = ()) -> ScenePool:
+    """The scenes of `seeds` (each its drawn family), then the `also` scenes (recovery views), then the `extra`
+    scenes, rendered and preprocessed, with their image tokens' grounding labels; `workers` threads give the
+    same pool as one. Extra scenes still being searched for are waited for once the others are rendered."""
     if seeds.stop > HELD_OUT_SEED:
         raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
     if workers < 1:
@@ -92,7 +92,8 @@ def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None]
     searching = isinstance(extra, HazardSearch)
     if not searching:
         _training_only(extra)
-    n = len(seeds) + (extra.count if searching else len(extra))
+    also = _training_only(also)
+    n = len(seeds) + len(also) + (extra.count if searching else len(extra))
     spec = image_spec(cfg)
     tiles = np.empty((n, spec.tiles, 3, spec.tile_size, spec.tile_size), np.float16)
     labels = np.empty((n, cfg.tiles_per_frame * cfg.tokens_per_tile), np.int8)
@@ -107,7 +108,7 @@ def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None]
                 if progress:
                     progress(1)
 
-        scenes = [sample_scene(seed) for seed in seeds]
+        scenes = [*(sample_scene(seed) for seed in seeds), *also]
         draw(scenes, 0)
         later = _training_only(extra.result()) if searching else list(extra)
         draw(later, len(scenes))

@@ -33,7 +33,7 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
-from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS
+from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, RECOVERY_TRAIN_SEED, recovery_training_scenes
 
 from .action_init import ACTION_INITS, init_action_embeddings
 from .allocator import keep_freed_memory
@@ -95,6 +95,10 @@ class TrainConfig:
     # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
     # of the pool, too few for the model to learn that the picture, not the words, decides to brake.
     hazards: int = 1000
+    # And this many scenes seen from off the lane centre, some at a crawl, labelled with the way back
+    # (sim/recovery.py, seeds from RECOVERY_TRAIN_SEED): closed loop drifts and slows the car into views the
+    # centred scenes never show (docs/drive.md). 0 in the default's recipe.
+    recovery: int = 0
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
     # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
     steps: int = 5000
@@ -128,6 +132,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: kernels must be one of {KERNELS}, got {self.kernels!r}")
         if self.action_init not in ACTION_INITS:
             raise ValueError(f"TrainConfig: action_init must be one of {ACTION_INITS}, got {self.action_init!r}")
+        if self.recovery < 0 or (self.recovery and self.scenes > RECOVERY_TRAIN_SEED):
+            raise ValueError(f"TrainConfig: recovery must be >= 0, and with it scenes <= {RECOVERY_TRAIN_SEED} (the "
+                             f"recovery scenes' seeds start there), got recovery={self.recovery}, scenes={self.scenes}")
         if self.hazards < 0 or self.scenes > HAZARD_TRAIN_SEED:
             raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
@@ -138,7 +145,7 @@ class TrainConfig:
 
     @property
     def pool_size(self) -> int:
-        return self.scenes + len(REACTIONS) * self.hazards
+        return self.scenes + len(REACTIONS) * self.hazards + self.recovery
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -151,6 +158,7 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
+        d.setdefault("recovery", 0)  # likewise: without recovery views
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         d.setdefault("action_init", "random")  # likewise: before the geometric action rows
         loss = {"grounding_weight": 0.0, "motion_weight": 0.0, **d.pop("loss", {})}  # likewise: without those terms
@@ -225,7 +233,8 @@ class Trainer:
                                 fused=cfg.fused)  # one kernel over all tensors instead of a Python loop over them
         # the hazard scenes are searched for while the ordinary ones render; a thread per core renders
         with HazardSearch(cfg.hazards) if cfg.hazards else nullcontext(()) as extra:
-            pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads)
+            pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads,
+                              also=recovery_training_scenes(cfg.recovery))
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding, motion=motion)
@@ -286,7 +295,9 @@ class Trainer:
         training = {"summary": f"linkvla-train: {self.step} of {self.cfg.steps} steps of batch {self.cfg.batch} on "
                                f"{self.cfg.scenes} synthetic scenes (linkvla.sim, seeds 0..{self.cfg.scenes - 1})"
                                + (f" and {self.cfg.hazards} per scene-reaction hazard from seed {HAZARD_TRAIN_SEED} on"
-                                  if self.cfg.hazards else ""),
+                                  if self.cfg.hazards else "")
+                               + (f" and {self.cfg.recovery} seen off the lane centre from seed {RECOVERY_TRAIN_SEED} on"
+                                  if self.cfg.recovery else ""),
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
         path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
         self._barrier()

@@ -8,7 +8,7 @@ from linkvla.export.config import preset
 from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.render import render
 from linkvla.sim.scene import sample_scene
-from linkvla.sim.seeds import HELD_OUT_SEED, hazard_training_scenes
+from linkvla.sim.seeds import HELD_OUT_SEED, hazard_training_scenes, recovery_training_scenes
 from linkvla.train.data import HazardSearch, build_pool, image_spec
 from linkvla.train.grounding import token_labels
 from linkvla.train.loop import TrainConfig
@@ -24,6 +24,26 @@ def test_pool_holds_the_seeds_then_the_extra_scenes():
     want = preprocess(render(extra[-1]), image_spec(cfg)).astype(np.float16)
     np.testing.assert_array_equal(pool.tiles[-1], want)
     np.testing.assert_array_equal(pool.labels[-1], token_labels(extra[-1], image_spec(cfg), cfg.vision.patch_size))
+
+
+def test_pool_holds_the_recovery_views_between_the_seeds_and_the_extra_scenes():
+    cfg = preset("tiny")
+    views, extra = recovery_training_scenes(2), hazard_training_scenes(1)
+    pool = build_pool(cfg, range(2), extra=extra, also=views)
+    assert [s.seed for s in pool.scenes] == [0, 1, *(s.seed for s in views), *(s.seed for s in extra)]
+    assert pool.scenes[2].pose == views[0].pose != (0.0, 0.0)
+    np.testing.assert_array_equal(pool.tiles[3], preprocess(render(views[1]), image_spec(cfg)).astype(np.float16))
+
+
+def test_recovery_is_part_of_the_recipe():
+    assert TrainConfig(scenes=10, hazards=3, recovery=4).pool_size == 20
+    assert TrainConfig(recovery=500).recipe()["recovery"] == 500 and TrainConfig().recovery == 0
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k != "recovery"}  # a run saved before the field
+    assert TrainConfig.from_dict(old).recovery == 0
+    with pytest.raises(ValueError, match="recovery must be >= 0"):
+        TrainConfig(recovery=-1)
+    with pytest.raises(ValueError, match="scenes <= 400000"):
+        TrainConfig(scenes=400_001, recovery=1)
 
 
 def test_pool_refuses_held_out_scenes():
