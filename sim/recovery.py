@@ -90,12 +90,12 @@ def displace(scene: Scene, d0: float, psi: float, speed: float | None = None,
                    dreamer=_in_ego(moved, dreamer))
 
 
-def sample_displaced(scene: Scene, rng: np.random.Generator) -> Scene:
-    """A displacement drawn for a scene: d0 and psi uniform within MAX_OFFSET and MAX_HEADING, and with P_CRAWL
-    a crawl (0 .. CRAWL m/s) where the scene's family means something at a crawl."""
+def sample_displaced(scene: Scene, rng: np.random.Generator, crawl: float = P_CRAWL) -> Scene:
+    """A displacement drawn for a scene: d0 and psi uniform within MAX_OFFSET and MAX_HEADING, and with
+    probability `crawl` a crawl (0 .. CRAWL m/s) where the scene's family means something at a crawl."""
     d0 = float(rng.uniform(-MAX_OFFSET, MAX_OFFSET))
     psi = float(rng.uniform(-MAX_HEADING, MAX_HEADING))
-    speed = float(rng.uniform(0.0, CRAWL)) if scene.mode in CRAWL_MODES and rng.random() < P_CRAWL else None
+    speed = float(rng.uniform(0.0, CRAWL)) if scene.mode in CRAWL_MODES and rng.random() < crawl else None
     return displace(scene, d0, psi, speed, rng)
 
 

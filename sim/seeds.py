@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .metrics import reaction_needed
-from .recovery import sample_displaced
+from .recovery import P_CRAWL, sample_displaced
 from .scene import MODES, Scene, sample_scene
 
 HELD_OUT_SEED = 1_000_000
@@ -76,13 +76,14 @@ def hazard_training_scenes(per_hazard: int) -> list[Scene]:
     return _needing_reaction(range(HAZARD_TRAIN_SEED, HELD_OUT_SEED), per_hazard, "hazard_training_scenes")
 
 
-def recovery_training_scenes(n: int) -> list[Scene]:
-    """n training scenes, each displaced off its lane centre (and now and then to a crawl) by draws of its own."""
+def recovery_training_scenes(n: int, crawl: float = P_CRAWL) -> list[Scene]:
+    """n training scenes, each displaced off its lane centre (and with probability `crawl` to a crawl) by draws
+    of its own."""
     if not 0 <= n <= HAZARD_TRAIN_SEED - RECOVERY_TRAIN_SEED:
         raise ValueError(f"recovery_training_scenes: n must be 0 .. {HAZARD_TRAIN_SEED - RECOVERY_TRAIN_SEED} (the "
                          f"hazard scenes' seeds follow), got {n}")
     seeds = range(RECOVERY_TRAIN_SEED, RECOVERY_TRAIN_SEED + n)
-    return [sample_displaced(sample_scene(s), np.random.default_rng([s, 0x5EC0])) for s in seeds]
+    return [sample_displaced(sample_scene(s), np.random.default_rng([s, 0x5EC0]), crawl) for s in seeds]
 
 
 def calibration_scenes(n: int) -> list[Scene]:

@@ -99,6 +99,7 @@ class TrainConfig:
     # (sim/recovery.py, seeds from RECOVERY_TRAIN_SEED): closed loop drifts and slows the car into views the
     # centred scenes never show (docs/drive.md). 0 in the default's recipe.
     recovery: int = 0
+    recovery_crawl: float = 0.3  # the share of them driven at 0 .. 1 m/s (sim/recovery.py)
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
     # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
     steps: int = 5000
@@ -132,6 +133,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: kernels must be one of {KERNELS}, got {self.kernels!r}")
         if self.action_init not in ACTION_INITS:
             raise ValueError(f"TrainConfig: action_init must be one of {ACTION_INITS}, got {self.action_init!r}")
+        if not 0.0 <= self.recovery_crawl <= 1.0:
+            raise ValueError(f"TrainConfig: recovery_crawl is a share, 0 .. 1, got {self.recovery_crawl}")
         if self.recovery < 0 or (self.recovery and self.scenes > RECOVERY_TRAIN_SEED):
             raise ValueError(f"TrainConfig: recovery must be >= 0, and with it scenes <= {RECOVERY_TRAIN_SEED} (the "
                              f"recovery scenes' seeds start there), got recovery={self.recovery}, scenes={self.scenes}")
@@ -159,6 +162,7 @@ class TrainConfig:
         d = dict(d)
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
         d.setdefault("recovery", 0)  # likewise: without recovery views
+        d.setdefault("recovery_crawl", 0.3)  # likewise: the share every recovery run had before the field
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         d.setdefault("action_init", "random")  # likewise: before the geometric action rows
         loss = {"grounding_weight": 0.0, "motion_weight": 0.0, **d.pop("loss", {})}  # likewise: without those terms
@@ -234,7 +238,7 @@ class Trainer:
         # the hazard scenes are searched for while the ordinary ones render; a thread per core renders
         with HazardSearch(cfg.hazards) if cfg.hazards else nullcontext(()) as extra:
             pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads,
-                              also=recovery_training_scenes(cfg.recovery))
+                              also=recovery_training_scenes(cfg.recovery, cfg.recovery_crawl))
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding, motion=motion)

@@ -115,6 +115,7 @@ def test_the_recovery_scenes_are_training_scenes_on_the_action_grid():
     for s in scenes:  # make_sequence refuses a ground truth off the grid
         assert cb.encode(s.truth.points(), report=True).n_clamped == 0, s.seed
     assert recovery_training_scenes(3)[2].pose == scenes[2].pose  # its own draws: the same scene every time
+    assert min(s.speed for s in recovery_training_scenes(100, crawl=0.0)) >= CRAWL  # none at a crawl when asked
     assert sample_scene(RECOVERY_TRAIN_SEED).pose == (0.0, 0.0)  # and the seed's ordinary scene untouched
     with pytest.raises(ValueError, match="hazard scenes"):
         recovery_training_scenes(HAZARD_TRAIN_SEED)

@@ -42,6 +42,9 @@ def test_recovery_is_part_of_the_recipe():
     assert TrainConfig.from_dict(old).recovery == 0
     with pytest.raises(ValueError, match="recovery must be >= 0"):
         TrainConfig(recovery=-1)
+    with pytest.raises(ValueError, match="recovery_crawl is a share"):
+        TrainConfig(recovery_crawl=1.5)
+    assert TrainConfig(recovery_crawl=0.0).recipe() != TrainConfig().recipe()
     with pytest.raises(ValueError, match="scenes <= 400000"):
         TrainConfig(scenes=400_001, recovery=1)
 
