@@ -193,6 +193,29 @@ def noise_table() -> str:
     return "\n".join(rows)
 
 
+# the default against bundles trained with recovery views (linkvla-train --recovery), closed loop on the same
+# 50 routes with two jobs, and open loop (linkvla-eval) in one run of all three
+RECOVERY = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+            ("recovery-c2f-int8", "recovery-3000 (int8)", "+ 3,000 recovery views, 30 % at a crawl"),
+            ("recovery-nocrawl-c2f-int8", "recovery-3000-nocrawl (int8)", "+ 3,000 recovery views, none at a crawl"))
+
+
+def recovery_table() -> str:
+    ev = json.loads((REPORTS.parent / "eval" / "recovery-candidates.json").read_text())["results"]
+    rows = ["| bundle | recipe | DS | SR % | RC % | off road % | instructions % | collisions / route | timeouts / route | "
+            "efficiency % | open loop: mean % | stop line % | lead car % |", "|---" * 13 + "|"]
+    for name, bundle, recipe in RECOVERY:
+        if not (REPORTS / f"{name}.json").is_file():
+            continue
+        s = load(name)["summary"][next(k for k in load(name)["summary"] if k not in ("expert", "lane keeping"))]
+        inf, e = s["infractions_per_route"], ev[bundle]["c2f"]
+        rows.append(f"| {bundle.split(' ')[0]} | {recipe} | **{s['driving_score']:.1f}** | {s['success_rate']:.0f} | "
+                    f"{s['route_completion']:.1f} | {100 * s['off_road_share']:.1f} | {s['instruction_success']:.1f} | "
+                    f"{inf['collision_vehicle'] + inf['collision_static']:.2f} | {inf['timeout']:.2f} | {s['efficiency']:.0f} | "
+                    f"**{e['mean_success']:.1f}** | {e['reaction']['stop_line']:.0f} | {e['reaction']['lead_car']:.0f} |")
+    return "\n".join(rows)
+
+
 def figure() -> None:
     import matplotlib
 
@@ -232,7 +255,7 @@ def figure() -> None:
 
 if __name__ == "__main__":
     print(main_table(), same_routes_table(), curve_table(), extras_table(), service_table(), time_table(),
-          noise_table(), sep="\n\n")
+          noise_table(), recovery_table(), sep="\n\n")
     if "--tables" not in sys.argv:
         figure()
         print(f"wrote {OUT}")
