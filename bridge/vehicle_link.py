@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-import json
 import os
 import socket
 import time
@@ -33,7 +32,7 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
-from linkvla.core.can_layout import INVALID_DEADLINE, STATE_NAMES
+from linkvla.core.can_layout import INVALID_DEADLINE, INVALID_PLAN, STATE_NAMES, VALID
 from linkvla.core.schedule import N_PATH, N_SPEED
 from linkvla.runtime.engine import Engine
 
@@ -42,8 +41,9 @@ from .can_check import Checker
 from .canbus import CanSender
 from .config import InitialState
 from .service import Keys, PlanService
+from .transport import ZenohOptions
 
-PLAN_STATUS = (STATE_NAMES[0], STATE_NAMES[2])  # VALID, INVALID_PLAN: what a planned frame sends
+PLAN_STATUS = (STATE_NAMES[VALID], STATE_NAMES[INVALID_PLAN])  # what a planned frame sends
 _CHANNELS = itertools.count()  # virtual-bus channel names, one per loopback() in this process
 
 
@@ -173,17 +173,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _peer(**endpoints: str):
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("peer"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    for kind, endpoint in endpoints.items():
-        conf.insert_json5(f"{kind}/endpoints", json.dumps([endpoint]))
-    return conf
-
-
 @contextlib.contextmanager
 def loopback(engine: Engine, *, plan: str = "c2f", fd: bool = False, connect_timeout_s: float = 15.0
              ) -> Iterator[tuple[VehicleLink, PlanService, SwitchableBus]]:
@@ -199,14 +188,14 @@ def loopback(engine: Engine, *, plan: str = "c2f", fd: bool = False, connect_tim
         stack.callback(service_bus.shutdown)
         vehicle_bus = can.Bus(interface="virtual", channel=channel, fd=fd)
         stack.callback(vehicle_bus.shutdown)
-        service_session = zenoh.open(_peer(listen=endpoint))
+        service_session = zenoh.open(ZenohOptions(listen=(endpoint,), multicast_scouting=False).config())
         stack.callback(service_session.close)
         sender = CanSender(service_bus, fd=fd, channel=channel)
         service = PlanService(engine, service_session, keys, sender=sender, plan=plan,
                               initial=InitialState()).start()
         stack.callback(service.stop)
         sender.start()
-        vehicle_session = zenoh.open(_peer(connect=endpoint))
+        vehicle_session = zenoh.open(ZenohOptions(connect=(endpoint,), multicast_scouting=False).config())
         stack.callback(vehicle_session.close)
         end = time.monotonic() + connect_timeout_s
         while not list(vehicle_session.get(keys.status, timeout=1.0)):  # connected once the status answers

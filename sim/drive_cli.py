@@ -224,7 +224,6 @@ def _drive_parallel(run: Run, seeds: list[int], jobs: int, progress) -> Driven:
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = multiprocessing.get_context("spawn")  # not fork: this process already runs onnxruntime's threads
-    parts: list[Driven] = []
     with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
         updates = manager.Queue()
         futures = [pool.submit(drive_routes, run, seeds[i::jobs], updates.put) for i in range(jobs)]

@@ -62,10 +62,10 @@ def displace(scene: Scene, d0: float, psi: float, speed: float | None = None,
     if v0 != scene.speed:
         if rng is None:
             raise ValueError("displace: a new speed draws the dreamer's acceleration again; give rng")
-        keep = trajectory(scene.curvature, np.zeros_like, v0, *expert_accel(v0, scene.lead, scene.stop_line))
-        if scene.mode not in ("objects",):
+        if scene.mode not in ("none", "objects"):  # their dreamers draw nothing: the lane, the object kept
+            # only the draws are kept (direction, acceleration, target): the trajectories are made from the pose below
             _, dreamed = dream(scene.mode, rng, curvature=scene.curvature, v0=v0, n_lanes=scene.n_lanes,
-                               ego_lane=scene.ego_lane, keep=keep)
+                               ego_lane=scene.ego_lane, keep=scene.expert)
             scene = replace(scene, **dreamed)
         scene = replace(scene, speed=v0)
     length = max(10.0, 2.0 * v0)

@@ -78,7 +78,8 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
 
 def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
     return dataclasses.replace(
-        d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, recovery=args.recovery, recovery_crawl=args.recovery_crawl, batch=args.batch, lr=args.lr, seed=args.seed,
+        d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, recovery=args.recovery,
+        recovery_crawl=args.recovery_crawl, batch=args.batch, lr=args.lr, seed=args.seed,
         threads=args.threads, kernels=args.kernels, action_init=args.action_init, time_limit_s=args.minutes * 60.0,
         warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
         loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,

@@ -33,6 +33,7 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
+from linkvla.sim.recovery import P_CRAWL
 from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, RECOVERY_TRAIN_SEED, recovery_training_scenes
 
 from .action_init import ACTION_INITS, init_action_embeddings
@@ -99,7 +100,7 @@ class TrainConfig:
     # (sim/recovery.py, seeds from RECOVERY_TRAIN_SEED): closed loop drifts and slows the car into views the
     # centred scenes never show (docs/drive.md). 0 in the default's recipe.
     recovery: int = 0
-    recovery_crawl: float = 0.3  # the share of them driven at 0 .. 1 m/s (sim/recovery.py)
+    recovery_crawl: float = P_CRAWL  # the share of them driven at 0 .. 1 m/s
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
     # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
     steps: int = 5000

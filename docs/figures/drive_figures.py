@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 import sys
 from pathlib import Path
 
@@ -124,11 +125,6 @@ def _outcome(route: dict) -> dict:
     return {k: v for k, v in route.items() if k not in TIMINGS}
 
 
-def _median(xs: list[float]) -> float:
-    xs = sorted(xs)
-    return (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2]) / 2
-
-
 def service_table() -> str:
     """Each run against the same routes through the service at the same latency setting: how many routes came out
     with the very same result, and how far apart their DS were."""
@@ -152,7 +148,7 @@ def service_table() -> str:
         rows.append(f"| {label} | {r['settings']['latency']} | {n} | **{sum(x['driving_score'] for x in routes) / n:.1f}** | "
                     f"{100 * sum(x['success'] for x in routes) / n:.0f} | {col:.2f} | "
                     f"{100 * sum(x['fallback_share'] for x in routes) / n:.1f} | {same} | {gap} | "
-                    f"{_median([x['planner_ms_p50'] for x in routes]):.1f} |")
+                    f"{statistics.median([x['planner_ms_p50'] for x in routes]):.1f} |")
     return "\n".join(rows)
 
 
@@ -185,8 +181,7 @@ def noise_table() -> str:
     for name, label in (("curve-c2f-int8-100ms", "one process, 2 threads"), ("noise-c2f-int8-100ms-jobs2", "two jobs, 1 thread each")):
         routes = _model(load(name))[1]
         ds = [x["driving_score"] for x in routes]
-        n, mean = len(ds), sum(ds) / len(ds)
-        sd = (sum((d - mean) ** 2 for d in ds) / (n - 1)) ** 0.5
+        n, mean, sd = len(ds), statistics.mean(ds), statistics.stdev(ds)
         same = sum(_outcome(x) == _outcome(y) for x, y in zip(routes, base, strict=True))
         gap = sum(abs(x["driving_score"] - y["driving_score"]) for x, y in zip(routes, base, strict=True)) / n
         rows.append(f"| {label} | {n} | **{mean:.1f}** | {sd:.1f} | {sd / n ** 0.5:.1f} | {same} of {n} | {gap:.1f} |")
