@@ -78,7 +78,7 @@ def displace(scene: Scene, d0: float, psi: float, speed: float | None = None,
     def keep_lane(s):
         return blend(s, d0, slope, length)
 
-    expert = trajectory(scene.curvature, keep_lane, v0, *expert_accel(v0, scene.lead, scene.stop_line))
+    expert = trajectory(scene.curvature, keep_lane, v0, *expert_accel(v0, scene.lead, scene.stop_line, scene.free_speed))
     if scene.mode == "none":
         dreamer = expert
     else:

@@ -6,7 +6,8 @@ sits on its lane's centre, aligned with it. A scene may hold a lead vehicle, a s
 objects (cone, barrel, box), and carries one instruction family (MODES) or none.
 
 Ground truth follows SimLingo's Action Dreaming: the *expert* trajectory is what a careful driver does
-(follow the lane; keep the speed, or brake for a slower lead car or a stop line); the *dreamer* trajectory
+(follow the lane; keep the speed, or brake for a slower lead car or a stop line; with a free-road speed, speed
+up towards it where nothing is in the way); the *dreamer* trajectory
 does what the instruction says, whatever the scene. Both come from one kinematic model:
     geometry   p(s) = c(s) + delta(s) n(s): the lane centre c, its right normal n, a lateral offset delta
     speed      v(t) = clip(v0 + a t) towards a limit, integrated to the distance d(t) along p
@@ -23,6 +24,11 @@ from linkvla.core.schedule import SPEED_INTERVAL_S as DT
 
 LANE_WIDTH = 3.5  # m
 V_MAX = 15.0  # m/s; keeps the last speed waypoint inside the 50 m action grid
+# How fast the careful driver speeds up towards a free-road speed: the closed-loop expert's ACCEL (sim/planners.py)
+FREE_ACCEL = 1.5  # m/s^2
+# The ego's speed v0 is drawn from START_SPEEDS; with a free-road speed from standstill on, since the careful
+# driver then drives off and a crawl is no longer kept (a crawl that is kept teaches crawling: docs/drive.md)
+START_SPEEDS, START_SPEEDS_FREE = (1.0, 10.0), (0.0, 10.0)  # m/s
 MODES = ("none", "faster", "slower", "target_speed", "lane_change", "stop", "objects")
 DREAM_MODES = MODES[1:]  # the six Action Dreaming classes
 # Share of each family among sampled scenes. Objects get more: they are the one family whose instruction
@@ -85,6 +91,8 @@ class Scene:
     # frame (lane centre, lead, objects, stop line), while targets and trajectories are in the ego's, as the model
     # gets them, and render() places the road by the pose.
     pose: tuple[float, float] = (0.0, 0.0)
+    # The careful driver's speed on a free road (m/s), or None: it keeps the speed it has (expert_accel)
+    free_speed: float | None = None
     expert: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
     dreamer: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
 
@@ -156,10 +164,21 @@ def _keep_lane(s: np.ndarray) -> np.ndarray:
     return np.zeros_like(s)
 
 
-def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float | None) -> tuple[float, float | None]:
+def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float | None,
+                 free_speed: float | None = None) -> tuple[float, float | None]:
     """(acceleration, speed limit) of the careful driver: the harder of braking for the lead car and for
-    the stop line, otherwise keep the speed."""
+    the stop line, otherwise keep the speed; with a free_speed, below it speed up towards it at FREE_ACCEL,
+    never past a lead car's speed.
+
+    Why the free-road speed: a driver that only keeps its speed has nothing that brings a lost speed back, and
+    in closed loop every brake, every plan a little slow and the drag lose some (docs/drive.md). A human and
+    the field's experts drive at the road's speed when nothing is in the way (CARLA's experts at the speed
+    limit)."""
     options = [(0.0, None)]
+    if free_speed is not None:
+        limit = free_speed if lead is None else min(free_speed, lead[1])
+        if v0 < limit:
+            options = [(FREE_ACCEL, limit)]
     if lead is not None:
         s_lead, v_lead = lead
         gap = s_lead - (4.0 + 1.0 * v_lead)  # stand-off: 4 m plus a one-second gap at the lead's speed
@@ -210,8 +229,10 @@ def redream(scene: Scene, mode: str, rng: np.random.Generator) -> Scene:
     return replace(scene, mode=mode, dreamer=dreamer, **{**cleared, **dreamed})
 
 
-def sample_scene(seed: int, mode: str | None = None) -> Scene:
-    """One scene from a seed; `mode` forces the instruction family (else drawn with MODE_SHARE)."""
+def sample_scene(seed: int, mode: str | None = None, free_speed: float | None = None) -> Scene:
+    """One scene from a seed; `mode` forces the instruction family (else drawn with MODE_SHARE); free_speed:
+    the careful driver's speed on a free road (expert_accel; None keeps the speed), and then v0 from 0 m/s.
+    The same seed draws the same road, picture, hazards and instruction either way."""
     rng = np.random.default_rng(seed)
     if mode is None:
         mode = str(rng.choice(MODES, p=[MODE_SHARE[m] for m in MODES]))
@@ -220,7 +241,9 @@ def sample_scene(seed: int, mode: str | None = None) -> Scene:
     curvature = float(rng.choice([0.0, rng.uniform(-0.025, 0.025)], p=[0.25, 0.75]))
     n_lanes = int(rng.integers(2, 4))
     ego_lane = int(rng.integers(0, n_lanes))
-    v0 = round(float(rng.uniform(1.0, 10.0)), 1)
+    if free_speed is not None and not 0.0 < free_speed <= V_MAX:
+        raise ValueError(f"sample_scene: free_speed must be in (0, {V_MAX}] m/s or None, got {free_speed}")
+    v0 = round(float(rng.uniform(*(START_SPEEDS if free_speed is None else START_SPEEDS_FREE))), 1)
     s1 = rng.uniform(15.0, 25.0)
     targets, _ = lane_centre(curvature, np.array([s1, s1 + rng.uniform(12.0, 20.0)]))
     lead = (float(rng.uniform(8.0, 35.0)), float(rng.uniform(0.0, 0.8) * v0)) if rng.random() < 0.2 else None
@@ -240,7 +263,7 @@ def sample_scene(seed: int, mode: str | None = None) -> Scene:
                           s=float(rng.uniform(10.0, 20.0)), offset=side * float(rng.uniform(2.5, 6.0)))
 
     kw: dict = {}
-    keep = trajectory(curvature, _keep_lane, v0, *expert_accel(v0, lead, stop_line))
+    keep = trajectory(curvature, _keep_lane, v0, *expert_accel(v0, lead, stop_line, free_speed))
     if mode == "objects":
         objects.append(new_object((-1, 1)))
         obj = objects[0]
@@ -253,4 +276,4 @@ def sample_scene(seed: int, mode: str | None = None) -> Scene:
         kw.update(dreamed)
     return Scene(seed=seed, mode=mode, curvature=curvature, n_lanes=n_lanes, ego_lane=ego_lane, speed=v0,
                  targets=targets, lead=lead, stop_line=stop_line, objects=tuple(objects), looks=looks,
-                 expert=keep, dreamer=dreamer, **kw)
+                 free_speed=free_speed, expert=keep, dreamer=dreamer, **kw)

@@ -76,14 +76,14 @@ def hazard_training_scenes(per_hazard: int) -> list[Scene]:
     return _needing_reaction(range(HAZARD_TRAIN_SEED, HELD_OUT_SEED), per_hazard, "hazard_training_scenes")
 
 
-def recovery_training_scenes(n: int, crawl: float = P_CRAWL) -> list[Scene]:
+def recovery_training_scenes(n: int, crawl: float = P_CRAWL, free_speed: float | None = None) -> list[Scene]:
     """n training scenes, each displaced off its lane centre (and with probability `crawl` to a crawl) by draws
-    of its own."""
+    of its own; free_speed as sample_scene takes it."""
     if not 0 <= n <= HAZARD_TRAIN_SEED - RECOVERY_TRAIN_SEED:
         raise ValueError(f"recovery_training_scenes: n must be 0 .. {HAZARD_TRAIN_SEED - RECOVERY_TRAIN_SEED} (the "
                          f"hazard scenes' seeds follow), got {n}")
     seeds = range(RECOVERY_TRAIN_SEED, RECOVERY_TRAIN_SEED + n)
-    return [sample_displaced(sample_scene(s), np.random.default_rng([s, 0x5EC0]), crawl) for s in seeds]
+    return [sample_displaced(sample_scene(s, free_speed=free_speed), np.random.default_rng([s, 0x5EC0]), crawl) for s in seeds]
 
 
 def calibration_scenes(n: int) -> list[Scene]:

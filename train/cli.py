@@ -35,6 +35,9 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
                    help=f"extra scenes without instruction per stop-line / lead-car hazard (default {d.hazards})")
     p.add_argument("--recovery", type=int, default=d.recovery,
                    help=f"scenes seen from off the lane centre, some at a crawl (sim/recovery.py; default {d.recovery})")
+    p.add_argument("--free-speed", type=float, default=d.free_speed,
+                   help="m/s the scenes' careful driver speeds up to on a free road, the scenes then from standstill "
+                        f"(sim.scene.expert_accel); 0 keeps the speed (default {d.free_speed:g})")
     p.add_argument("--recovery-crawl", type=float, default=d.recovery_crawl,
                    help=f"share of the recovery scenes at a crawl, 0 .. 1 m/s (default {d.recovery_crawl})")
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
@@ -79,7 +82,7 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
 def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
     return dataclasses.replace(
         d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, recovery=args.recovery,
-        recovery_crawl=args.recovery_crawl, batch=args.batch, lr=args.lr, seed=args.seed,
+        recovery_crawl=args.recovery_crawl, free_speed=args.free_speed, batch=args.batch, lr=args.lr, seed=args.seed,
         threads=args.threads, kernels=args.kernels, action_init=args.action_init, time_limit_s=args.minutes * 60.0,
         warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
         loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,

@@ -81,10 +81,12 @@ class HazardSearch:
 
 
 def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None] | None = None,
-               extra: Sequence[Scene] | HazardSearch = (), workers: int = 1, also: Sequence[Scene] = ()) -> ScenePool:
-    """The scenes of `seeds` (each its drawn family), then the `also` scenes (recovery views), then the `extra`
-    scenes, rendered and preprocessed, with their image tokens' grounding labels; `workers` threads give the
-    same pool as one. Extra scenes still being searched for are waited for once the others are rendered."""
+               extra: Sequence[Scene] | HazardSearch = (), workers: int = 1, also: Sequence[Scene] = (),
+               free_speed: float | None = None) -> ScenePool:
+    """The scenes of `seeds` (each its drawn family, its careful driver with `free_speed` as sim.scene.sample_scene
+    takes it), then the `also` scenes (recovery views), then the `extra` scenes, rendered and preprocessed, with
+    their image tokens' grounding labels; `workers` threads give the same pool as one. Extra scenes still being
+    searched for are waited for once the others are rendered."""
     if seeds.stop > HELD_OUT_SEED:
         raise ValueError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out evaluation seeds), got {seeds}")
     if workers < 1:
@@ -108,7 +110,7 @@ def build_pool(cfg: LinkVLAConfig, seeds: range, progress: Callable[[int], None]
                 if progress:
                     progress(1)
 
-        scenes = [*(sample_scene(seed) for seed in seeds), *also]
+        scenes = [*(sample_scene(seed, free_speed=free_speed) for seed in seeds), *also]
         draw(scenes, 0)
         later = _training_only(extra.result()) if searching else list(extra)
         draw(later, len(scenes))

@@ -34,6 +34,7 @@ from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
 from linkvla.sim.recovery import P_CRAWL
+from linkvla.sim.scene import V_MAX
 from linkvla.sim.seeds import HAZARD_TRAIN_SEED, REACTIONS, RECOVERY_TRAIN_SEED, recovery_training_scenes
 
 from .action_init import ACTION_INITS, init_action_embeddings
@@ -101,6 +102,10 @@ class TrainConfig:
     # centred scenes never show (docs/drive.md). 0 in the default's recipe.
     recovery: int = 0
     recovery_crawl: float = P_CRAWL  # the share of them driven at 0 .. 1 m/s
+    # > 0: the careful driver's speed on a free road (m/s): below it, the scenes' expert speeds up towards it, and
+    # the scenes start from standstill (sim.scene.expert_accel). 0: it keeps the speed it has, as in the default's
+    # recipe. The hazard scenes are the same either way: they are the ones where braking decides.
+    free_speed: float = 0.0
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
     # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
     steps: int = 5000
@@ -136,6 +141,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: action_init must be one of {ACTION_INITS}, got {self.action_init!r}")
         if not 0.0 <= self.recovery_crawl <= 1.0:
             raise ValueError(f"TrainConfig: recovery_crawl is a share, 0 .. 1, got {self.recovery_crawl}")
+        if not 0.0 <= self.free_speed <= V_MAX:
+            raise ValueError(f"TrainConfig: free_speed is 0 (keep the speed) or a speed up to {V_MAX} m/s, got {self.free_speed}")
         if self.recovery < 0 or (self.recovery and self.scenes > RECOVERY_TRAIN_SEED):
             raise ValueError(f"TrainConfig: recovery must be >= 0, and with it scenes <= {RECOVERY_TRAIN_SEED} (the "
                              f"recovery scenes' seeds start there), got recovery={self.recovery}, scenes={self.scenes}")
@@ -146,6 +153,11 @@ class TrainConfig:
     @property
     def fused(self) -> bool:
         return self.kernels == "fused"
+
+    @property
+    def scene_free_speed(self) -> float | None:
+        """free_speed as sim.scene.sample_scene takes it."""
+        return self.free_speed or None
 
     @property
     def pool_size(self) -> int:
@@ -164,6 +176,7 @@ class TrainConfig:
         d.setdefault("hazards", 0)  # saved before the field existed: trained without hazard scenes
         d.setdefault("recovery", 0)  # likewise: without recovery views
         d.setdefault("recovery_crawl", 0.3)  # likewise: the share every recovery run had before the field
+        d.setdefault("free_speed", 0.0)  # likewise: the careful driver kept its speed
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         d.setdefault("action_init", "random")  # likewise: before the geometric action rows
         loss = {"grounding_weight": 0.0, "motion_weight": 0.0, **d.pop("loss", {})}  # likewise: without those terms
@@ -239,7 +252,8 @@ class Trainer:
         # the hazard scenes are searched for while the ordinary ones render; a thread per core renders
         with HazardSearch(cfg.hazards) if cfg.hazards else nullcontext(()) as extra:
             pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads,
-                              also=recovery_training_scenes(cfg.recovery, cfg.recovery_crawl))
+                              also=recovery_training_scenes(cfg.recovery, cfg.recovery_crawl, cfg.scene_free_speed),
+                              free_speed=cfg.scene_free_speed)
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding, motion=motion)
@@ -302,7 +316,8 @@ class Trainer:
                                + (f" and {self.cfg.hazards} per scene-reaction hazard from seed {HAZARD_TRAIN_SEED} on"
                                   if self.cfg.hazards else "")
                                + (f" and {self.cfg.recovery} seen off the lane centre from seed {RECOVERY_TRAIN_SEED} on"
-                                  if self.cfg.recovery else ""),
+                                  if self.cfg.recovery else "")
+                               + (f", the careful driver at {self.cfg.free_speed:g} m/s on a free road" if self.cfg.free_speed else ""),
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
         path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
         self._barrier()

@@ -5,7 +5,17 @@ import pytest
 from linkvla.core.codebook import ActionCodebook
 from linkvla.sim.language import caption, family_of, lane_side
 from linkvla.sim.metrics import speeds, success
-from linkvla.sim.scene import LANE_WIDTH, MODE_SHARE, MODES, distance, lane_centre, redream, sample_scene
+from linkvla.sim.scene import (
+    FREE_ACCEL,
+    LANE_WIDTH,
+    MODE_SHARE,
+    MODES,
+    distance,
+    expert_accel,
+    lane_centre,
+    redream,
+    sample_scene,
+)
 
 
 def test_same_seed_same_scene_and_seeds_differ():
@@ -60,6 +70,40 @@ def test_each_family_does_what_it_says():
         at = c[0] + target.offset * n[0]
         near = {k: np.linalg.norm(t.path - at, axis=1).min() for k, t in (("dreamer", ob.dreamer), ("expert", ob.expert))}
         assert near["dreamer"] < 2.0 and near["dreamer"] < near["expert"] - 1.5  # heads for the object
+
+
+def test_the_careful_driver_speeds_up_to_its_free_road_speed_unless_something_is_in_the_way():
+    assert expert_accel(4.0, None, None) == (0.0, None)  # without one it keeps its speed
+    assert expert_accel(4.0, None, None, free_speed=8.0) == (FREE_ACCEL, 8.0)
+    assert expert_accel(9.0, None, None, free_speed=8.0) == (0.0, None)  # above it: no brake, the speed kept
+    assert expert_accel(4.0, (40.0, 6.0), None, free_speed=8.0) == (FREE_ACCEL, 6.0)  # never past the lead's speed
+    # a slower lead 10 m ahead: 10 - (4 + 2) = 4 m of gap to go from 4 to 2 m/s: (4 - 16) / 8 = -1.5 m/s^2
+    assert expert_accel(4.0, (10.0, 2.0), None, free_speed=8.0) == (-1.5, 2.0)
+    # a stop line 9.5 m ahead: stop 1.5 m before it, -16 / 16 = -1 m/s^2, to standstill
+    assert expert_accel(4.0, None, 9.5, free_speed=8.0) == (-1.0, 0.0)
+
+
+def test_a_free_road_speed_changes_the_speed_alone_and_drives_off_from_standstill():
+    t = 0.25 * np.arange(1, 11)
+    for seed in range(40):
+        keep, free = sample_scene(seed), sample_scene(seed, free_speed=8.0)
+        assert (free.mode, free.curvature, free.lead is None, free.stop_line, free.objects, free.looks) == (
+            keep.mode, keep.curvature, keep.lead is None, keep.stop_line, keep.objects, keep.looks)
+        # one uniform draw, mapped to 1 .. 10 m/s or to 0 .. 10 m/s
+        assert free.speed == pytest.approx(10.0 * (keep.speed - 1.0) / 9.0, abs=0.11)  # both rounded to 0.1
+        assert free.free_speed == 8.0 and keep.free_speed is None
+        if free.lead is None and free.stop_line is None and free.speed < 8.0:
+            v0 = free.speed
+            t_hit = (8.0 - v0) / FREE_ACCEL
+            want = np.where(t < t_hit, v0 * t + 0.75 * t**2, v0 * t_hit + 0.75 * t_hit**2 + 8.0 * (t - t_hit))
+            np.testing.assert_allclose(np.linalg.norm(free.expert.speed, axis=1), want, rtol=0.02)
+    standing = next(s for i in range(2000) if (s := sample_scene(i, "none", free_speed=8.0)).speed <= 0.1
+                    and s.lead is None and s.stop_line is None)
+    # from (near) standstill: 1.5 m/s^2 for all of the 2.5 s
+    assert np.linalg.norm(standing.expert.speed[-1]) == pytest.approx(2.5 * standing.speed + 0.75 * 2.5**2, rel=0.02)
+    for bad in (0.0, -1.0, 16.0):
+        with pytest.raises(ValueError, match="free_speed must be in"):
+            sample_scene(0, free_speed=bad)
 
 
 def test_expert_stops_at_a_stop_line():

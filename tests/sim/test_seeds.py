@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from linkvla.core.codebook import ActionCodebook
 from linkvla.sim.metrics import constant_speed, reaction, reaction_needed
-from linkvla.sim.scene import Trajectory
+from linkvla.sim.scene import Trajectory, expert_accel
 from linkvla.sim.seeds import (
     HAZARD_TRAIN_SEED,
     HELD_OUT_SEED,
@@ -40,6 +40,12 @@ def test_hazard_training_scenes_are_training_seeds_of_the_same_kind():
     assert all(HAZARD_TRAIN_SEED <= s.seed < HELD_OUT_SEED and s.mode == "none" for s in scenes)
     assert [s.seed for s in hazard_training_scenes(4)] == [s.seed for s in scenes]
     np.testing.assert_array_equal(hazard_training_scenes(4)[0].expert.speed, scenes[0].expert.speed)
+
+
+def test_a_free_road_speed_would_not_change_a_hazard_scenes_braking():
+    # why linkvla-train --free-speed keeps the hazard scenes as they are: in each, braking decides
+    for s in hazard_training_scenes(40):
+        assert expert_accel(s.speed, s.lead, s.stop_line, free_speed=8.0) == expert_accel(s.speed, s.lead, s.stop_line)
 
 
 def test_too_few_hazard_scenes_is_an_error_that_says_so():

@@ -35,6 +35,21 @@ def test_pool_holds_the_recovery_views_between_the_seeds_and_the_extra_scenes():
     np.testing.assert_array_equal(pool.tiles[3], preprocess(render(views[1]), image_spec(cfg)).astype(np.float16))
 
 
+def test_the_free_road_speed_is_part_of_the_recipe_and_reaches_the_pool():
+    assert TrainConfig().free_speed == 0.0 and TrainConfig().scene_free_speed is None
+    assert TrainConfig(free_speed=8.0).recipe()["free_speed"] == 8.0 != TrainConfig().recipe()["free_speed"]
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k != "free_speed"}  # a run saved before the field
+    assert TrainConfig.from_dict(old).free_speed == 0.0
+    with pytest.raises(ValueError, match="free_speed is 0"):
+        TrainConfig(free_speed=-1.0)
+    cfg = preset("tiny")
+    pool = build_pool(cfg, range(2), free_speed=8.0, also=recovery_training_scenes(1, free_speed=8.0))
+    assert [s.free_speed for s in pool.scenes] == [8.0, 8.0, 8.0]
+    assert [s.speed for s in pool.scenes[:2]] == [sample_scene(i, free_speed=8.0).speed for i in range(2)]
+    np.testing.assert_array_equal(pool.tiles[1], preprocess(render(sample_scene(1, free_speed=8.0)), image_spec(cfg))
+                                  .astype(np.float16))
+
+
 def test_recovery_is_part_of_the_recipe():
     assert TrainConfig(scenes=10, hazards=3, recovery=4).pool_size == 20
     assert TrainConfig(recovery=500).recipe()["recovery"] == 500 and TrainConfig().recovery == 0
