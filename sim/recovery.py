@@ -24,7 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .scene import LANE_WIDTH, Scene, Trajectory, dream, expert_accel, lane_centre, smoothstep, trajectory
+from .scene import LANE_WIDTH, Scene, Trajectory, dream, expert_accel, free_road, lane_centre, smoothstep, trajectory
 
 # TransFuser++ shifts its camera by up to 1 m and turns it by up to 5 degrees (docs/facts.md). The loop here drifts
 # further before it leaves the road (docs/drive.md: 9.7 % of a route off it), so the views reach half as far again.
@@ -65,7 +65,7 @@ def displace(scene: Scene, d0: float, psi: float, speed: float | None = None,
         if scene.mode not in ("none", "objects"):  # their dreamers draw nothing: the lane, the object kept
             # only the draws are kept (direction, acceleration, target): the trajectories are made from the pose below
             _, dreamed = dream(scene.mode, rng, curvature=scene.curvature, v0=v0, n_lanes=scene.n_lanes,
-                               ego_lane=scene.ego_lane, keep=scene.expert)
+                               ego_lane=scene.ego_lane, keep=scene.expert, free_speed=scene.free_speed)
             scene = replace(scene, **dreamed)
         scene = replace(scene, speed=v0)
     length = max(10.0, 2.0 * v0)
@@ -107,7 +107,7 @@ def _speed_law(scene: Scene) -> tuple[float, float | None]:
         return scene.accel, scene.target_speed
     if scene.mode in ("faster", "slower"):
         return scene.accel, None
-    return 0.0, None  # lane_change, objects: the speed kept
+    return free_road(scene.speed, scene.free_speed)  # lane_change, objects: the speed left to the road
 
 
 def _route_targets(scene: Scene) -> np.ndarray:

@@ -164,6 +164,15 @@ def _keep_lane(s: np.ndarray) -> np.ndarray:
     return np.zeros_like(s)
 
 
+def free_road(v0: float, free_speed: float | None, limit: float | None = None) -> tuple[float, float | None]:
+    """(acceleration, speed limit) with nothing in the way: keep the speed (free_speed None), else below
+    min(free_speed, limit) speed up towards it at FREE_ACCEL."""
+    if free_speed is None:
+        return 0.0, None
+    top = free_speed if limit is None else min(free_speed, limit)
+    return (FREE_ACCEL, top) if v0 < top else (0.0, None)
+
+
 def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float | None,
                  free_speed: float | None = None) -> tuple[float, float | None]:
     """(acceleration, speed limit) of the careful driver: the harder of braking for the lead car and for
@@ -174,11 +183,7 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
     in closed loop every brake, every plan a little slow and the drag lose some (docs/drive.md). A human and
     the field's experts drive at the road's speed when nothing is in the way (CARLA's experts at the speed
     limit)."""
-    options = [(0.0, None)]
-    if free_speed is not None:
-        limit = free_speed if lead is None else min(free_speed, lead[1])
-        if v0 < limit:
-            options = [(FREE_ACCEL, limit)]
+    options = [free_road(v0, free_speed, None if lead is None else lead[1])]
     if lead is not None:
         s_lead, v_lead = lead
         gap = s_lead - (4.0 + 1.0 * v_lead)  # stand-off: 4 m plus a one-second gap at the lead's speed
@@ -191,14 +196,16 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
 
 # ---- sampling -----------------------------------------------------------------------------------------------
 def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n_lanes: int, ego_lane: int,
-          keep: Trajectory) -> tuple[Trajectory, dict]:
+          keep: Trajectory, free_speed: float | None = None) -> tuple[Trajectory, dict]:
     """The dreamer's trajectory for an instruction family that does not depend on what the road shows
-    (every mode but objects; "none" keeps the lane and the speed), and the Scene fields it sets."""
+    (every mode but objects; "none" is the careful driver's `keep`), and the Scene fields it sets. A lane change
+    leaves the speed to the road (free_road): kept, or with free_speed sped up towards it, whatever the scene."""
     if mode == "lane_change":
         sides = [d for d, ok in (("left", ego_lane > 0), ("right", ego_lane < n_lanes - 1)) if ok]
         direction = str(rng.choice(sides))
         sign, start, length = (-1.0 if direction == "left" else 1.0), 2.0, float(rng.uniform(10.0, 16.0))
-        shift = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0, 0.0)
+        shift = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0,
+                           *free_road(v0, free_speed))
         return shift, {"direction": direction, "shift_length": length}
     if mode == "faster":
         a = float(rng.uniform(1.0, 2.5))
@@ -224,7 +231,7 @@ def redream(scene: Scene, mode: str, rng: np.random.Generator) -> Scene:
     """The same road, picture and ego speed under another instruction family (not objects): the dreamer does
     what the instruction says, whatever the scene, so its trajectory needs nothing the picture shows."""
     dreamer, dreamed = dream(mode, rng, curvature=scene.curvature, v0=scene.speed, n_lanes=scene.n_lanes,
-                             ego_lane=scene.ego_lane, keep=scene.expert)
+                             ego_lane=scene.ego_lane, keep=scene.expert, free_speed=scene.free_speed)
     cleared = {"direction": None, "target_speed": None, "target_object": None, "accel": 0.0, "shift_length": None}
     return replace(scene, mode=mode, dreamer=dreamer, **{**cleared, **dreamed})
 
@@ -268,11 +275,12 @@ def sample_scene(seed: int, mode: str | None = None, free_speed: float | None = 
         objects.append(new_object((-1, 1)))
         obj = objects[0]
         kw.update(target_object=0)
-        dreamer = trajectory(curvature, lambda s: obj.offset * smoothstep(s / obj.s), v0, 0.0)
+        dreamer = trajectory(curvature, lambda s: obj.offset * smoothstep(s / obj.s), v0, *free_road(v0, free_speed))
     else:
         if rng.random() < 0.3:  # a distractor: objects do not mean "drive there" without the instruction
             objects.append(new_object((-1, 1)))
-        dreamer, dreamed = dream(mode, rng, curvature=curvature, v0=v0, n_lanes=n_lanes, ego_lane=ego_lane, keep=keep)
+        dreamer, dreamed = dream(mode, rng, curvature=curvature, v0=v0, n_lanes=n_lanes, ego_lane=ego_lane, keep=keep,
+                                 free_speed=free_speed)
         kw.update(dreamed)
     return Scene(seed=seed, mode=mode, curvature=curvature, n_lanes=n_lanes, ego_lane=ego_lane, speed=v0,
                  targets=targets, lead=lead, stop_line=stop_line, objects=tuple(objects), looks=looks,

@@ -97,6 +97,13 @@ def test_a_free_road_speed_changes_the_speed_alone_and_drives_off_from_standstil
             t_hit = (8.0 - v0) / FREE_ACCEL
             want = np.where(t < t_hit, v0 * t + 0.75 * t**2, v0 * t_hit + 0.75 * t_hit**2 + 8.0 * (t - t_hit))
             np.testing.assert_allclose(np.linalg.norm(free.expert.speed, axis=1), want, rtol=0.02)
+        for mode in ("lane_change", "objects"):  # the lateral families leave the speed to the road too
+            lateral = sample_scene(seed, mode, free_speed=8.0)
+            if lateral.speed < 8.0:
+                v0, t_hit = lateral.speed, (8.0 - lateral.speed) / FREE_ACCEL
+                want = np.where(t < t_hit, v0 * t + 0.75 * t**2, v0 * t_hit + 0.75 * t_hit**2 + 8.0 * (t - t_hit))
+                got = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(lateral.dreamer.speed, axis=0), axis=1))])
+                np.testing.assert_allclose(got + np.linalg.norm(lateral.dreamer.speed[0]), want, rtol=0.03)
     standing = next(s for i in range(2000) if (s := sample_scene(i, "none", free_speed=8.0)).speed <= 0.1
                     and s.lead is None and s.stop_line is None)
     # from (near) standstill: 1.5 m/s^2 for all of the 2.5 s
