@@ -2,6 +2,7 @@
 
     .venv/bin/python docs/figures/drive_figures.py            # prints the tables, writes drive-latency.png
     .venv/bin/python docs/figures/drive_figures.py --tables   # the tables only (tests/sim/test_drive_docs.py)
+    .venv/bin/python docs/figures/drive_figures.py --notebook # the tables of docs/notebook/2026-12-22-closed-loop-recipes.md
 
 Reports: docs/reports/drive/*.json, each written by the linkvla-drive command it records. The curve is DS against
 a fixed latency (curve-c2f-int8-*ms.json) with each profile's measured p50 marked, and the paper's Bench2Drive
@@ -188,26 +189,50 @@ def noise_table() -> str:
     return "\n".join(rows)
 
 
-# the default against bundles trained with recovery views (linkvla-train --recovery), closed loop on the same
-# 50 routes with two jobs, and open loop (linkvla-eval) in one run of all three
+# Recipes tried against the default (docs/notebook/2026-12-22-closed-loop-recipes.md): each bundle closed loop on the
+# same 50 routes with two jobs, and open loop (linkvla-eval) in one run with the default: (drive report, bundle as
+# the eval report names it, recipe)
 RECOVERY = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
             ("recovery-c2f-int8", "recovery-3000 (int8)", "+ 3,000 recovery views, 30 % at a crawl"),
             ("recovery-nocrawl-c2f-int8", "recovery-3000-nocrawl (int8)", "+ 3,000 recovery views, none at a crawl"))
+FREE_SPEED = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+              ("free-speed-c2f-int8", "free-speed-8 (int8)", "the careful driver back to 8 m/s on a free road, from standstill"))
 
 
-def recovery_table() -> str:
-    ev = json.loads((REPORTS.parent / "eval" / "recovery-candidates.json").read_text())["results"]
+def candidates_table(candidates: tuple[tuple[str, str, str], ...], eval_report: str) -> str:
+    ev = json.loads((REPORTS.parent / "eval" / eval_report).read_text())["results"]
     rows = ["| bundle | recipe | DS | SR % | RC % | off road % | instructions % | collisions / route | timeouts / route | "
             "efficiency % | open loop: mean % | stop line % | lead car % |", "|---" * 13 + "|"]
-    for name, bundle, recipe in RECOVERY:
-        if not (REPORTS / f"{name}.json").is_file():
-            continue
+    for name, bundle, recipe in candidates:
         s = load(name)["summary"][next(k for k in load(name)["summary"] if k not in ("expert", "lane keeping"))]
         inf, e = s["infractions_per_route"], ev[bundle]["c2f"]
         rows.append(f"| {bundle.split(' ')[0]} | {recipe} | **{s['driving_score']:.1f}** | {s['success_rate']:.0f} | "
                     f"{s['route_completion']:.1f} | {100 * s['off_road_share']:.1f} | {s['instruction_success']:.1f} | "
                     f"{inf['collision_vehicle'] + inf['collision_static']:.2f} | {inf['timeout']:.2f} | {s['efficiency']:.0f} | "
                     f"**{e['mean_success']:.1f}** | {e['reaction']['stop_line']:.0f} | {e['reaction']['lead_car']:.0f} |")
+    return "\n".join(rows)
+
+
+def recovery_table() -> str:
+    return candidates_table(RECOVERY, "recovery-candidates.json")
+
+
+def free_speed_table() -> str:
+    return candidates_table(FREE_SPEED, "free-speed-candidates.json")
+
+
+def ends_table() -> str:
+    """How the free-speed candidate's routes end against the default's: a route it finishes, it finishes faster;
+    the others it stops on and does not leave."""
+    rows = ["| bundle | routes finished | their efficiency % (median) | routes timed out | their route completion % "
+            "(median) | of those, under 17 % efficiency |", "|---" * 6 + "|"]
+    for name, bundle, _ in FREE_SPEED:
+        _, routes = _model(load(name))
+        done = [r for r in routes if r["end"] == "finished"]
+        late = [r for r in routes if r["end"] == "timeout"]
+        standing = [r for r in late if r["efficiency"] < 17.0]
+        rows.append(f"| {bundle.split(' ')[0]} | {len(done)} | {statistics.median(r['efficiency'] for r in done):.0f} | "
+                    f"{len(late)} | {statistics.median(r['route_completion'] for r in late):.0f} | {len(standing)} |")
     return "\n".join(rows)
 
 
@@ -248,9 +273,42 @@ def figure() -> None:
     fig.savefig(OUT, dpi=110)
 
 
+FAMILIES = ("lane_change", "objects", "stop", "resume", "slower", "faster", "target_speed")
+
+
+def families_table() -> str:
+    """Closed-loop instruction success by family, followed / issued over the 50 routes."""
+    rows = ["| bundle | " + " | ".join(f.replace("_", " ") for f in FAMILIES) + " |", "|---" * (len(FAMILIES) + 1) + "|"]
+    for name, bundle, _ in FREE_SPEED:
+        _, routes = _model(load(name))
+        orders = [o for r in routes for o in r["orders"]]
+        cells = []
+        for f in FAMILIES:
+            got = [o["followed"] for o in orders if o["family"] == f]
+            cells.append(f"{sum(got)} / {len(got)}" if got else "-")
+        rows.append(f"| {bundle.split(' ')[0]} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def bias_table() -> str:
+    """docs/figures/speed_bias.py's report: the plan's target speed against keeping the stated speed."""
+    r = json.loads((REPORTS / "speed-bias.json").read_text())
+    rows = ["| bundle | views | n | mean % | sd % | below the brake line % |", "|---" * 6 + "|"]
+    for bundle, by in r["results"].items():
+        for views, v in by.items():
+            rows.append(f"| {bundle} | {views} | {v['n']} | {v['bias_pct']:+.1f} | {v['sd_pct']:.1f} | "
+                        f"{v['below_brake_line_pct']:.1f} |")
+    return "\n".join(rows) + f"\n\n{r['cpu']['model']}, {r['date'][:10]}; `{' '.join(r['command'])}`."
+
+
+NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
+
 if __name__ == "__main__":
+    if "--notebook" in sys.argv:
+        print(*(globals()[name]() for name in NOTEBOOK_TABLES), sep="\n\n")
+        raise SystemExit(0)
     print(main_table(), same_routes_table(), curve_table(), extras_table(), service_table(), time_table(),
-          noise_table(), recovery_table(), sep="\n\n")
+          noise_table(), sep="\n\n")
     if "--tables" not in sys.argv:
         figure()
         print(f"wrote {OUT}")

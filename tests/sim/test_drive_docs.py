@@ -20,3 +20,11 @@ def test_every_table_in_the_page_is_rendered_from_its_report():
                   figures.service_table(), figures.time_table(),
                   figures.noise_table()):
         assert table in page, f"docs/drive.md lacks this table as the reports render it:\n{table}"
+
+
+def test_every_table_in_the_notebook_page_is_rendered_from_its_report():
+    figures = _figures()
+    page = (ROOT / "docs" / "notebook" / "2026-12-22-closed-loop-recipes.md").read_text()
+    for name in figures.NOTEBOOK_TABLES:
+        table = getattr(figures, name)()
+        assert table in page, f"the notebook page lacks {name} as the reports render it:\n{table}"
