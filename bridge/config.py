@@ -24,7 +24,8 @@ class InitialState:
     """The inputs before the first ego/speed, nav/* or instruction sample arrives."""
 
     speed: float = 0.0  # m/s
-    target: tuple[float, float] | None = DEFAULT_TARGET  # metres, ego frame; None when a command is given
+    # metres, ego frame: one point or the route points nearest first; None when a command is given
+    target: tuple[float, float] | tuple[tuple[float, float], ...] | None = DEFAULT_TARGET
     command: str | None = None
     instruction: str | None = None
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Iterator
@@ -64,12 +65,17 @@ def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
                          f"as linkvla-run --json writes ({type(e).__name__}: {e})") from None
 
 
-def _point(text: str) -> tuple[float, float]:
+def _points(text: str) -> tuple[float, float] | tuple[tuple[float, float], ...]:
+    """X,Y (one point) or X1,Y1;X2,Y2 (route points nearest first: the model was trained with two, about 20 and
+    36 m ahead), as the service's nav/target takes them."""
     try:
-        x, y = (float(v) for v in text.split(","))
+        points = tuple(tuple(float(v) for v in pair.split(",")) for pair in text.split(";"))
+        if any(len(p) != 2 or not all(math.isfinite(v) for v in p) for p in points):
+            raise ValueError(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y in metres (for example 30,-4), got {text!r}") from None
-    return x, y
+        raise argparse.ArgumentTypeError(f"expected X,Y or X1,Y1;X2,Y2 in metres (for example 30,-4 or 20,0;36,-1), "
+                                         f"got {text!r}") from None
+    return points[0] if len(points) == 1 else points
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -85,7 +91,8 @@ def _parser() -> argparse.ArgumentParser:
                           "sensor_msgs/CompressedImage topic), compared with the plans it recorded")
     p.add_argument("--speed", type=float, default=0.0, help="ego speed in m/s (default 0)")
     nav = p.add_mutually_exclusive_group()
-    nav.add_argument("--target", type=_point, help="navigation target X,Y in metres, ego frame (x forward, y right)")
+    nav.add_argument("--target", type=_points, help="navigation target X,Y in metres, ego frame (x forward, y right), "
+                                                     "or the route points X1,Y1;X2,Y2 nearest first")
     nav.add_argument("--command", help="navigation command text instead of a target (for example 'turn left')")
     p.add_argument("--instruction", help="optional driving instruction")
     p.add_argument("--plan", choices=PLANS, default="c2f", help="c2f (default) or the autoregressive baseline")

@@ -30,6 +30,23 @@ def test_one_image_gives_one_json_line_and_an_overlay(bundles, tmp_path, capsys)
     assert overlay.shape == (512, 1024, 3) and not np.array_equal(overlay, road_frame(0.002))
 
 
+def test_the_target_may_be_both_route_points_as_the_model_was_trained(bundles, tmp_path, capsys):
+    from linkvla.runtime import Engine
+
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), road_frame(0.002))
+    assert run_main([str(bundles["int8"]), "--image", str(img), "--speed", "6", "--target", "20,0.5;36,1.5"]) == 0
+    lines, _ = _lines(capsys)
+    want = Engine.load(bundles["int8"]).plan(road_frame(0.002), speed=6.0, target=[[20.0, 0.5], [36.0, 1.5]])
+    assert lines[0]["tokens"] == want.tokens.tolist()
+    one = Engine.load(bundles["int8"]).plan(road_frame(0.002), speed=6.0, target=[[20.0, 0.5]])
+    assert one.tokens.tolist() != want.tokens.tolist()  # the second point reaches the prompt
+    for bad in ("20,0;36", "20,0;;36,1", "20,0;nan,1"):
+        with pytest.raises(SystemExit) as e:
+            run_main([str(bundles["int8"]), "--image", str(img), "--target", bad])
+        assert e.value.code == 2 and "expected X,Y or X1,Y1;X2,Y2" in capsys.readouterr().err
+
+
 def test_a_directory_with_a_bad_file_keeps_going_and_reports_it(bundles, tmp_path, capsys):
     d = tmp_path / "frames"
     d.mkdir()
@@ -67,7 +84,7 @@ def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
     assert "cannot open video" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         run_main([str(bundles["int8"]), "--image", str(bad), "--target", "north"])
-    assert e.value.code == 2 and "expected X,Y" in capsys.readouterr().err
+    assert e.value.code == 2 and "expected X,Y or X1,Y1;X2,Y2" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         run_main([str(bundles["int8"]), "--image", str(bad), "--prefill-chunk", "4"])
     assert e.value.code == 2 and "expected 0 (one call) or >= 16 tokens" in capsys.readouterr().err
