@@ -7,7 +7,7 @@ objects (cone, barrel, box), and carries one instruction family (MODES) or none.
 
 Ground truth follows SimLingo's Action Dreaming: the *expert* trajectory is what a careful driver does
 (follow the lane; keep the speed, or brake for a slower lead car or a stop line; with a free-road speed, speed
-up towards it where nothing is in the way); the *dreamer* trajectory
+up towards it where nothing is in the way, as the lateral dreamers then do too); the *dreamer* trajectory
 does what the instruction says, whatever the scene. Both come from one kinematic model:
     geometry   p(s) = c(s) + delta(s) n(s): the lane centre c, its right normal n, a lateral offset delta
     speed      v(t) = clip(v0 + a t) towards a limit, integrated to the distance d(t) along p
@@ -91,7 +91,8 @@ class Scene:
     # frame (lane centre, lead, objects, stop line), while targets and trajectories are in the ego's, as the model
     # gets them, and render() places the road by the pose.
     pose: tuple[float, float] = (0.0, 0.0)
-    # The careful driver's speed on a free road (m/s), or None: it keeps the speed it has (expert_accel)
+    # The speed on a free road (m/s) of the careful driver and of the lane change and object dreamers (free_road),
+    # or None: they keep the speed they have
     free_speed: float | None = None
     expert: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]
     dreamer: Trajectory = field(default=None, compare=False)  # type: ignore[assignment]

@@ -36,8 +36,8 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument("--recovery", type=int, default=d.recovery,
                    help=f"scenes seen from off the lane centre, some at a crawl (sim/recovery.py; default {d.recovery})")
     p.add_argument("--free-speed", type=float, default=d.free_speed,
-                   help="m/s the scenes' careful driver speeds up to on a free road, the scenes then from standstill "
-                        f"(sim.scene.expert_accel); 0 keeps the speed (default {d.free_speed:g})")
+                   help="m/s the scenes' careful driver, lane changes and drives towards an object speed up to on a free "
+                        f"road, the scenes then from standstill (sim.scene.free_road); 0 keeps the speed (default {d.free_speed:g})")
     p.add_argument("--recovery-crawl", type=float, default=d.recovery_crawl,
                    help=f"share of the recovery scenes at a crawl, 0 .. 1 m/s (default {d.recovery_crawl})")
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
