@@ -196,7 +196,9 @@ RECOVERY = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's r
             ("recovery-c2f-int8", "recovery-3000 (int8)", "+ 3,000 recovery views, 30 % at a crawl"),
             ("recovery-nocrawl-c2f-int8", "recovery-3000-nocrawl (int8)", "+ 3,000 recovery views, none at a crawl"))
 FREE_SPEED = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
-              ("free-speed-c2f-int8", "free-speed-8 (int8)", "the careful driver back to 8 m/s on a free road, from standstill"))
+              ("free-speed-c2f-int8", "free-speed-8 (int8)", "the careful driver back to 8 m/s on a free road, from standstill"),
+              ("free-speed-lateral-c2f-int8", "free-speed-8-lateral (int8)", "as above, and lane changes and drives towards "
+               "an object too"))
 
 
 def candidates_table(candidates: tuple[tuple[str, str, str], ...], eval_report: str) -> str:
@@ -296,9 +298,16 @@ def bias_table() -> str:
     rows = ["| bundle | views | n | mean % | sd % | below the brake line % |", "|---" * 6 + "|"]
     for bundle, by in r["results"].items():
         for views, v in by.items():
+            if "bias_pct" not in v:
+                continue
             rows.append(f"| {bundle} | {views} | {v['n']} | {v['bias_pct']:+.1f} | {v['sd_pct']:.1f} | "
                         f"{v['below_brake_line_pct']:.1f} |")
-    return "\n".join(rows) + f"\n\n{r['cpu']['model']}, {r['date'][:10]}; `{' '.join(r['command'])}`."
+    told0 = ["| bundle | told 0 m/s | n | plans the controller would drive off on % |", "|---" * 4 + "|"]
+    for bundle, by in r["results"].items():
+        for views in ("scenes, told 0 m/s", "world views, told 0 m/s"):
+            told0.append(f"| {bundle} | {views.split(',')[0]} | {by[views]['n']} | {by[views]['drive_off_pct']:.1f} |")
+    return ("\n".join(rows) + "\n\n" + "\n".join(told0)
+            + f"\n\n{r['cpu']['model']}, {r['date'][:10]}; `{' '.join(r['command'])}`.")
 
 
 NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md

@@ -4,10 +4,11 @@ world's own views; docs/notebook/2026-12-22-closed-loop-recipes.md quotes the re
     .venv/bin/python docs/figures/speed_bias.py [BUNDLE ...] --json docs/reports/drive/speed-bias.json
 
 The speed read is SimLingo's target speed, 2 |wp0 - wp2| (sim.controller.Controller.target_speed), against the
-speed the careful driver plans there: the held-out "none" scenes without a lead car or stop line (their expert
-keeps its speed), and linkvla-drive's routes of --seed 0 with the other cars taken off, the ego on its start lane's
-centre at 0, 40, 80 and 120 m, told 4 and then 8 m/s (keep them). Below the controller's brake line, 1 / 1.1 of the
-speed (-9 %), SimLingo's controller brakes in full.
+speed the careful driver of the default's recipe plans there (it keeps the speed): the held-out "none" scenes
+without a lead car or stop line, and linkvla-drive's routes of --seed 0 with the other cars taken off, the ego on
+its start lane's centre at 0, 40, 80 and 120 m, told 4 and then 8 m/s. Below the controller's brake line, 1 / 1.1 of
+the speed (-9 %), SimLingo's controller brakes in full. The same scenes and views told 0 m/s: the share of plans
+the controller would drive off on (a target speed of at least 0.4 m/s).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from linkvla.sim.world import Pose, sample_world
 
 WORLD_SEED0 = 2_000_000  # linkvla-drive's route i of --seed 0
 BRAKE_LINE = 1.0 / 1.1 - 1.0
+DRIVE_OFF = 0.4  # m/s: below it SimLingo's controller brakes (sim/controller.py)
 
 
 def _summary(errors: list[float]) -> dict:
@@ -37,21 +39,28 @@ def _summary(errors: list[float]) -> dict:
             "below_brake_line_pct": round(100 * float((e < BRAKE_LINE).mean()), 1)}
 
 
-def scene_errors(engine: Engine, per_mode: int) -> dict[str, list[float]]:
-    """Relative target-speed error on held-out scenes without a hazard, by the stated speed (below / above 5 m/s)."""
+def scene_errors(engine: Engine, per_mode: int) -> tuple[dict[str, list[float]], list[bool]]:
+    """Relative target-speed error on held-out scenes without a hazard, by the stated speed (below / above 5 m/s),
+    and whether the same frame told 0 m/s gives a plan the controller would drive off on."""
     out: dict[str, list[float]] = {"scenes, under 5 m/s": [], "scenes, 5 m/s and over": []}
+    off: list[bool] = []
     for s in held_out(per_mode, ("none",)):
         if s.lead is not None or s.stop_line is not None:
             continue
-        p = engine.plan(render(s), speed=s.speed, target=s.targets)
+        frame = render(s)
+        off.append(Controller.target_speed(engine.plan(frame, speed=0.0, target=s.targets).speed) >= DRIVE_OFF)
+        p = engine.plan(frame, speed=s.speed, target=s.targets)
         want = Controller.target_speed(s.truth.speed)
         out["scenes, under 5 m/s" if s.speed < 5.0 else "scenes, 5 m/s and over"].append(
             Controller.target_speed(p.speed) / want - 1.0)
-    return out
+    return out, off
 
 
-def world_errors(engine: Engine, routes: int) -> dict[str, list[float]]:
+def world_errors(engine: Engine, routes: int) -> tuple[dict[str, list[float]], list[bool]]:
+    """Relative target-speed errors on the world's views told 4 and 8 m/s, and whether each view told 0 m/s
+    gives a plan the controller would drive off on (a target speed of at least its 0.4 m/s brake bound)."""
     out: dict[str, list[float]] = {"world views, told 4 m/s": [], "world views, told 8 m/s": []}
+    off: list[bool] = []
     for seed in range(WORLD_SEED0, WORLD_SEED0 + routes):
         w = sample_world(seed)
         w.cars = []  # a free road: the careful driver keeps its speed
@@ -60,10 +69,13 @@ def world_errors(engine: Engine, routes: int) -> dict[str, list[float]]:
             (p,), (th,) = w.route.at([s], d)
             pose = Pose(p[0], p[1], th)
             frame = draw(w.view(pose, s, 0))
-            for v in (4.0, 8.0):
+            for v in (0.0, 4.0, 8.0):
                 plan = engine.plan(frame, speed=v, target=w.inputs(pose, s)["target"])
-                out[f"world views, told {v:g} m/s"].append(Controller.target_speed(plan.speed) / v - 1.0)
-    return out
+                if v == 0.0:
+                    off.append(Controller.target_speed(plan.speed) >= DRIVE_OFF)
+                else:
+                    out[f"world views, told {v:g} m/s"].append(Controller.target_speed(plan.speed) / v - 1.0)
+    return out, off
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,8 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for path in args.bundles or [default_bundle()]:
         engine = Engine.load(path)
-        rows = {**scene_errors(engine, args.per_mode), **world_errors(engine, args.routes)}
-        results[Path(path).name] = {k: _summary(v) for k, v in rows.items()}
+        scenes, scenes_off = scene_errors(engine, args.per_mode)
+        world, world_off = world_errors(engine, args.routes)
+        results[Path(path).name] = {k: _summary(v) for k, v in {**scenes, **world}.items()}
+        for views, off in (("scenes, told 0 m/s", scenes_off), ("world views, told 0 m/s", world_off)):
+            results[Path(path).name][views] = {"n": len(off), "drive_off_pct": round(100 * sum(off) / len(off), 1)}
         for k, v in results[Path(path).name].items():
             print(f"{Path(path).name}: {k}: {v}")
     if args.json:
