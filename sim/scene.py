@@ -181,9 +181,9 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
     never past a lead car's speed.
 
     Why the free-road speed: a driver that only keeps its speed has nothing that brings a lost speed back, and
-    in closed loop every brake, every plan a little slow and the drag lose some (docs/drive.md). A human and
-    the field's experts drive at the road's speed when nothing is in the way (CARLA's experts at the speed
-    limit)."""
+    in closed loop every brake, every plan a little slow and the drag lose some (docs/drive.md). CARLA's own
+    behaviour agent drives at the road's speed limit when nothing is in the way, and no faster than a car it
+    follows (docs/facts.md, "A free-road speed")."""
     options = [free_road(v0, free_speed, None if lead is None else lead[1])]
     if lead is not None:
         s_lead, v_lead = lead
