@@ -24,7 +24,17 @@ from dataclasses import replace
 
 import numpy as np
 
-from .scene import LANE_WIDTH, Scene, Trajectory, dream, expert_accel, free_road, lane_centre, smoothstep, trajectory
+from .scene import (
+    Scene,
+    Trajectory,
+    dream,
+    expert_accel,
+    free_road,
+    lane_centre,
+    lane_change_lateral,
+    object_lateral,
+    trajectory,
+)
 
 # TransFuser++ shifts its camera by up to 1 m and turns it by up to 5 degrees (docs/facts.md). The loop here drifts
 # further before it leaves the road (docs/drive.md: 9.7 % of a route off it), so the views reach half as far again.
@@ -44,11 +54,9 @@ def blend(s: np.ndarray, d0: float, slope: float, length: float) -> np.ndarray:
 def mode_lateral(scene: Scene):
     """The lateral profile delta_mode(s) of the scene's ground truth, lane frame (sim.scene.sample_scene / dream)."""
     if scene.mode == "lane_change":
-        sign = -1.0 if scene.direction == "left" else 1.0
-        return lambda s: sign * LANE_WIDTH * smoothstep((s - 2.0) / scene.shift_length)
+        return lane_change_lateral(scene.direction, scene.shift_length)
     if scene.mode == "objects":
-        obj = scene.objects[scene.target_object]
-        return lambda s: obj.offset * smoothstep(s / obj.s)
+        return object_lateral(scene.objects[scene.target_object])
     return np.zeros_like
 
 

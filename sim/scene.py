@@ -195,6 +195,20 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
     return min(options, key=lambda o: o[0])
 
 
+LANE_CHANGE_START = 2.0  # m ahead where a lane change's shift begins
+
+
+def lane_change_lateral(direction: str, length: float):
+    """delta(s) of a lane change to `direction` ("left" / "right") over `length` m from LANE_CHANGE_START on."""
+    sign = -1.0 if direction == "left" else 1.0
+    return lambda s: sign * LANE_WIDTH * smoothstep((s - LANE_CHANGE_START) / length)
+
+
+def object_lateral(obj: RoadObject):
+    """delta(s) of a drive towards a roadside object: at its offset by the time the ego reaches it."""
+    return lambda s: obj.offset * smoothstep(s / obj.s)
+
+
 # ---- sampling -----------------------------------------------------------------------------------------------
 def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n_lanes: int, ego_lane: int,
           keep: Trajectory, free_speed: float | None = None) -> tuple[Trajectory, dict]:
@@ -204,9 +218,8 @@ def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n
     if mode == "lane_change":
         sides = [d for d, ok in (("left", ego_lane > 0), ("right", ego_lane < n_lanes - 1)) if ok]
         direction = str(rng.choice(sides))
-        sign, start, length = (-1.0 if direction == "left" else 1.0), 2.0, float(rng.uniform(10.0, 16.0))
-        shift = trajectory(curvature, lambda s: sign * LANE_WIDTH * smoothstep((s - start) / length), v0,
-                           *free_road(v0, free_speed))
+        length = float(rng.uniform(10.0, 16.0))
+        shift = trajectory(curvature, lane_change_lateral(direction, length), v0, *free_road(v0, free_speed))
         return shift, {"direction": direction, "shift_length": length}
     if mode == "faster":
         a = float(rng.uniform(1.0, 2.5))
@@ -276,7 +289,7 @@ def sample_scene(seed: int, mode: str | None = None, free_speed: float | None = 
         objects.append(new_object((-1, 1)))
         obj = objects[0]
         kw.update(target_object=0)
-        dreamer = trajectory(curvature, lambda s: obj.offset * smoothstep(s / obj.s), v0, *free_road(v0, free_speed))
+        dreamer = trajectory(curvature, object_lateral(obj), v0, *free_road(v0, free_speed))
     else:
         if rng.random() < 0.3:  # a distractor: objects do not mean "drive there" without the instruction
             objects.append(new_object((-1, 1)))
