@@ -20,6 +20,7 @@ from pathlib import Path
 REPORTS = Path(__file__).resolve().parents[1] / "reports" / "drive"
 OUT = Path(__file__).with_name("drive-latency.png")
 PAPER = {"LinkVLA C2F": (48, 91.01), "LinkVLA AR": (361, 90.66), "SimLingo": (34, 85.07), "Orion": (65, 77.74)}
+BASELINES = ("expert", "lane keeping")  # the bounds every report may hold beside the model
 MAIN = ("default-c2f-int8", "default-ar-int8", "default-c2f-float32", "default-c2f-int4")
 
 
@@ -47,7 +48,7 @@ def main_table() -> str:
     for name in MAIN:
         r = load(name)
         for planner, s in r["summary"].items():
-            if planner in ("expert", "lane keeping") and name != MAIN[0]:
+            if planner in BASELINES and name != MAIN[0]:
                 continue
             rows.append(_row(planner, s, s["routes"]))
     rows.append(f"\n{first['cpu']['model']}, {first['date'][:10]}; commands in each report's `command`.")
@@ -55,7 +56,12 @@ def main_table() -> str:
 
 
 def _model(report: dict) -> tuple[str, list[dict]]:
-    return next((k, v) for k, v in report["routes"].items() if k not in ("expert", "lane keeping"))
+    return next((k, v) for k, v in report["routes"].items() if k not in BASELINES)
+
+
+def _model_summary(report: dict) -> dict:
+    """The model's summary of a report (not the baselines')."""
+    return next(v for k, v in report["summary"].items() if k not in BASELINES)
 
 
 def same_routes_table() -> str:
@@ -105,7 +111,7 @@ def extras_table() -> str:
         if (REPORTS / f"{name}.json").is_file():
             r = load(name)
             for planner, s in r["summary"].items():  # the baselines too where they ran at the profile's latency
-                if planner in ("expert", "lane keeping") and not name.startswith("profile-"):
+                if planner in BASELINES and not name.startswith("profile-"):
                     continue
                 rows.append(_row(f"{planner}, {label} ({r['settings']['latency']})", s, s["routes"]))
     return "\n".join(rows)
@@ -206,7 +212,7 @@ def candidates_table(candidates: tuple[tuple[str, str, str], ...], eval_report: 
     rows = ["| bundle | recipe | DS | SR % | RC % | off road % | instructions % | collisions / route | timeouts / route | "
             "efficiency % | open loop: mean % | stop line % | lead car % |", "|---" * 13 + "|"]
     for name, bundle, recipe in candidates:
-        s = load(name)["summary"][next(k for k in load(name)["summary"] if k not in ("expert", "lane keeping"))]
+        s = _model_summary(load(name))
         inf, e = s["infractions_per_route"], ev[bundle]["c2f"]
         rows.append(f"| {bundle.split(' ')[0]} | {recipe} | **{s['driving_score']:.1f}** | {s['success_rate']:.0f} | "
                     f"{s['route_completion']:.1f} | {100 * s['off_road_share']:.1f} | {s['instruction_success']:.1f} | "
@@ -251,13 +257,11 @@ def figure() -> None:
             label="default C2F int8, this world (fixed latency)")
     for name, color in (("profile-internvl2-1b-2core", "tab:red"), ("profile-internvl2-1b-2core-openvino", "tab:orange")):
         if (REPORTS / f"{name}.json").is_file():
-            r = load(name)
-            s = next(v for k, v in r["summary"].items() if k not in ("expert", "lane keeping"))  # the model's
+            s = _model_summary(load(name))
             ax.axvline(s["latency_ms_p50"], color=color, ls="--", lw=1)
             ax.plot([s["latency_ms_p50"]], [s["driving_score"]], "s", color=color,
                     label=f"{name.removeprefix('profile-')}: measured p50 {s['latency_ms_p50']:.0f} ms")
-    tiny = load(MAIN[0])
-    s = next(v for k, v in tiny["summary"].items() if k not in ("expert", "lane keeping"))
+    s = _model_summary(load(MAIN[0]))
     ax.plot([max(s["latency_ms_p50"], 10.0)], [s["driving_score"]], "*", ms=12, color="tab:green",
             label=f"default at its measured latency ({s['latency_ms_p50']:.1f} ms)")
     for label, (ms, ds) in PAPER.items():

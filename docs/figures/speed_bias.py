@@ -68,9 +68,9 @@ def world_errors(engine: Engine, routes: int) -> tuple[dict[str, list[float]], l
         for s in (0.0, 40.0, 80.0, 120.0):
             (p,), (th,) = w.route.at([s], d)
             pose = Pose(p[0], p[1], th)
-            frame = draw(w.view(pose, s, 0))
+            frame, target = draw(w.view(pose, s, 0)), w.inputs(pose, s)["target"]
             for v in (0.0, 4.0, 8.0):
-                plan = engine.plan(frame, speed=v, target=w.inputs(pose, s)["target"])
+                plan = engine.plan(frame, speed=v, target=target)
                 if v == 0.0:
                     off.append(Controller.target_speed(plan.speed) >= DRIVE_OFF)
                 else:
