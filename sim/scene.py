@@ -252,7 +252,7 @@ def redream(scene: Scene, mode: str, rng: np.random.Generator) -> Scene:
 
 def sample_scene(seed: int, mode: str | None = None, free_speed: float | None = None) -> Scene:
     """One scene from a seed; `mode` forces the instruction family (else drawn with MODE_SHARE); free_speed:
-    the careful driver's speed on a free road (expert_accel; None keeps the speed), and then v0 from 0 m/s.
+    the speed on a free road (free_road; None keeps the speed), and then v0 from 0 m/s.
     The same seed draws the same road, picture, hazards and instruction either way."""
     rng = np.random.default_rng(seed)
     if mode is None:

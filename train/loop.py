@@ -102,9 +102,9 @@ class TrainConfig:
     # centred scenes never show (docs/drive.md). 0 in the default's recipe.
     recovery: int = 0
     recovery_crawl: float = P_CRAWL  # the share of them driven at 0 .. 1 m/s
-    # > 0: the careful driver's speed on a free road (m/s): below it, the scenes' expert speeds up towards it, and
-    # the scenes start from standstill (sim.scene.expert_accel). 0: it keeps the speed it has, as in the default's
-    # recipe. The hazard scenes are the same either way: they are the ones where braking decides.
+    # > 0: the speed on a free road (m/s): below it, the scenes' careful driver, lane changes and drives towards an
+    # object speed up towards it, and the scenes start from standstill (sim.scene.free_road). 0: they keep the speed
+    # they have, as in the default's recipe. The hazard scenes are the same either way: they are the ones where braking decides.
     free_speed: float = 0.0
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
     # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
