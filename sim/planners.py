@@ -20,6 +20,7 @@ import numpy as np
 from linkvla.core.prompt import PromptError
 from linkvla.core.schedule import N_PATH, N_SPEED, SPEED_INTERVAL_S
 
+from .scene import along
 from .world import EGO_LENGTH, Pose, World
 
 EXPERT_V_MAX = 14.0  # m/s the expert drives at most
@@ -49,14 +50,25 @@ class Waypoints:
     extra: dict = field(default_factory=dict)
 
 
+JOIN_STEP = 0.1  # m between the points of the curve lane_path interpolates along
+
+
 def lane_path(obs: Observation, d_target: float, blend: float, distances: np.ndarray) -> np.ndarray:
-    """Ego-frame points at arc lengths `distances` ahead that join d_target from the ego's offset over `blend` m,
-    along (1 - a / blend)^2: it leaves at a slope (a smoothstep starts flat, and a controller aiming a few
-    metres ahead would then creep towards the lane for ever)."""
+    """Ego-frame points at arc lengths `distances` driven along the curve that joins d_target from the ego's
+    offset over `blend` m of the route, along (1 - u / blend)^2: it leaves at a slope (a smoothstep starts
+    flat, and a controller aiming a few metres ahead would then creep towards the lane for ever).
+
+    The distances are measured along that curve, not along the reference line: off it, on an arc, a metre of
+    the route is 1 - kappa d metres of the lane (up to 17 % on the third lane of the tightest arc), and the
+    plan's speed is distance over time, as the scenes' trajectories and the controller take it."""
     a = np.asarray(distances, float)
-    d = d_target + (obs.d - d_target) * (1.0 - np.clip(a / blend, 0.0, 1.0)) ** 2
-    pts, _ = obs.world.route.at(obs.s + a, d)
-    return obs.pose.to_ego(pts)
+    # route metres ahead that surely hold the farthest distance: the lane is at most 1 / (1 - |kappa d|_max) longer
+    reach = float(a.max(initial=0.0)) * 1.5 + 1.0
+    u = np.arange(0.0, reach + JOIN_STEP, JOIN_STEP)  # (M,) route metres ahead
+    d = d_target + (obs.d - d_target) * (1.0 - np.clip(u / blend, 0.0, 1.0)) ** 2
+    pts, _ = obs.world.route.at(obs.s + u, d)  # (M, 2) world frame
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])  # (M,) driven metres
+    return obs.pose.to_ego(along(pts, arc, a))
 
 
 def speed_profile(v0: float, v_target: float) -> np.ndarray:
