@@ -20,12 +20,11 @@ import numpy as np
 from linkvla.core.prompt import PromptError
 from linkvla.core.schedule import N_PATH, N_SPEED, SPEED_INTERVAL_S
 
-from .scene import along
+from .scene import PASS_CLEARANCE, along
 from .world import EGO_LENGTH, Pose, World
 
 EXPERT_V_MAX = 14.0  # m/s the expert drives at most
 BRAKE, ACCEL = 3.0, 1.5  # m/s^2 the expert plans with
-PASS_CLEARANCE = 2.6  # m between the ego's and a named object's centres as it passes (footprints 1.8 and <= 2.5 wide)
 
 
 @dataclass(frozen=True)

@@ -204,9 +204,20 @@ def lane_change_lateral(direction: str, length: float):
     return lambda s: sign * LANE_WIDTH * smoothstep((s - LANE_CHANGE_START) / length)
 
 
+# m between the ego's and a named object's centres as it passes the object (footprints 1.8 m and at most 2.5 m wide,
+# sim/render.py's OBJECT_SIZE): the closed-loop expert keeps it too (sim/planners.py)
+PASS_CLEARANCE = 2.6
+
+
 def object_lateral(obj: RoadObject):
-    """delta(s) of a drive towards a roadside object: at its offset by the time the ego reaches it."""
-    return lambda s: obj.offset * smoothstep(s / obj.s)
+    """delta(s) of a drive towards a roadside object: beside it, PASS_CLEARANCE from its centre (or still on the
+    lane centre if that is as close), by the time the ego reaches it.
+
+    Why not onto it, as SimLingo's dreamer may drive ("towards or crashing into", the paper's appendix): the closed
+    loop asks the same words of a car that must pass the object on its side without a collision (sim/orders.py),
+    and one set of words cannot mean both (docs/drive.md)."""
+    toward = np.sign(obj.offset) * max(abs(obj.offset) - PASS_CLEARANCE, 0.0)
+    return lambda s: toward * smoothstep(s / obj.s)
 
 
 SPEED_LAW_MODES = ("faster", "slower", "stop", "target_speed")  # the families whose dreamer is a speed law alone

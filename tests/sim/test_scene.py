@@ -9,6 +9,7 @@ from linkvla.sim.scene import (
     FREE_ACCEL,
     LANE_WIDTH,
     MODE_SHARE,
+    PASS_CLEARANCE,
     MODES,
     distance,
     expert_accel,
@@ -69,7 +70,15 @@ def test_each_family_does_what_it_says():
         c, n = lane_centre(ob.curvature, np.array([target.s]))
         at = c[0] + target.offset * n[0]
         near = {k: np.linalg.norm(t.path - at, axis=1).min() for k, t in (("dreamer", ob.dreamer), ("expert", ob.expert))}
-        assert near["dreamer"] < 2.0 and near["dreamer"] < near["expert"] - 1.5  # heads for the object
+        # by hand: it heads for the object and passes it PASS_CLEARANCE from its centre (the expert, on the lane
+        # centre, |offset| from it), so that as close as the lane centre already is it stays there; between the
+        # path's points 1 m apart the nearest is at most 0.5 m along from the object, sqrt(2.6^2 + 0.5^2) = 2.65
+        # (an object 18-20 m out, beside the outside of a bend, lies past the 20 m path's last point: never closer)
+        beside = min(abs(target.offset), PASS_CLEARANCE)
+        assert near["dreamer"] >= beside - 1e-6
+        if target.s < 18.0:
+            assert near["dreamer"] <= beside + 0.05
+        assert near["expert"] == pytest.approx(abs(target.offset), abs=0.05)
 
 
 def test_the_careful_driver_speeds_up_to_its_free_road_speed_unless_something_is_in_the_way():
