@@ -152,12 +152,12 @@ class ExpertPlanner:
         w = obs.world
         v = self.cruise
         for car in self.ahead(obs, d_target):
-            gap = car.s - obs.s - EGO_LENGTH
+            gap = float(w.route.length_along(obs.s, car.s, obs.d)) - EGO_LENGTH  # in the metres the plan drives
             g0 = 4.0 + 1.0 * car.v
             v = min(v, float(np.sqrt(max(0.0, car.v**2 + 2 * BRAKE * (gap - g0)))) if gap > g0 else 0.0)
         for line in w.stops:
             if not line.cleared:
-                room = line.s - (obs.s + EGO_LENGTH / 2) - 1.0
+                room = float(w.route.length_along(obs.s, line.s, obs.d)) - EGO_LENGTH / 2 - 1.0
                 if room < 40.0:
                     v = min(v, float(np.sqrt(max(0.0, 2 * BRAKE * room))) if room > 0.3 else 0.0)
         return _waypoints(obs, d_target, blend, v)

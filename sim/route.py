@@ -48,6 +48,12 @@ class Route:
         normal = np.stack([-np.sin(th), np.cos(th)], axis=1)  # (M, 2)
         return base + np.asarray(d, float).reshape(-1, 1) * normal, th
 
+    def length_along(self, s0: float, s1, d: float):
+        """Metres along the line at offset d from arc length s0 to s1 (scalar or array): s1 - s0 - d (theta(s1) -
+        theta(s0)), the integral of 1 - kappa d, which on an arc is shorter on the inside and longer outside."""
+        th = np.interp(np.asarray(s1, float), self.s, self.theta) - np.interp(s0, self.s, self.theta)
+        return np.asarray(s1, float) - s0 - d * th
+
     def frenet(self, p: np.ndarray, hint: float | None = None) -> tuple[float, float]:
         """(s, d) of a world point: the nearest reference point, within 30 m of `hint` when given."""
         lo, hi = 0, len(self.kappa)

@@ -90,9 +90,11 @@ class NoisyExpert:
         w = obs.world
         v0 = round(obs.speed, 1)  # as the prompt states it, as a scene's v0
         cars = sorted(self.expert.ahead(obs, d_target), key=lambda c: c.s)
-        # a scene's lead distance is where its car is drawn, and the world draws a car at its centre
-        lead = (cars[0].s - obs.s, cars[0].v) if cars else None
-        lines = [line.s - obs.s - EGO_LENGTH / 2 for line in w.stops if not line.cleared and line.s > obs.s]
+        # in the metres the plan drives (sim.route.Route.length_along); a scene's lead distance is where its car is
+        # drawn, and the world draws a car at its centre
+        lead = (float(w.route.length_along(obs.s, cars[0].s, obs.d)), cars[0].v) if cars else None
+        lines = [float(w.route.length_along(obs.s, line.s, obs.d)) - EGO_LENGTH / 2
+                 for line in w.stops if not line.cleared and line.s > obs.s]
         order = w.active_order()
         if order is not None and order.mode in SPEED_LAW_MODES:
             accel, limit = speed_law(order.mode, v0, self.rng, order.target_speed)

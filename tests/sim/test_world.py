@@ -85,3 +85,11 @@ def test_sampled_worlds_are_deterministic_and_the_expert_drives_them_without_inf
         tr = drive(w, ExpertPlanner(), Latency("fixed", 0.0))
         bad = [e.kind for e in w.events if e.kind.startswith("collision") or e.kind == "stop_run"]
         assert tr.end == "finished" and bad == []
+
+
+@pytest.mark.parametrize("kappa", [0.025, -0.025])
+def test_the_length_along_a_lane_of_an_arc_is_its_circles(arc_world, kappa):
+    # by hand: 40 m of the reference line (radius 40 m) are 40 (1 - kappa 3.5) m of lane 1's circle
+    route = arc_world(kappa).route
+    assert route.length_along(0.0, 40.0, LANE_WIDTH) == pytest.approx(40.0 * (1.0 - kappa * LANE_WIDTH), abs=1e-6)
+    np.testing.assert_allclose(route.length_along(10.0, np.array([10.0, 50.0]), 0.0), [0.0, 40.0], atol=1e-9)

@@ -9,6 +9,7 @@ from linkvla.core.codebook import ActionCodebook
 from linkvla.sim.controller import BRAKE_SPEED, Controller
 from linkvla.sim.drive import observe
 from linkvla.sim.orders import Order
+from linkvla.sim.scene import LANE_WIDTH
 from linkvla.sim.seeds import WORLD_TRAIN_SEED
 from linkvla.sim.vehicle import Vehicle
 from linkvla.sim.world import StopLine
@@ -59,6 +60,25 @@ def test_the_label_stands_before_a_stop_line_by_the_scenes_law(straight_world):
     t = 0.25 * np.arange(1, 11)
     a = 64.0 / 37.0
     np.testing.assert_allclose(_label_at(world, 8.0), 8.0 * t - 0.5 * a * t**2, atol=1e-6)
+
+
+@pytest.mark.parametrize("kappa", [0.025, -0.025])
+def test_on_an_arc_the_label_stands_before_the_line_in_the_metres_its_lane_drives(arc_world, kappa):
+    # lane 1 is a circle of radius R = 40 - sign(kappa) 3.5 m (the reference line's 40 m): a line at reference arc s
+    # is s (1 - kappa 3.5) m ahead along it. Put the front 11.5 m from the line along the lane: by hand, the scenes'
+    # law stands 1.5 m before it, 10 m out, at 8^2 / 20 m/s^2, from 2.5 s on; the waypoints on that circle
+    lane = 1.0 - kappa * LANE_WIDTH
+    world = arc_world(kappa, stops=[StopLine(s=(11.5 + 2.25) / lane)])
+    start = world.start_pose()
+    cap = observe(world, Vehicle(start.x, start.y, start.yaw, v=8.0), 0.0, 0.0, LANE_WIDTH, 0, sees=False)
+    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0)
+    planner(cap.obs)
+    (view,) = planner.views
+    t = 0.25 * np.arange(1, 11)
+    radius = 1.0 / abs(kappa) - np.sign(kappa) * LANE_WIDTH
+    a = 8.0 * t - 0.5 * 3.2 * t**2
+    circle = np.stack([radius * np.sin(a / radius), np.sign(kappa) * radius * (1.0 - np.cos(a / radius))], axis=1)
+    np.testing.assert_allclose(view.truth.speed, circle, atol=2e-3)
 
 
 def test_the_label_slows_a_car_faster_than_the_road_to_its_speed(straight_world):
