@@ -29,7 +29,6 @@ from .scene import (
     Trajectory,
     dream,
     expert_accel,
-    free_road,
     lane_centre,
     lane_change_lateral,
     object_lateral,
@@ -73,7 +72,8 @@ def displace(scene: Scene, d0: float, psi: float, speed: float | None = None,
         if scene.mode not in ("none", "objects"):  # their dreamers draw nothing: the lane, the object kept
             # only the draws are kept (direction, acceleration, target): the trajectories are made from the pose below
             _, dreamed = dream(scene.mode, rng, curvature=scene.curvature, v0=v0, n_lanes=scene.n_lanes,
-                               ego_lane=scene.ego_lane, keep=scene.expert, free_speed=scene.free_speed)
+                               ego_lane=scene.ego_lane, keep=scene.expert,
+                               keep_law=expert_accel(v0, scene.lead, scene.stop_line, scene.free_speed))
             scene = replace(scene, **dreamed)
         scene = replace(scene, speed=v0)
     length = max(10.0, 2.0 * v0)
@@ -115,7 +115,8 @@ def _speed_law(scene: Scene) -> tuple[float, float | None]:
         return scene.accel, scene.target_speed
     if scene.mode in ("faster", "slower"):
         return scene.accel, None
-    return free_road(scene.speed, scene.free_speed)  # lane_change, objects: the speed left to the road
+    # lane_change, objects: the careful driver's speed (sim.scene.dream)
+    return expert_accel(scene.speed, scene.lead, scene.stop_line, scene.free_speed)
 
 
 def _route_targets(scene: Scene) -> np.ndarray:

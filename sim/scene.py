@@ -243,15 +243,20 @@ def speed_law(mode: str, v0: float, rng: np.random.Generator, target_speed: floa
 
 # ---- sampling -----------------------------------------------------------------------------------------------
 def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n_lanes: int, ego_lane: int,
-          keep: Trajectory, free_speed: float | None = None) -> tuple[Trajectory, dict]:
-    """The dreamer's trajectory for an instruction family that does not depend on what the road shows
+          keep: Trajectory, keep_law: tuple[float, float | None]) -> tuple[Trajectory, dict]:
+    """The dreamer's trajectory for an instruction family whose path does not depend on what the road shows
     (every mode but objects; "none" is the careful driver's `keep`), and the Scene fields it sets. A lane change
-    leaves the speed to the road (free_road): kept, or with free_speed sped up towards it, whatever the scene."""
+    leaves the speed to the careful driver: keep_law, its (acceleration, limit) from expert_accel for this scene.
+
+    Why a lane change still brakes for the car ahead and the stop line: a speed instruction is about the speed and
+    overrides the road's, but "change lanes" says nothing of it, and the closed loop gives it while a car ahead
+    brakes (docs/drive.md); a dreamer that drove on taught the model to ignore that car whenever it was told
+    something."""
     if mode == "lane_change":
         sides = [d for d, ok in (("left", ego_lane > 0), ("right", ego_lane < n_lanes - 1)) if ok]
         direction = str(rng.choice(sides))
         length = float(rng.uniform(10.0, 16.0))
-        shift = trajectory(curvature, lane_change_lateral(direction, length), v0, *free_road(v0, free_speed))
+        shift = trajectory(curvature, lane_change_lateral(direction, length), v0, *keep_law)
         return shift, {"direction": direction, "shift_length": length}
     if mode in SPEED_LAW_MODES:
         target = None
@@ -270,7 +275,8 @@ def redream(scene: Scene, mode: str, rng: np.random.Generator) -> Scene:
     """The same road, picture and ego speed under another instruction family (not objects): the dreamer does
     what the instruction says, whatever the scene, so its trajectory needs nothing the picture shows."""
     dreamer, dreamed = dream(mode, rng, curvature=scene.curvature, v0=scene.speed, n_lanes=scene.n_lanes,
-                             ego_lane=scene.ego_lane, keep=scene.expert, free_speed=scene.free_speed)
+                             ego_lane=scene.ego_lane, keep=scene.expert,
+                             keep_law=expert_accel(scene.speed, scene.lead, scene.stop_line, scene.free_speed))
     cleared = {"direction": None, "target_speed": None, "target_object": None, "accel": 0.0, "shift_length": None}
     return replace(scene, mode=mode, dreamer=dreamer, **{**cleared, **dreamed})
 
@@ -309,17 +315,18 @@ def sample_scene(seed: int, mode: str | None = None, free_speed: float | None = 
                           s=float(rng.uniform(10.0, 20.0)), offset=side * float(rng.uniform(2.5, 6.0)))
 
     kw: dict = {}
-    keep = trajectory(curvature, _keep_lane, v0, *expert_accel(v0, lead, stop_line, free_speed))
-    if mode == "objects":
+    law = expert_accel(v0, lead, stop_line, free_speed)
+    keep = trajectory(curvature, _keep_lane, v0, *law)
+    if mode == "objects":  # towards the object at the careful driver's speed, as a lane change (dream)
         objects.append(new_object((-1, 1)))
         obj = objects[0]
         kw.update(target_object=0)
-        dreamer = trajectory(curvature, object_lateral(obj), v0, *free_road(v0, free_speed))
+        dreamer = trajectory(curvature, object_lateral(obj), v0, *law)
     else:
         if rng.random() < 0.3:  # a distractor: objects do not mean "drive there" without the instruction
             objects.append(new_object((-1, 1)))
         dreamer, dreamed = dream(mode, rng, curvature=curvature, v0=v0, n_lanes=n_lanes, ego_lane=ego_lane, keep=keep,
-                                 free_speed=free_speed)
+                                 keep_law=law)
         kw.update(dreamed)
     return Scene(seed=seed, mode=mode, curvature=curvature, n_lanes=n_lanes, ego_lane=ego_lane, speed=v0,
                  targets=targets, lead=lead, stop_line=stop_line, objects=tuple(objects), looks=looks,

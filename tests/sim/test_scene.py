@@ -92,6 +92,31 @@ def test_the_careful_driver_speeds_up_to_its_free_road_speed_unless_something_is
     assert expert_accel(4.0, None, 9.5, free_speed=8.0) == (-1.0, 0.0)
 
 
+def test_told_to_change_lanes_or_drive_towards_an_object_the_dreamer_still_brakes_as_the_careful_driver():
+    checked = 0
+    for seed in range(300):
+        for mode in ("lane_change", "objects"):
+            scene = sample_scene(seed, mode)
+            if scene.lead is None and scene.stop_line is None:
+                continue
+            # the same speed law as the expert's: the same metres driven by each speed waypoint, each along its own
+            # path (the arc length of the dense driven curve, which the waypoints sit on)
+            np.testing.assert_allclose(travelled_along(scene.dreamer), travelled_along(scene.expert), atol=0.02)
+            checked += 1
+            assert speeds(scene.dreamer.speed)[-1] < scene.speed - 0.1 or scene.stop_line is not None or \
+                scene.lead[1] >= scene.speed or scene.lead[0] - 4.0 - scene.lead[1] >= 3.0 * scene.speed
+    assert checked > 20
+
+
+def travelled_along(tr) -> np.ndarray:
+    """Metres along the 20 path points' polyline to each speed waypoint (nearest path point, then straight on)."""
+    path = np.vstack([[0.0, 0.0], tr.path])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    i = np.argmin(np.linalg.norm(path[None] - tr.speed[:, None], axis=2), axis=1)
+    return arc[i] + np.linalg.norm(tr.speed - path[i], axis=1) * np.sign(np.einsum("ij,ij->i", tr.speed - path[i],
+                                                                                   path[np.minimum(i + 1, 20)] - path[i]))
+
+
 def test_a_free_road_speed_changes_the_speed_alone_and_drives_off_from_standstill():
     t = 0.25 * np.arange(1, 11)
     for seed in range(40):
@@ -108,7 +133,7 @@ def test_a_free_road_speed_changes_the_speed_alone_and_drives_off_from_standstil
             np.testing.assert_allclose(np.linalg.norm(free.expert.speed, axis=1), want, rtol=0.02)
         for mode in ("lane_change", "objects"):  # the lateral families leave the speed to the road too
             lateral = sample_scene(seed, mode, free_speed=8.0)
-            if lateral.speed < 8.0:
+            if lateral.speed < 8.0 and lateral.lead is None and lateral.stop_line is None:
                 v0, t_hit = lateral.speed, (8.0 - lateral.speed) / FREE_ACCEL
                 want = np.where(t < t_hit, v0 * t + 0.75 * t**2, v0 * t_hit + 0.75 * t_hit**2 + 8.0 * (t - t_hit))
                 got = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(lateral.dreamer.speed, axis=0), axis=1))])
