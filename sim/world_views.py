@@ -50,6 +50,21 @@ SPEED_KINDS = (0.4, 0.3, 0.15, 0.15)
 P_VIEW = 0.05  # share of the camera's frames kept: about one every 2 s, so that a route gives a few dozen
 
 
+FOLLOW_BRAKE, STAND_OFF = 3.0, 4.0  # m/s^2 and m: the expert's planning brake (sim/planners.py), the scenes' stand-off
+
+
+def follow_speed(distance: float) -> float:
+    """m/s the label treats a car ahead as driving at: the speed from which the ego, braking at FOLLOW_BRAKE,
+    stands STAND_OFF behind it were it standing, from the centres' distance (m) along the lane.
+
+    Why not the car's own speed: one frame does not show it. Labelled with it, a car 12 m ahead meant "keep the
+    speed" while following and "brake" when it braked, the same picture, and the model learnt to drive on: with
+    4,000 views it braked in 53-61 % of the views where the expert brakes for a car, the default in 91 %. By the
+    distance alone the label is what the frame shows, and a car followed at that speed is followed at the
+    distance it allows (12.7 m at 5 m/s)."""
+    return math.sqrt(2.0 * FOLLOW_BRAKE * max(0.0, distance - EGO_LENGTH - STAND_OFF))
+
+
 @dataclass(frozen=True)
 class WorldView:
     """One kept frame: what the model gets (the picture's View, speed, targets, instruction) and its label."""
@@ -91,8 +106,12 @@ class NoisyExpert:
         v0 = round(obs.speed, 1)  # as the prompt states it, as a scene's v0
         cars = sorted(self.expert.ahead(obs, d_target), key=lambda c: c.s)
         # in the metres the plan drives (sim.route.Route.length_along); a scene's lead distance is where its car is
-        # drawn, and the world draws a car at its centre
-        lead = (float(w.route.length_along(obs.s, cars[0].s, obs.d)), cars[0].v) if cars else None
+        # drawn, and the world draws a car at its centre. Its speed is the one its distance allows (follow_speed),
+        # not its own, which one frame does not show
+        lead = None
+        if cars:
+            dist = float(w.route.length_along(obs.s, cars[0].s, obs.d))
+            lead = (dist, follow_speed(dist))
         lines = [float(w.route.length_along(obs.s, line.s, obs.d)) - EGO_LENGTH / 2
                  for line in w.stops if not line.cleared and line.s > obs.s]
         order = w.active_order()
