@@ -58,10 +58,9 @@ def follow_speed(distance: float) -> float:
     stands STAND_OFF behind it were it standing, from the centres' distance (m) along the lane.
 
     Why not the car's own speed: one frame does not show it. Labelled with it, a car 12 m ahead meant "keep the
-    speed" while following and "brake" when it braked, the same picture, and the model learnt to drive on: with
-    4,000 views it braked in 53-61 % of the views where the expert brakes for a car, the default in 91 %. By the
-    distance alone the label is what the frame shows, and a car followed at that speed is followed at the
-    distance it allows (12.7 m at 5 m/s)."""
+    speed" while following and "brake" when it braked, the same picture, and the model learnt to drive on
+    (docs/figures/lead_braking.py measures how often it brakes in such frames). By the distance alone the label is
+    what the frame shows, and a car followed at that speed is followed at the distance it allows (12.7 m at 5 m/s)."""
     return math.sqrt(2.0 * FOLLOW_BRAKE * max(0.0, distance - EGO_LENGTH - STAND_OFF))
 
 

@@ -12,7 +12,7 @@ from linkvla.sim.orders import Order
 from linkvla.sim.scene import LANE_WIDTH
 from linkvla.sim.seeds import WORLD_TRAIN_SEED
 from linkvla.sim.vehicle import Vehicle
-from linkvla.sim.world import StopLine
+from linkvla.sim.world import Car, StopLine
 from linkvla.sim.world_views import NoisyExpert, world_training_views, world_views
 
 
@@ -79,6 +79,20 @@ def test_on_an_arc_the_label_stands_before_the_line_in_the_metres_its_lane_drive
     a = 8.0 * t - 0.5 * 3.2 * t**2
     circle = np.stack([radius * np.sin(a / radius), np.sign(kappa) * radius * (1.0 - np.cos(a / radius))], axis=1)
     np.testing.assert_allclose(view.truth.speed, circle, atol=2e-3)
+
+
+@pytest.mark.parametrize("car_speed", [0.0, 10.0])
+def test_the_label_brakes_for_a_car_ahead_by_its_distance_not_its_speed(straight_world, car_speed):
+    # the ego at 10 m/s on a 10 m/s road, a car's centre 20 m ahead in its lane, standing or at the ego's speed: by
+    # hand, it is taken to drive at sqrt(2 * 3 * (20 - 4.5 - 4)) = sqrt(69) m/s, and the scenes' law brakes to that
+    # over the gap 20 - (4 + sqrt(69)) at (69 - 100) / (2 * gap) m/s^2
+    world = straight_world(cruise=10.0, cars=[Car(s=20.0, d=0.0, cruise=car_speed, color=(0, 0, 0), v=car_speed)])
+    v_car = np.sqrt(69.0)
+    a = (69.0 - 100.0) / (2.0 * (20.0 - 4.0 - v_car))
+    t = 0.25 * np.arange(1, 11)
+    th = (v_car - 10.0) / a
+    want = np.where(t < th, 10.0 * t + 0.5 * a * t**2, 10.0 * th + 0.5 * a * th**2 + v_car * (t - th))
+    np.testing.assert_allclose(_label_at(world, 10.0), want, atol=1e-6)
 
 
 def test_the_label_slows_a_car_faster_than_the_road_to_its_speed(straight_world):
