@@ -17,8 +17,9 @@ kept frame is labelled with the clean plan the expert makes from that state, whi
              1.2 .. 1.5, or scaled to 0, so that the car slows, speeds or stands where the expert would drive
     label    the path ExpertPlanner joins from the frame's pose (its lane, the lane it changes to, the object
              it drives towards: sim/planners.py), driven at the scenes' own careful driver's speed law
-             (sim.scene.expert_accel: brake for the nearest slower car it minds and to stand before a stop line,
-             else speed up to the route's speed, or slow to it at FREE_ACCEL from above). One law for the
+             (sim.scene.expert_accel: brake for the nearest car it minds, taken at the speed its distance allows
+             (follow_speed), and to stand before a stop line, both measured along the ego's lane, else speed up
+             to the route's speed, or slow to it at FREE_ACCEL from above). One law for the
              scenes and the world's views, so that a stop line or a slower car asks the same of the plan in both
              (the expert's own law, a speed it may hold now, does not stop a 2.5 s plan before a line 20 m out);
              under a speed instruction (faster, slower, stop, a target speed, the "drive at" after a stop), the
