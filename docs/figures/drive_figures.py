@@ -213,6 +213,19 @@ WORLD_VIEWS = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default'
                ("world-views-dreamers-c2f-int8", "world-views-4000-dreamers (int8)", "and under a speed instruction, "
                 "with the scenes' dreamer's law (4c44804)"))
 
+# After the objects family passes its object and the plans are measured in the lane's own metres: the same recipe,
+# each a change on the one before, judged open loop against today's scenes (docs/reports/eval/passing-candidates.json)
+PASSING = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+           ("world-views-dreamers-c2f-int8", "world-views-4000-dreamers (int8)", "world views, as above (4c44804)"),
+           ("world-views-pass-c2f-int8", "world-views-4000-pass (int8)", "the scenes pass the named object; plans "
+            "spaced in lane metres (e609e28)"),
+           ("world-views-lane-c2f-int8", "world-views-4000-lane (int8)", "and the label's distances to a car and a "
+            "stop line in lane metres too (9a77159)"),
+           ("world-views-brake-c2f-int8", "world-views-4000-brake (int8)", "the lateral dreamers brake for a car ahead; "
+            "the views' label takes a car at the speed its distance allows (d6b3eeb)"),
+           ("world-views-hazards-c2f-int8", "world-views-4000-hazards (int8)", "and 2,000 hazard scenes of each kind, "
+            "not 1,000 (3cacb99)"))
+
 
 def candidates_table(candidates: tuple[tuple[str, str, str], ...], eval_report: str) -> str:
     ev = json.loads((REPORTS.parent / "eval" / eval_report).read_text())["results"]
@@ -336,8 +349,42 @@ def world_views_families_table() -> str:
     return families_table(WORLD_VIEWS)
 
 
+def collisions_table(candidates: tuple[tuple[str, str, str], ...]) -> str:
+    """Collisions by what was hit, summed over the routes, and on how many routes."""
+    rows = ["| bundle | with a car | on routes | with an object | on routes |", "|---" * 5 + "|"]
+    for name, bundle, _ in candidates:
+        _, routes = _model(load(name))
+        cells = []
+        for kind in ("collision_vehicle", "collision_static"):
+            cells += [str(sum(r["infractions"][kind] for r in routes)), str(sum(r["infractions"][kind] > 0 for r in routes))]
+        rows.append(f"| {bundle.split(' ')[0]} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def passing_collisions_table() -> str:
+    return collisions_table(PASSING)
+
+
+def lead_braking_table() -> str:
+    """docs/figures/lead_braking.py's report: how often a plan brakes where the expert brakes for a car ahead."""
+    r = json.loads((REPORTS.parent / "eval" / "lead-braking.json").read_text())
+    rows = ["| bundle | views | plans that brake % | end speed against the label's, m/s |", "|---" * 4 + "|"]
+    for bundle, v in r["results"].items():
+        rows.append(f"| {bundle} | {v['views']} | **{v['brakes_pct']:.1f}** | {v['end_speed_error_mps']:+.2f} |")
+    return "\n".join(rows) + f"\n\n{r['cpu']['model']}, {r['date'][:10]}, {r['revision']}; `{' '.join(r['command'])}`."
+
+
+def passing_table() -> str:
+    return candidates_table(PASSING, "passing-candidates.json")
+
+
+def passing_families_table() -> str:
+    return families_table(PASSING)
+
+
 NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table",
-                   "world_views_table", "world_views_ends_table", "world_views_families_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
+                   "world_views_table", "world_views_ends_table", "world_views_families_table", "passing_table",
+                   "passing_collisions_table", "passing_families_table", "lead_braking_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
 
 if __name__ == "__main__":
     if "--notebook" in sys.argv:
