@@ -7,8 +7,9 @@ objects (cone, barrel, box), and carries one instruction family (MODES) or none.
 
 Ground truth follows SimLingo's Action Dreaming: the *expert* trajectory is what a careful driver does
 (follow the lane; keep the speed, or brake for a slower lead car or a stop line; with a free-road speed, speed
-up towards it where nothing is in the way, as the lateral dreamers then do too); the *dreamer* trajectory
-does what the instruction says, whatever the scene. Both come from one kinematic model:
+up towards it where nothing is in the way); the *dreamer* trajectory does what the instruction says: a speed
+instruction whatever the scene, a lane change or a drive towards an object (passing it) at the careful driver's
+speed. Both come from one kinematic model:
     geometry   p(s) = c(s) + delta(s) n(s): the lane centre c, its right normal n, a lateral offset delta
     speed      v(t) = clip(v0 + a t) towards a limit, integrated to the distance d(t) along p
     path       20 points at 1 m arc length; speed waypoints p(d(t)) at t = 0.25 .. 2.5 s
@@ -215,7 +216,7 @@ def object_lateral(obj: RoadObject):
 
     Why not onto it, as SimLingo's dreamer may drive ("towards or crashing into", the paper's appendix): the closed
     loop asks the same words of a car that must pass the object on its side without a collision (sim/orders.py),
-    and one set of words cannot mean both (docs/drive.md)."""
+    and one set of words cannot mean both (docs/training.md)."""
     toward = np.sign(obj.offset) * max(abs(obj.offset) - PASS_CLEARANCE, 0.0)
     return lambda s: toward * smoothstep(s / obj.s)
 
