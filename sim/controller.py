@@ -20,6 +20,8 @@ from collections import deque
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from .scene import arc_lengths
+
 BRAKE_SPEED, BRAKE_RATIO, CLIP_DELTA = 0.4, 1.1, 1.0
 SPEED_PID = (1.75, 1.0, 2.0, 20)  # kp, ki, kd, window
 TURN_PID = (3.118357247806046, 0.6406067986034124, 1.3782508892109167, 6)  # kp, ki, kd, window
@@ -29,8 +31,7 @@ LOOKAHEAD = (0.9755321901954155, 1.9152884533402488, 24, 105)  # per km/h, offse
 def resample(path: np.ndarray, step: float = 0.1) -> np.ndarray:
     """(N, 2) -> (M, 2): the ego origin prepended, a monotone cubic (PCHIP) in arc length sampled every `step`."""
     pts = np.vstack([np.zeros((1, 2)), np.asarray(path, float)])
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    arc += np.arange(len(arc)) * 1e-4  # strictly increasing for the interpolator, as upstream
+    arc = arc_lengths(pts) + np.arange(len(pts)) * 1e-4  # strictly increasing for the interpolator, as upstream
     out = PchipInterpolator(arc, pts, axis=0)(np.arange(step, arc[-1], step))
     return out if len(out) else pts[-1:]
 

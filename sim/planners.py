@@ -20,7 +20,7 @@ import numpy as np
 from linkvla.core.prompt import PromptError
 from linkvla.core.schedule import N_PATH, N_SPEED, SPEED_INTERVAL_S
 
-from .scene import PASS_CLEARANCE, along
+from .scene import PASS_CLEARANCE, STAND_OFF, along, arc_lengths
 from .world import EGO_LENGTH, Pose, World
 
 EXPERT_V_MAX = 14.0  # m/s the expert drives at most
@@ -66,8 +66,7 @@ def lane_path(obs: Observation, d_target: float, blend: float, distances: np.nda
     u = np.arange(0.0, reach + JOIN_STEP, JOIN_STEP)  # (M,) route metres ahead
     d = d_target + (obs.d - d_target) * (1.0 - np.clip(u / blend, 0.0, 1.0)) ** 2
     pts, _ = obs.world.route.at(obs.s + u, d)  # (M, 2) world frame
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])  # (M,) driven metres
-    return obs.pose.to_ego(along(pts, arc, a))
+    return obs.pose.to_ego(along(pts, arc_lengths(pts), a))
 
 
 def speed_profile(v0: float, v_target: float) -> np.ndarray:
@@ -153,7 +152,7 @@ class ExpertPlanner:
         v = self.cruise
         for car in self.ahead(obs, d_target):
             gap = float(w.route.length_along(obs.s, car.s, obs.d)) - EGO_LENGTH  # in the metres the plan drives
-            g0 = 4.0 + 1.0 * car.v
+            g0 = STAND_OFF + 1.0 * car.v
             v = min(v, float(np.sqrt(max(0.0, car.v**2 + 2 * BRAKE * (gap - g0)))) if gap > g0 else 0.0)
         for line in w.stops:
             if not line.cleared:

@@ -27,6 +27,7 @@ LANE_WIDTH = 3.5  # m
 V_MAX = 15.0  # m/s; keeps the last speed waypoint inside the 50 m action grid
 # How fast the careful driver speeds up towards a free-road speed: the closed-loop expert's ACCEL (sim/planners.py)
 FREE_ACCEL = 1.5  # m/s^2
+STAND_OFF = 4.0  # m the careful driver keeps behind a lead car, besides a one-second gap at the lead's speed
 # The ego's speed v0 is drawn from START_SPEEDS; with a free-road speed from standstill on, since the careful
 # driver then drives off and a crawl is no longer kept (a crawl that is kept teaches crawling: docs/drive.md)
 START_SPEEDS, START_SPEEDS_FREE = (1.0, 10.0), (0.0, 10.0)  # m/s
@@ -135,8 +136,12 @@ def curve(curvature: float, delta, length: float = 60.0, step: float = 0.05) -> 
     s = np.arange(0.0, length + step, step)
     c, n = lane_centre(curvature, s)
     p = c + delta(s)[:, None] * n
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    return p, arc
+    return p, arc_lengths(p)
+
+
+def arc_lengths(p: np.ndarray) -> np.ndarray:
+    """Points (N, 2) of a polyline -> (N,) metres along it from its first point."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
 
 
 def along(p: np.ndarray, arc: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -188,7 +193,7 @@ def expert_accel(v0: float, lead: tuple[float, float] | None, stop_line: float |
     options = [free_road(v0, free_speed, None if lead is None else lead[1])]
     if lead is not None:
         s_lead, v_lead = lead
-        gap = s_lead - (4.0 + 1.0 * v_lead)  # stand-off: 4 m plus a one-second gap at the lead's speed
+        gap = s_lead - (STAND_OFF + 1.0 * v_lead)  # the stand-off plus a one-second gap at the lead's speed
         if v_lead < v0 and gap < 3.0 * v0:
             options.append((max(-6.0, (v_lead**2 - v0**2) / (2.0 * max(gap, 1.0))), v_lead))
     if stop_line is not None:

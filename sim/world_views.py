@@ -38,9 +38,9 @@ import numpy as np
 
 from .drive import drive
 from .latency import Latency
-from .planners import ExpertPlanner, Observation, Waypoints, lane_waypoints
+from .planners import BRAKE, ExpertPlanner, Observation, Waypoints, lane_waypoints
 from .render import View
-from .scene import FREE_ACCEL, SPEED_LAW_MODES, Trajectory, distance, expert_accel, speed_law
+from .scene import FREE_ACCEL, SPEED_LAW_MODES, STAND_OFF, Trajectory, distance, expert_accel, speed_law
 from .seeds import RECOVERY_TRAIN_SEED, WORLD_TRAIN_SEED
 from .world import EGO_LENGTH, sample_world
 
@@ -51,18 +51,15 @@ SPEED_KINDS = (0.4, 0.3, 0.15, 0.15)
 P_VIEW = 0.05  # share of the camera's frames kept: about one every 2 s, so that a route gives a few dozen
 
 
-FOLLOW_BRAKE, STAND_OFF = 3.0, 4.0  # m/s^2 and m: the expert's planning brake (sim/planners.py), the scenes' stand-off
-
-
 def follow_speed(distance: float) -> float:
-    """m/s the label treats a car ahead as driving at: the speed from which the ego, braking at FOLLOW_BRAKE,
-    stands STAND_OFF behind it were it standing, from the centres' distance (m) along the lane.
+    """m/s the label treats a car ahead as driving at: the speed from which the ego, braking at the expert's BRAKE
+    (sim/planners.py), stands the scenes' STAND_OFF behind it were it standing, from the centres' distance (m) along the lane.
 
     Why not the car's own speed: one frame does not show it. Labelled with it, a car 12 m ahead meant "keep the
     speed" while following and "brake" when it braked, the same picture, and the model learnt to drive on
     (docs/figures/lead_braking.py measures how often it brakes in such frames). By the distance alone the label is
     what the frame shows, and a car followed at that speed is followed at the distance it allows (12.7 m at 5 m/s)."""
-    return math.sqrt(2.0 * FOLLOW_BRAKE * max(0.0, distance - EGO_LENGTH - STAND_OFF))
+    return math.sqrt(2.0 * BRAKE * max(0.0, distance - EGO_LENGTH - STAND_OFF))
 
 
 @dataclass(frozen=True)
