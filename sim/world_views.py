@@ -26,21 +26,40 @@ kept frame is labelled with the clean plan the expert makes from that state, whi
              scenes' dreamer's law for it instead (sim.scene.speed_law), its draws from the planner's rng
 A frame is kept with probability P_VIEW (one every 2 s or so at the loop's 10 Hz camera) when its label lies on
 the action grid (`fits`). Views are drawn by sim.render.draw from their View, as the loop draws the camera.
+
+Speed dreams (`p_dream`, 0 unless asked for): a kept frame on a clear road (no order in force, no car the expert
+minds, no stop line within the expert's CLEAR_AHEAD_M) also gives, with that probability, a twin: the same
+picture told a speed instruction the world did not give (DREAM_SHARE: target speed, slower, faster), labelled
+with that family's speed law, as Action Dreaming redraws a scene's instruction on the same frame (paper,
+appendix). Why: the world's own views are nine in ten without an instruction, labelled "back up to the road's
+speed", and the world's target speeds end as soon as they are within 20 %, so the views show almost no plan
+slowing to a named speed; trained on them, the model drove on where told to slow (docs/notebook). The twins
+draw from their own generator, so the views themselves are the same with them or without.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .drive import drive
+from .language import FAMILIES, phrase
 from .latency import Latency
 from .planners import BRAKE, ExpertPlanner, Observation, Waypoints, lane_waypoints
 from .render import View
-from .scene import FREE_ACCEL, SPEED_LAW_MODES, STAND_OFF, Trajectory, distance, expert_accel, speed_law
+from .scene import (
+    FREE_ACCEL,
+    SPEED_LAW_MODES,
+    STAND_OFF,
+    Trajectory,
+    distance,
+    draw_target_speed,
+    expert_accel,
+    speed_law,
+)
 from .seeds import RECOVERY_TRAIN_SEED, WORLD_TRAIN_SEED
 from .world import EGO_LENGTH, sample_world
 
@@ -49,6 +68,9 @@ SPEED_EPISODE = (2.0, 5.0)  # s an episode of the executed speed lasts
 # shares of episodes driven as planned, slowed (scale 0.2 .. 0.9), sped (1.2 .. 1.5), standing (scale 0)
 SPEED_KINDS = (0.4, 0.3, 0.15, 0.15)
 P_VIEW = 0.05  # share of the camera's frames kept: about one every 2 s, so that a route gives a few dozen
+DREAM_SHARE = {"target_speed": 0.5, "slower": 0.25, "faster": 0.25}  # the speed dreams' families (module docstring)
+CLEAR_AHEAD_M = 40.0  # m: the expert minds a stop line from this far (sim/planners.py)
+DREAM_STREAM = 1  # the twins' generator: the world's seed and this
 
 
 def follow_speed(distance: float) -> float:
@@ -76,15 +98,29 @@ class WorldView:
     truth: Trajectory  # the expert's clean plan from this state, ego frame
 
 
+def dream_target_speed(v0: float, rng: np.random.Generator) -> float:
+    """A speed dream's target: a whole 2 .. 14 m/s at least 2 m/s from v0 as the scenes name one
+    (sim.scene.draw_target_speed), but below v0 wherever there is room. Why: the world's own target speeds are
+    nearly all above the car's (most are the "drive at" after a stop), and a target is judged followed, and says
+    nothing more, as soon as the car is within 20 % of it; slowing to a named speed is what the views lack."""
+    below = [x for x in range(2, 15) if x <= v0 - 2.0]
+    return float(below[int(rng.integers(len(below)))]) if below else draw_target_speed(v0, rng)
+
+
 class NoisyExpert:
     """ExpertPlanner whose plan the car executes with noise (the module docstring); it keeps views as it goes."""
 
     name, sees = "noisy expert", False
 
-    def __init__(self, rng: np.random.Generator, fits: Callable[[np.ndarray], bool], p_view: float = P_VIEW):
+    def __init__(self, rng: np.random.Generator, fits: Callable[[np.ndarray], bool], p_view: float = P_VIEW,
+                 p_dream: float = 0.0, dreams: np.random.Generator | None = None):
+        if p_dream and dreams is None:
+            raise ValueError("NoisyExpert: speed dreams (p_dream > 0) need their own generator, `dreams`")
         self.expert, self.rng, self.fits, self.p_view = ExpertPlanner(), rng, fits, p_view
+        self.p_dream, self.dreams = p_dream, dreams
         self.drift, self.scale, self.episode_end, self.t = 0.0, 1.0, 0.0, 0.0
         self.views: list[WorldView] = []
+        self.twins: list[tuple[int, WorldView]] = []  # (index of the view, its speed dream): not counted as views
 
     def _advance(self, t: float) -> None:
         dt, self.t = max(0.0, t - self.t), t
@@ -96,30 +132,57 @@ class NoisyExpert:
             kind = int(self.rng.choice(len(SPEED_KINDS), p=SPEED_KINDS))
             self.scale = (1.0, float(self.rng.uniform(0.2, 0.9)), float(self.rng.uniform(1.2, 1.5)), 0.0)[kind]
 
-    def label(self, obs: Observation, d_target: float, blend: float) -> Trajectory:
-        """The clean plan from this state: the expert's path, the scenes' careful driver's speed law (module
-        docstring), in the ego frame."""
+    def _road(self, obs: Observation, d_target: float) -> tuple[tuple[float, float] | None, float | None]:
+        """(lead, stop line) as the label's law takes them: the nearest car the expert minds, (distance, the speed
+        its distance allows), and the distance to the nearest stop line not yet cleared (None where there is none).
+
+        In the metres the plan drives (sim.route.Route.length_along); a scene's lead distance is where its car is
+        drawn, and the world draws a car at its centre. Its speed is the one its distance allows (follow_speed),
+        not its own, which one frame does not show."""
         w = obs.world
-        v0 = round(obs.speed, 1)  # as the prompt states it, as a scene's v0
         cars = sorted(self.expert.ahead(obs, d_target), key=lambda c: c.s)
-        # in the metres the plan drives (sim.route.Route.length_along); a scene's lead distance is where its car is
-        # drawn, and the world draws a car at its centre. Its speed is the one its distance allows (follow_speed),
-        # not its own, which one frame does not show
         lead = None
         if cars:
             dist = float(w.route.length_along(obs.s, cars[0].s, obs.d))
             lead = (dist, follow_speed(dist))
         lines = [float(w.route.length_along(obs.s, line.s, obs.d)) - EGO_LENGTH / 2
                  for line in w.stops if not line.cleared and line.s > obs.s]
-        order = w.active_order()
+        return lead, min(lines, default=None)
+
+    def label(self, obs: Observation, d_target: float, blend: float) -> Trajectory:
+        """The clean plan from this state: the expert's path, the scenes' careful driver's speed law (module
+        docstring), in the ego frame."""
+        v0 = round(obs.speed, 1)  # as the prompt states it, as a scene's v0
+        order = obs.world.active_order()
         if order is not None and order.mode in SPEED_LAW_MODES:
-            accel, limit = speed_law(order.mode, v0, self.rng, order.target_speed)
-        else:
-            accel, limit = expert_accel(v0, lead, min(lines, default=None), free_speed=self.expert.cruise)
-            if accel == 0.0 and limit is None and v0 > self.expert.cruise:  # nothing in the way, faster than the road
-                accel, limit = -FREE_ACCEL, self.expert.cruise
-        wp = lane_waypoints(obs, d_target, blend, distance(v0, accel, limit))
+            return self._along(obs, d_target, blend, speed_law(order.mode, v0, self.rng, order.target_speed))
+        lead, line = self._road(obs, d_target)
+        accel, limit = expert_accel(v0, lead, line, free_speed=self.expert.cruise)
+        if accel == 0.0 and limit is None and v0 > self.expert.cruise:  # nothing in the way, faster than the road
+            accel, limit = -FREE_ACCEL, self.expert.cruise
+        return self._along(obs, d_target, blend, (accel, limit))
+
+    @staticmethod
+    def _along(obs: Observation, d_target: float, blend: float, law: tuple[float, float | None]) -> Trajectory:
+        """The expert's path with speed waypoints driven by `law` (acceleration, limit) from the prompt's speed."""
+        wp = lane_waypoints(obs, d_target, blend, distance(round(obs.speed, 1), *law))
         return Trajectory(path=wp.path, speed=wp.speed)
+
+    def _clear(self, obs: Observation, d_target: float) -> bool:
+        """No order in force, no car the expert minds, no stop line within CLEAR_AHEAD_M: nothing the picture
+        shows or the words say asks for a speed, so any speed instruction is the one that decides."""
+        lead, line = self._road(obs, d_target)
+        return obs.world.active_order() is None and lead is None and (line is None or line > CLEAR_AHEAD_M)
+
+    def _dream(self, obs: Observation, d_target: float, blend: float) -> tuple[str, Trajectory]:
+        """A speed dream of this frame (module docstring): the instruction and its label."""
+        rng = self.dreams
+        modes = tuple(DREAM_SHARE)
+        mode = modes[int(rng.choice(len(modes), p=list(DREAM_SHARE.values())))]
+        v0 = round(obs.speed, 1)
+        target = dream_target_speed(v0, rng) if mode == "target_speed" else None
+        text = phrase(mode, int(rng.integers(len(FAMILIES[mode]))), target_speed=target)
+        return text, self._along(obs, d_target, blend, speed_law(mode, v0, rng, target))
 
     def __call__(self, obs: Observation) -> Waypoints:
         aim = self.expert.aim(obs)
@@ -129,33 +192,44 @@ class NoisyExpert:
         if self.rng.random() < self.p_view:
             truth = self.label(obs, *aim)
             if self.fits(truth.points()):
-                self.views.append(WorldView(
+                kept = WorldView(
                     seed=w.seed, t=round(obs.t, 2), view=w.view(obs.pose, obs.s, len(self.views)), speed=round(obs.speed, 1),
                     targets=np.asarray(obs.target, float), instruction=obs.instruction,
-                    offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth))
+                    offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth)
+                self.views.append(kept)
+                # no draw without dreams: the views of recipes without them stay as they were
+                if self.p_dream and self._clear(obs, aim[0]) and self.dreams.random() < self.p_dream:
+                    text, dreamt = self._dream(obs, *aim)
+                    if self.fits(dreamt.points()):
+                        self.twins.append((len(self.views) - 1, replace(kept, instruction=text, truth=dreamt)))
         return Waypoints(path=clean.path + np.array([0.0, self.drift]), speed=clean.speed * self.scale)
 
 
-def world_views(n: int, first_seed: int, fits: Callable[[np.ndarray], bool]) -> list[WorldView]:
-    """n views from the routes of world seeds first_seed, first_seed + 1, ... driven in turn until n are kept;
-    the same n views for the same arguments."""
-    if n < 0:
-        raise ValueError(f"world_views: n must be >= 0, got {n}")
+def world_views(n: int, first_seed: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0) -> list[WorldView]:
+    """n views from the routes of world seeds first_seed, first_seed + 1, ... driven in turn until n are kept,
+    then the speed dreams of those n (module docstring; none at p_dream 0); the same list for the same arguments,
+    and the same n views whatever p_dream."""
+    if n < 0 or not 0.0 <= p_dream <= 1.0:
+        raise ValueError(f"world_views: n must be >= 0 and p_dream a probability in [0, 1], got n={n}, p_dream={p_dream}")
     views: list[WorldView] = []
+    twins: list[WorldView] = []
     seed = first_seed
     while len(views) < n:
-        planner = NoisyExpert(np.random.default_rng(seed), fits)
+        planner = NoisyExpert(np.random.default_rng(seed), fits, p_dream=p_dream,
+                              dreams=np.random.default_rng([seed, DREAM_STREAM]) if p_dream else None)
         drive(sample_world(seed), planner, Latency("fixed", 0.0))
+        twins += [twin for i, twin in planner.twins if len(views) + i < n]
         views += planner.views
         seed += 1
-    return views[:n]
+    return views[:n] + twins
 
 
-def world_training_views(n: int, fits: Callable[[np.ndarray], bool]) -> list[WorldView]:
-    """n training views of the world's routes from world seed WORLD_TRAIN_SEED on (world_views). Here, not in
-    sim/seeds.py: the runtime-only install imports seeds for the demo scenes, and the loop needs scipy."""
-    views = world_views(n, WORLD_TRAIN_SEED, fits)
-    if views and views[-1].seed >= RECOVERY_TRAIN_SEED:
+def world_training_views(n: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0) -> list[WorldView]:
+    """n training views of the world's routes from world seed WORLD_TRAIN_SEED on, and their speed dreams
+    (world_views). Here, not in sim/seeds.py: the runtime-only install imports seeds for the demo scenes, and the
+    loop needs scipy."""
+    views = world_views(n, WORLD_TRAIN_SEED, fits, p_dream)
+    if views and max(v.seed for v in views) >= RECOVERY_TRAIN_SEED:
         raise ValueError(f"world_training_views: {n} views take routes past seed {RECOVERY_TRAIN_SEED} (the recovery "
                          "scenes' block); ask for fewer")
     return views

@@ -41,6 +41,9 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument("--world-views", type=int, default=d.world_views,
                    help="frames of the closed-loop world's own routes, driven by the expert with noise and labelled with "
                         f"its clean plan (sim/world_views.py; default {d.world_views})")
+    p.add_argument("--world-dreams", type=float, default=d.world_dreams,
+                   help="probability that a world view on a clear road comes again under a speed instruction the world "
+                        f"did not give (sim/world_views.py, speed dreams; default {d.world_dreams:g})")
     p.add_argument("--recovery-crawl", type=float, default=d.recovery_crawl,
                    help=f"share of the recovery scenes at a crawl, 0 .. 1 m/s (default {d.recovery_crawl})")
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
@@ -86,7 +89,7 @@ def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
     return dataclasses.replace(
         d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, recovery=args.recovery,
         recovery_crawl=args.recovery_crawl, free_speed=args.free_speed,
-        world_views=args.world_views, batch=args.batch, lr=args.lr, seed=args.seed,
+        world_views=args.world_views, world_dreams=args.world_dreams, batch=args.batch, lr=args.lr, seed=args.seed,
         threads=args.threads, kernels=args.kernels, action_init=args.action_init, time_limit_s=args.minutes * 60.0,
         warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
         loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,

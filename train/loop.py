@@ -117,6 +117,10 @@ class TrainConfig:
     # executes and labelled with the expert's clean plan (sim/world_views.py, world seeds from WORLD_TRAIN_SEED on):
     # the roads, traffic, drift and lost speed the loop shows and the scenes do not. 0 in the default's recipe.
     world_views: int = 0
+    # The probability that such a view on a clear road also comes again under a speed instruction the world did not
+    # give, labelled with its speed law (sim/world_views.py, "Speed dreams"); these twins come on top of world_views.
+    # 0 in the default's recipe.
+    world_dreams: float = 0.0
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
     # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
     steps: int = 5000
@@ -159,6 +163,8 @@ class TrainConfig:
                              f"recovery scenes' seeds start there), got recovery={self.recovery}, scenes={self.scenes}")
         if self.world_views < 0:
             raise ValueError(f"TrainConfig: world_views must be >= 0, got {self.world_views}")
+        if not 0.0 <= self.world_dreams <= 1.0:
+            raise ValueError(f"TrainConfig: world_dreams is a probability, 0 .. 1, got {self.world_dreams}")
         if self.hazards < 0 or self.scenes > HAZARD_TRAIN_SEED:
             raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
@@ -174,6 +180,7 @@ class TrainConfig:
 
     @property
     def pool_size(self) -> int:
+        """Scenes and views in the pool, less the world views' speed dreams, whose number is known once drawn."""
         return self.scenes + len(REACTIONS) * self.hazards + self.recovery + self.world_views
 
     def to_dict(self) -> dict:
@@ -191,6 +198,7 @@ class TrainConfig:
         d.setdefault("recovery_crawl", 0.3)  # likewise: the share every recovery run had before the field
         d.setdefault("free_speed", 0.0)  # likewise: the careful driver kept its speed
         d.setdefault("world_views", 0)  # likewise: without views of the world's routes
+        d.setdefault("world_dreams", 0.0)  # likewise: without their speed dreams
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         d.setdefault("action_init", "random")  # likewise: before the geometric action rows
         loss = {"grounding_weight": 0.0, "motion_weight": 0.0, **d.pop("loss", {})}  # likewise: without those terms
@@ -270,7 +278,7 @@ class Trainer:
         with HazardSearch(cfg.hazards) if cfg.hazards else nullcontext(()) as extra:
             pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads,
                               also=recovery_training_scenes(cfg.recovery, cfg.recovery_crawl, cfg.scene_free_speed),
-                              free_speed=cfg.scene_free_speed, views=world_training_views(cfg.world_views, fits))
+                              free_speed=cfg.scene_free_speed, views=world_training_views(cfg.world_views, fits, cfg.world_dreams))
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding, motion=motion)
@@ -336,7 +344,9 @@ class Trainer:
                                   if self.cfg.recovery else "")
                                + (f", the careful driver at {self.cfg.free_speed:g} m/s on a free road" if self.cfg.free_speed else "")
                                + (f", and {self.cfg.world_views} views of the world's routes from world seed "
-                                  f"{WORLD_TRAIN_SEED} on" if self.cfg.world_views else ""),
+                                  f"{WORLD_TRAIN_SEED} on" if self.cfg.world_views else "")
+                               + (f", each on a clear road dreamt again under a speed instruction with probability "
+                                  f"{self.cfg.world_dreams:g}" if self.cfg.world_views and self.cfg.world_dreams else ""),
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
         path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
         self._barrier()

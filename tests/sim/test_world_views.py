@@ -3,17 +3,20 @@ road; what the car executes is that plan with noise; the views are the same for 
 what the loop shows and the scenes do not (drift off the centre, standing on a free road and driving off).
 The label's speed is the scenes' careful driver's law: its golden values are that law's, derived by hand."""
 
+import re
+
 import numpy as np
 import pytest
 from linkvla.core.codebook import ActionCodebook
 from linkvla.sim.controller import BRAKE_SPEED, Controller
 from linkvla.sim.drive import observe
+from linkvla.sim.language import family_of
 from linkvla.sim.orders import Order
 from linkvla.sim.scene import LANE_WIDTH
 from linkvla.sim.seeds import WORLD_TRAIN_SEED
 from linkvla.sim.vehicle import Vehicle
 from linkvla.sim.world import Car, StopLine
-from linkvla.sim.world_views import NoisyExpert, world_training_views, world_views
+from linkvla.sim.world_views import DREAM_SHARE, NoisyExpert, dream_target_speed, world_training_views, world_views
 
 
 def fits(points: np.ndarray) -> bool:
@@ -146,3 +149,78 @@ def test_world_views_refuses_a_negative_count():
     with pytest.raises(ValueError, match="n must be >= 0"):
         world_views(-1, WORLD_TRAIN_SEED, fits)
     assert world_training_views(0, fits) == []
+
+
+def _dreams_at(world, speed: float, dream_seed: int) -> NoisyExpert:
+    start = world.start_pose()
+    cap = observe(world, Vehicle(start.x, start.y, start.yaw, v=speed), 0.0, 0.0, 0.0, 0, sees=False)
+    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0, p_dream=1.0,
+                          dreams=np.random.default_rng(dream_seed))
+    planner(cap.obs)
+    return planner
+
+
+def test_on_a_clear_road_a_view_is_dreamt_again_under_each_speed_family_by_the_scenes_laws(straight_world):
+    # 8 m/s on an 8 m/s road: the view's own label holds 8 m/s (2 m a quarter second). Its twin, the same picture
+    # under a speed instruction, is driven by sim.scene.speed_law; by hand, speeds over successive 0.25 s step by
+    # a * 0.25 for a constant a: faster 1 .. 2.5 m/s^2, slower 1 .. 2 (0.7 * 8 / 2.5 = 2.24 does not bind), and a
+    # named speed is reached within 1.5 s and held, below 8 - 2 since there is room there
+    seen = {}
+    for dream_seed in range(40):
+        planner = _dreams_at(straight_world(cruise=8.0), 8.0, dream_seed)
+        (view,), ((i, twin),) = planner.views, planner.twins
+        assert i == 0 and view.instruction is None and twin.view == view.view and twin.speed == view.speed
+        np.testing.assert_allclose(np.diff(view.truth.speed[:, 0], prepend=0.0), 2.0, atol=1e-6)
+        family = family_of(twin.instruction)
+        v = np.diff(twin.truth.speed[:, 0], prepend=0.0) / 0.25
+        if family == "target_speed":
+            target = float(re.search(r"(\d+) m/s", twin.instruction).group(1))
+            assert 2.0 <= target <= 6.0
+            np.testing.assert_allclose(v[6:], target, atol=1e-6)  # the intervals ending 1.75 .. 2.5 s
+        else:
+            accel = np.diff(v) / 0.25
+            np.testing.assert_allclose(accel, accel[0], atol=1e-5)
+            lo, hi = {"faster": (1.0, 2.5), "slower": (-2.0, -1.0)}[family]
+            assert lo <= accel[0] <= hi
+        seen[family] = seen.get(family, 0) + 1
+    assert set(seen) == {"target_speed", "faster", "slower"} and seen["target_speed"] > max(seen["faster"], seen["slower"])
+
+
+@pytest.mark.parametrize("road, dreamt", [
+    ({"cars": [Car(s=20.0, d=0.0, cruise=0.0, color=(0, 0, 0), v=0.0)]}, False),  # a car the expert minds
+    ({"cars": [Car(s=20.0, d=LANE_WIDTH, cruise=0.0, color=(0, 0, 0), v=0.0)]}, True),  # one in the next lane
+    ({"stops": [StopLine(s=30.0)]}, False),  # a stop line within 40 m
+    ({"stops": [StopLine(s=60.0)]}, True),  # and one beyond
+])
+def test_only_a_clear_road_is_dreamt_again(straight_world, road, dreamt):
+    assert bool(_dreams_at(straight_world(**road), 8.0, 0).twins) == dreamt
+
+
+def test_no_dream_while_an_order_is_in_force(straight_world):
+    world = straight_world(orders=[Order(s=0.0, mode="lane_change", variant=0, direction="left")])
+    world.step(0.05, 0.05, world.start_pose(), 0.0, 0.0, 8.0)  # issues the order
+    assert world.active_order() is not None and _dreams_at(world, 8.0, 0).twins == []
+
+
+@pytest.mark.parametrize("v0, allowed", [(8.0, range(2, 7)), (4.0, range(2, 3)), (3.0, range(5, 15)), (0.0, range(2, 15))])
+def test_a_dreamt_target_is_below_the_speed_where_there_is_room(v0, allowed):
+    rng = np.random.default_rng(0)
+    drawn = {dream_target_speed(v0, rng) for _ in range(200)}
+    assert drawn == set(map(float, allowed))
+
+
+def test_dreams_come_after_the_views_and_leave_them_as_they_were():
+    # the first two routes have a car to mind or an order in force at every view; the third has clear views
+    plain, dreamt = world_views(60, WORLD_TRAIN_SEED, fits), world_views(60, WORLD_TRAIN_SEED, fits, p_dream=1.0)
+    assert len(dreamt) > len(plain) == 60
+    for u, v in zip(plain, dreamt[:60], strict=True):
+        assert (u.seed, u.t, u.instruction) == (v.seed, v.t, v.instruction)
+        np.testing.assert_array_equal(u.truth.points(), v.truth.points())
+    originals = {(v.seed, v.t): v for v in plain}
+    for twin in dreamt[60:]:
+        assert originals[(twin.seed, twin.t)].instruction is None
+        assert family_of(twin.instruction) in DREAM_SHARE and fits(twin.truth.points())
+    with pytest.raises(ValueError, match="p_dream a probability"):
+        world_views(1, WORLD_TRAIN_SEED, fits, p_dream=1.5)
+    with pytest.raises(ValueError, match="need their own generator"):
+        NoisyExpert(np.random.default_rng(0), fits, p_dream=0.5)

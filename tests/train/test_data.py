@@ -160,3 +160,11 @@ def test_world_views_are_part_of_the_recipe():
     assert TrainConfig.from_dict(old).world_views == 0
     with pytest.raises(ValueError, match="world_views must be >= 0"):
         TrainConfig(world_views=-1)
+
+
+def test_the_world_views_speed_dreams_are_part_of_the_recipe():
+    assert TrainConfig().world_dreams == 0.0 and TrainConfig(world_views=500, world_dreams=0.5).recipe()["world_dreams"] == 0.5
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k != "world_dreams"}  # a run saved before the field
+    assert TrainConfig.from_dict(old).world_dreams == 0.0
+    with pytest.raises(ValueError, match="world_dreams is a probability"):
+        TrainConfig(world_dreams=1.5)
