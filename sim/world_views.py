@@ -28,13 +28,15 @@ A frame is kept with probability P_VIEW (one every 2 s or so at the loop's 10 Hz
 the action grid (`fits`). Views are drawn by sim.render.draw from their View, as the loop draws the camera.
 
 Speed dreams (`p_dream`, 0 unless asked for): a kept frame on a clear road (no order in force, no car the expert
-minds, no stop line within the expert's CLEAR_AHEAD_M) also gives, with that probability, a twin: the same
-picture told a speed instruction the world did not give (DREAM_SHARE: target speed, slower, faster), labelled
-with that family's speed law, as Action Dreaming redraws a scene's instruction on the same frame (paper,
-appendix). Why: the world's own views are nine in ten without an instruction, labelled "back up to the road's
-speed", and the world's target speeds end as soon as they are within 20 %, so the views show almost no plan
-slowing to a named speed; trained on them, the model drove on where told to slow (docs/notebook). The twins
-draw from their own generator, so the views themselves are the same with them or without.
+minds, no stop line within the expert's CLEAR_AHEAD_M) at DREAM_MIN_SPEED or more also gives, with that
+probability, a twin: the same picture told to slow, or to slow to a named speed below its own, which the world
+did not say (DREAM_SHARE), labelled with that family's speed law, as Action Dreaming redraws a scene's instruction
+on the same frame (paper, appendix). Why: the world's own views are nine in ten without an instruction, labelled
+"back up to the road's speed", and the world's target speeds are nearly all above the car's (most are the "drive
+at" after a stop) and end as soon as the car is within 20 %, so the views show almost no plan slowing on words;
+trained on them, the model drove on where told to slow (docs/notebook). Why slowing alone: twins that also sped
+up taught the model to drive on towards the car ahead (the same page). The twins draw from their own generator,
+so the views themselves are the same with them or without.
 """
 
 from __future__ import annotations
@@ -56,7 +58,6 @@ from .scene import (
     STAND_OFF,
     Trajectory,
     distance,
-    draw_target_speed,
     expert_accel,
     speed_law,
 )
@@ -68,7 +69,8 @@ SPEED_EPISODE = (2.0, 5.0)  # s an episode of the executed speed lasts
 # shares of episodes driven as planned, slowed (scale 0.2 .. 0.9), sped (1.2 .. 1.5), standing (scale 0)
 SPEED_KINDS = (0.4, 0.3, 0.15, 0.15)
 P_VIEW = 0.05  # share of the camera's frames kept: about one every 2 s, so that a route gives a few dozen
-DREAM_SHARE = {"target_speed": 0.5, "slower": 0.25, "faster": 0.25}  # the speed dreams' families (module docstring)
+DREAM_SHARE = {"target_speed": 0.5, "slower": 0.5}  # the speed dreams' families (module docstring)
+DREAM_MIN_SPEED = 4.0  # m/s: room to name a speed 2 m/s below, the lowest the scenes name being 2 (sim.scene)
 CLEAR_AHEAD_M = 40.0  # m: the expert minds a stop line from this far (sim/planners.py)
 DREAM_STREAM = 1  # the twins' generator: the world's seed and this
 
@@ -99,12 +101,13 @@ class WorldView:
 
 
 def dream_target_speed(v0: float, rng: np.random.Generator) -> float:
-    """A speed dream's target: a whole 2 .. 14 m/s at least 2 m/s from v0 as the scenes name one
-    (sim.scene.draw_target_speed), but below v0 wherever there is room. Why: the world's own target speeds are
-    nearly all above the car's (most are the "drive at" after a stop), and a target is judged followed, and says
-    nothing more, as soon as the car is within 20 % of it; slowing to a named speed is what the views lack."""
+    """A speed dream's target: a whole m/s, 2 or more as the scenes name one (sim.scene.draw_target_speed), and
+    at least 2 m/s below v0, as the scenes keep a named speed from the car's own."""
     below = [x for x in range(2, 15) if x <= v0 - 2.0]
-    return float(below[int(rng.integers(len(below)))]) if below else draw_target_speed(v0, rng)
+    if not below:
+        raise ValueError(f"dream_target_speed: no whole speed of 2 m/s or more lies 2 m/s below {v0} m/s "
+                         f"(dreams need at least DREAM_MIN_SPEED = {DREAM_MIN_SPEED} m/s)")
+    return float(below[int(rng.integers(len(below)))])
 
 
 class NoisyExpert:
@@ -168,11 +171,13 @@ class NoisyExpert:
         wp = lane_waypoints(obs, d_target, blend, distance(round(obs.speed, 1), *law))
         return Trajectory(path=wp.path, speed=wp.speed)
 
-    def _clear(self, obs: Observation, d_target: float) -> bool:
-        """No order in force, no car the expert minds, no stop line within CLEAR_AHEAD_M: nothing the picture
-        shows or the words say asks for a speed, so any speed instruction is the one that decides."""
+    def _dreamable(self, obs: Observation, d_target: float) -> bool:
+        """At DREAM_MIN_SPEED or more, no order in force, no car the expert minds, no stop line within CLEAR_AHEAD_M:
+        nothing the picture shows or the words say asks for a speed, so a speed instruction is the one that decides."""
+        if round(obs.speed, 1) < DREAM_MIN_SPEED or obs.world.active_order() is not None:
+            return False
         lead, line = self._road(obs, d_target)
-        return obs.world.active_order() is None and lead is None and (line is None or line > CLEAR_AHEAD_M)
+        return lead is None and (line is None or line > CLEAR_AHEAD_M)
 
     def _dream(self, obs: Observation, d_target: float, blend: float) -> tuple[str, Trajectory]:
         """A speed dream of this frame (module docstring): the instruction and its label."""
@@ -198,7 +203,7 @@ class NoisyExpert:
                     offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth)
                 self.views.append(kept)
                 # no draw without dreams: the views of recipes without them stay as they were
-                if self.p_dream and self._clear(obs, aim[0]) and self.dreams.random() < self.p_dream:
+                if self.p_dream and self._dreamable(obs, aim[0]) and self.dreams.random() < self.p_dream:
                     text, dreamt = self._dream(obs, *aim)
                     if self.fits(dreamt.points()):
                         self.twins.append((len(self.views) - 1, replace(kept, instruction=text, truth=dreamt)))

@@ -160,11 +160,11 @@ def _dreams_at(world, speed: float, dream_seed: int) -> NoisyExpert:
     return planner
 
 
-def test_on_a_clear_road_a_view_is_dreamt_again_under_each_speed_family_by_the_scenes_laws(straight_world):
+def test_on_a_clear_road_a_view_is_dreamt_again_slowing_by_the_scenes_laws(straight_world):
     # 8 m/s on an 8 m/s road: the view's own label holds 8 m/s (2 m a quarter second). Its twin, the same picture
-    # under a speed instruction, is driven by sim.scene.speed_law; by hand, speeds over successive 0.25 s step by
-    # a * 0.25 for a constant a: faster 1 .. 2.5 m/s^2, slower 1 .. 2 (0.7 * 8 / 2.5 = 2.24 does not bind), and a
-    # named speed is reached within 1.5 s and held, below 8 - 2 since there is room there
+    # told to slow, is driven by sim.scene.speed_law; by hand, speeds over successive 0.25 s step by a * 0.25 for a
+    # constant a of -2 .. -1 m/s^2 (0.7 * 8 / 2.5 = 2.24 does not bind), and a named speed 2 .. 6 m/s is reached
+    # within 1.5 s and held
     seen = {}
     for dream_seed in range(40):
         planner = _dreams_at(straight_world(cruise=8.0), 8.0, dream_seed)
@@ -178,12 +178,12 @@ def test_on_a_clear_road_a_view_is_dreamt_again_under_each_speed_family_by_the_s
             assert 2.0 <= target <= 6.0
             np.testing.assert_allclose(v[6:], target, atol=1e-6)  # the intervals ending 1.75 .. 2.5 s
         else:
+            assert family == "slower"
             accel = np.diff(v) / 0.25
             np.testing.assert_allclose(accel, accel[0], atol=1e-5)
-            lo, hi = {"faster": (1.0, 2.5), "slower": (-2.0, -1.0)}[family]
-            assert lo <= accel[0] <= hi
+            assert -2.0 <= accel[0] <= -1.0
         seen[family] = seen.get(family, 0) + 1
-    assert set(seen) == {"target_speed", "faster", "slower"} and seen["target_speed"] > max(seen["faster"], seen["slower"])
+    assert set(seen) == {"target_speed", "slower"}
 
 
 @pytest.mark.parametrize("road, dreamt", [
@@ -196,17 +196,22 @@ def test_only_a_clear_road_is_dreamt_again(straight_world, road, dreamt):
     assert bool(_dreams_at(straight_world(**road), 8.0, 0).twins) == dreamt
 
 
+def test_no_dream_below_the_speed_that_leaves_room_to_slow(straight_world):
+    assert _dreams_at(straight_world(), 3.9, 0).twins == [] and _dreams_at(straight_world(), 4.0, 0).twins
+
+
 def test_no_dream_while_an_order_is_in_force(straight_world):
     world = straight_world(orders=[Order(s=0.0, mode="lane_change", variant=0, direction="left")])
     world.step(0.05, 0.05, world.start_pose(), 0.0, 0.0, 8.0)  # issues the order
     assert world.active_order() is not None and _dreams_at(world, 8.0, 0).twins == []
 
 
-@pytest.mark.parametrize("v0, allowed", [(8.0, range(2, 7)), (4.0, range(2, 3)), (3.0, range(5, 15)), (0.0, range(2, 15))])
-def test_a_dreamt_target_is_below_the_speed_where_there_is_room(v0, allowed):
+@pytest.mark.parametrize("v0, allowed", [(8.0, range(2, 7)), (4.0, range(2, 3)), (14.0, range(2, 13))])
+def test_a_dreamt_target_is_a_whole_speed_at_least_2_below(v0, allowed):
     rng = np.random.default_rng(0)
-    drawn = {dream_target_speed(v0, rng) for _ in range(200)}
-    assert drawn == set(map(float, allowed))
+    assert {dream_target_speed(v0, rng) for _ in range(200)} == set(map(float, allowed))
+    with pytest.raises(ValueError, match="2 m/s below 3.9"):
+        dream_target_speed(3.9, rng)
 
 
 def test_dreams_come_after_the_views_and_leave_them_as_they_were():
