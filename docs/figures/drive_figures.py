@@ -198,14 +198,14 @@ def noise_table() -> str:
 # Recipes tried against the default (docs/notebook/2026-12-22-closed-loop-recipes.md): each bundle closed loop on the
 # same 50 routes with two jobs, and open loop (linkvla-eval) in one run with the default: (drive report, bundle as
 # the eval report names it, recipe)
-RECOVERY = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+RECOVERY = (("default-f4a16b26-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
             ("recovery-c2f-int8", "recovery-3000 (int8)", "+ 3,000 recovery views, 30 % at a crawl"),
             ("recovery-nocrawl-c2f-int8", "recovery-3000-nocrawl (int8)", "+ 3,000 recovery views, none at a crawl"))
-FREE_SPEED = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+FREE_SPEED = (("default-f4a16b26-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
               ("free-speed-c2f-int8", "free-speed-8 (int8)", "the careful driver back to 8 m/s on a free road, from standstill"),
               ("free-speed-lateral-c2f-int8", "free-speed-8-lateral (int8)", "as above, and lane changes and drives towards "
                "an object too"))
-WORLD_VIEWS = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+WORLD_VIEWS = (("default-f4a16b26-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
                ("world-views-c2f-int8", "world-views-4000 (int8)", "+ 4,000 world views, labelled with the expert's "
                 "law (282c9e4)"),
                ("world-views-scene-law-c2f-int8", "world-views-4000-scene-law (int8)", "labelled with the scenes' careful "
@@ -215,7 +215,7 @@ WORLD_VIEWS = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default'
 
 # After the objects family passes its object and the plans are measured in the lane's own metres: the same recipe,
 # each a change on the one before, judged open loop against today's scenes (docs/reports/eval/passing-candidates.json)
-PASSING = (("default-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
+PASSING = (("default-f4a16b26-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe"),
            ("world-views-dreamers-c2f-int8", "world-views-4000-dreamers (int8)", "world views, as above (4c44804)"),
            ("world-views-pass-c2f-int8", "world-views-4000-pass (int8)", "the scenes pass the named object; plans "
             "spaced in lane metres (e609e28)"),
@@ -382,9 +382,41 @@ def passing_families_table() -> str:
     return families_table(PASSING)
 
 
+# Speed dreams on the world views, after the hazards candidate (docs/reports/eval/speed-dreams-candidates.json)
+SPEED_DREAMS = (PASSING[0], PASSING[-1],
+                ("world-views-speed-dreams-c2f-int8", "world-views-4000-speed-dreams (int8)", "and each clear-road view "
+                 "again, told faster, slower or a target speed (1fc252b)"),
+                ("world-views-slow-dreams-c2f-int8", "world-views-4000-slow-dreams (int8)", "told only to slow, or to slow "
+                 "to a named speed, from 4 m/s (79c2ded)"))
+
+
+def speed_dreams_table() -> str:
+    return candidates_table(SPEED_DREAMS, "speed-dreams-candidates.json")
+
+
+def speed_dreams_collisions_table() -> str:
+    return collisions_table(SPEED_DREAMS)
+
+
+def speed_dreams_families_table() -> str:
+    return families_table(SPEED_DREAMS)
+
+
+def speed_split_table() -> str:
+    """docs/figures/speed_split.py's report: the speed families open loop, a named speed above or below the car's."""
+    r = json.loads((REPORTS.parent / "eval" / "speed-split.json").read_text())
+    groups = list(next(iter(r["results"].values())))
+    rows = ["| bundle | " + " | ".join(f"{g} %" for g in groups) + " |", "|---" * (len(groups) + 1) + "|"]
+    for bundle, by in r["results"].items():
+        rows.append(f"| {bundle} | " + " | ".join(f"{by[g]['success_pct']:.0f} (n {by[g]['n']})" for g in groups) + " |")
+    return "\n".join(rows) + f"\n\n{r['cpu']['model']}, {r['date'][:10]}, {r['revision']}; `{' '.join(r['command'])}`."
+
+
 NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table",
                    "world_views_table", "world_views_ends_table", "world_views_families_table", "passing_table",
-                   "passing_collisions_table", "passing_families_table", "lead_braking_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
+                   "passing_collisions_table", "passing_families_table", "lead_braking_table", "speed_dreams_table",
+                   "speed_dreams_collisions_table", "speed_dreams_families_table",
+                   "speed_split_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
 
 if __name__ == "__main__":
     if "--notebook" in sys.argv:
