@@ -46,7 +46,7 @@ from linkvla.train.loop import TrainConfig, Trainer, train
 mode, steps, threads = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 if len(sys.argv) > 4:  # another revision's source tree (--against): imported instead of the installed one
     sys.path.insert(0, sys.argv[4])
-cfg = TrainConfig(scenes=64, hazards=0, steps=steps + 3, threads=threads, log_every=1, save_every=10**6)
+cfg = TrainConfig(scenes=64, hazards=0, world_views=0, steps=steps + 3, threads=threads, log_every=1, save_every=10**6)
 if mode == "loop":
     with tempfile.TemporaryDirectory() as run:
         train(cfg, Path(run), TINY_TOKENIZER)

@@ -102,8 +102,10 @@ class TrainConfig:
     scenes: int = 12000  # training scenes (seeds 0 .. scenes-1)
     # Besides them, this many scenes without instruction per scene-reaction hazard (stop line, slow lead car)
     # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
-    # of the pool, too few for the model to learn that the picture, not the words, decides to brake.
-    hazards: int = 1000
+    # of the pool, too few for the model to learn that the picture, not the words, decides to brake. 2,000 since
+    # the world views came: with 1,000 the candidates hit 15-17 cars in 50 closed-loop routes, with 2,000 four
+    # (docs/notebook/2026-12-22-closed-loop-recipes.md)
+    hazards: int = 2000
     # And this many scenes seen from off the lane centre, some at a crawl, labelled with the way back
     # (sim/recovery.py, seeds from RECOVERY_TRAIN_SEED): closed loop drifts and slows the car into views the
     # centred scenes never show (docs/drive.md). 0 in the default's recipe.
@@ -115,14 +117,16 @@ class TrainConfig:
     free_speed: float = 0.0
     # And this many frames of the closed-loop world's own routes, driven by the expert with noise in what the car
     # executes and labelled with the expert's clean plan (sim/world_views.py, world seeds from WORLD_TRAIN_SEED on):
-    # the roads, traffic, drift and lost speed the loop shows and the scenes do not. 0 in the default's recipe.
-    world_views: int = 0
-    # The probability that such a view on a clear road also comes again under a speed instruction the world did not
-    # give, labelled with its speed law (sim/world_views.py, "Speed dreams"); these twins come on top of world_views.
-    # 0 in the default's recipe.
-    world_dreams: float = 0.0
-    # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every C2F target of issue 15
-    # still met; what it cost (the AR plans' stop line once quantized) is in docs/model-card.md
+    # the roads, traffic, drift and lost speed the loop shows and the scenes do not. Without them the default
+    # drove at DS 55 where the expert drives at 98 (docs/drive.md).
+    world_views: int = 4000
+    # The probability that such a view on a clear road also comes again, told to slow, labelled with that speed law
+    # (sim/world_views.py, "Speed dreams"); these twins come on top of world_views. Without them the views cost the
+    # open loop's speed families 5 points (the same notebook page).
+    world_dreams: float = 1.0
+    # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every open-loop C2F target
+    # (objects >= 85 %, mean >= 92 %, scene reactions >= 85 %) still met; what it cost (the AR plans' stop line once
+    # quantized) is in docs/model-card.md
     steps: int = 5000
     batch: int = 32
     lr: float = 2e-3

@@ -69,7 +69,7 @@ def test_errors_and_the_recipe_field():
 
 
 def test_a_geometric_run_starts_from_the_geometric_rows():
-    cfg = TrainConfig(scenes=4, hazards=0, steps=1, batch=2, warmup=1, action_init="geometric")
+    cfg = TrainConfig(scenes=4, hazards=0, world_views=0, steps=1, batch=2, warmup=1, action_init="geometric")
     model = Trainer.create(cfg, TINY_TOKENIZER).model
     a0, k = model.layout.text_vocab, model.layout.n_action
     want = geometric_rows(model.codebook, model.embed.weight.shape[1])

@@ -16,7 +16,7 @@ from linkvla.train.loop import TrainConfig, Trainer
 
 why = keep_freed_memory() if sys.argv[1] == "keep" else "not asked"
 torch.set_num_threads(1)
-trainer = Trainer.create(TrainConfig(scenes=8, hazards=0, batch=32, steps=10), TINY_TOKENIZER)
+trainer = Trainer.create(TrainConfig(scenes=8, hazards=0, world_views=0, batch=32, steps=10), TINY_TOKENIZER)
 for _ in range(2):  # the first steps fault in whatever they touch, in either case
     trainer.train_step()
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt

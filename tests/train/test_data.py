@@ -54,7 +54,7 @@ def test_the_free_road_speed_is_part_of_the_recipe_and_reaches_the_pool():
 
 
 def test_recovery_is_part_of_the_recipe():
-    assert TrainConfig(scenes=10, hazards=3, recovery=4).pool_size == 20
+    assert TrainConfig(scenes=10, hazards=3, recovery=4, world_views=0).pool_size == 20
     assert TrainConfig(recovery=500).recipe()["recovery"] == 500 and TrainConfig().recovery == 0
     old = {k: v for k, v in TrainConfig().to_dict().items() if k != "recovery"}  # a run saved before the field
     assert TrainConfig.from_dict(old).recovery == 0
@@ -73,10 +73,10 @@ def test_pool_refuses_held_out_scenes():
 
 
 def test_hazards_are_part_of_the_recipe():
-    assert TrainConfig(scenes=10, hazards=3).pool_size == 16
+    assert TrainConfig(scenes=10, hazards=3, world_views=0).pool_size == 16
     assert TrainConfig(hazards=3).recipe()["hazards"] == 3
     old = {k: v for k, v in TrainConfig().to_dict().items() if k != "hazards"}  # a run saved before the field
-    assert TrainConfig.from_dict(old).hazards == 0 and TrainConfig.from_dict(TrainConfig().to_dict()).hazards == 1000
+    assert TrainConfig.from_dict(old).hazards == 0 and TrainConfig.from_dict(TrainConfig().to_dict()).hazards == 2000
     with pytest.raises(ValueError, match="hazards must be >= 0"):
         TrainConfig(hazards=-1)
 
@@ -154,7 +154,7 @@ def test_a_world_views_tokens_are_left_out_of_the_grounding_term():
 
 
 def test_world_views_are_part_of_the_recipe():
-    assert TrainConfig().world_views == 0 and TrainConfig(scenes=10, hazards=3, world_views=4).pool_size == 20
+    assert TrainConfig().world_views == 4000 and TrainConfig(scenes=10, hazards=3, world_views=4).pool_size == 20
     assert TrainConfig(world_views=500).recipe()["world_views"] == 500
     old = {k: v for k, v in TrainConfig().to_dict().items() if k != "world_views"}  # a run saved before the field
     assert TrainConfig.from_dict(old).world_views == 0
@@ -163,7 +163,7 @@ def test_world_views_are_part_of_the_recipe():
 
 
 def test_the_world_views_speed_dreams_are_part_of_the_recipe():
-    assert TrainConfig().world_dreams == 0.0 and TrainConfig(world_views=500, world_dreams=0.5).recipe()["world_dreams"] == 0.5
+    assert TrainConfig().world_dreams == 1.0 and TrainConfig(world_views=500, world_dreams=0.5).recipe()["world_dreams"] == 0.5
     old = {k: v for k, v in TrainConfig().to_dict().items() if k != "world_dreams"}  # a run saved before the field
     assert TrainConfig.from_dict(old).world_dreams == 0.0
     with pytest.raises(ValueError, match="world_dreams is a probability"):

@@ -8,7 +8,7 @@ import sys
 import pytest
 from safetensors.torch import load_file
 
-RUN = ["--steps", "4", "--scenes", "16", "--hazards", "0", "--batch", "8", "--threads", "1", "--no-progress"]
+RUN = ["--steps", "4", "--scenes", "16", "--hazards", "0", "--world-views", "0", "--batch", "8", "--threads", "1", "--no-progress"]
 # Float tolerance after 4 AdamW steps: the shards sum the same terms in another order. Training each share on
 # its own mean instead of the whole batch's count (the mistake this guards against) differs by about 1e-2.
 ATOL = 1e-4
@@ -61,7 +61,7 @@ def test_a_stopped_two_rank_run_resumes_to_the_same_weights(one_process, tmp_pat
 def test_a_batch_that_does_not_split_over_the_ranks_is_refused(tmp_path):
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
                            "-m", "linkvla.train.cli", "-o", str(tmp_path / "odd"), "--steps", "1", "--scenes", "4",
-                           "--hazards", "0", "--batch", "3", "--no-progress"], capture_output=True, text=True, timeout=120)
+                           "--hazards", "0", "--world-views", "0", "--batch", "3", "--no-progress"], capture_output=True, text=True, timeout=120)
     assert done.returncode != 0 and "--batch 3 must split evenly over the 2 ranks" in done.stderr
 
 

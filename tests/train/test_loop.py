@@ -12,8 +12,9 @@ from linkvla.train.loop import TrainConfig, Trainer, learning_rate, train
 from linkvla.train.objectives import LossConfig
 from linkvla.train.sequences import SequenceOptions
 
-# hazards=0: the loop's behaviour, not the default recipe's 2,000 extra scenes (a minute to find and draw)
-SMALL = TrainConfig(scenes=12, hazards=0, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
+# hazards=0, world_views=0: the loop's behaviour, not the default recipe's 4,000 hazard scenes and 4,000 world views
+# (minutes to find, drive and draw)
+SMALL = TrainConfig(scenes=12, hazards=0, world_views=0, steps=40, batch=4, warmup=5, lr=5e-3, log_every=1, save_every=1000)
 
 
 def _log(run):
@@ -33,7 +34,7 @@ def test_a_short_run_lowers_the_loss(tmp_path):
 
 
 def test_resume_equals_an_uninterrupted_run(tmp_path):
-    cfg = TrainConfig(scenes=6, hazards=0, steps=5, batch=3, warmup=2, log_every=1, save_every=1000,
+    cfg = TrainConfig(scenes=6, hazards=0, world_views=0, steps=5, batch=3, warmup=2, log_every=1, save_every=1000,
                       loss=LossConfig(motion_weight=1.0))
     straight = train(cfg, tmp_path / "straight", TINY_TOKENIZER)
     half = TrainConfig(**{**cfg.__dict__, "time_limit_s": 1e-9})  # stops after each first step; not part of the recipe
@@ -59,7 +60,7 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
     """`--resume` alone continues a run started with flags; a flag that would train other weights is refused,
     naming the field, before minutes go into drawing the scene pool."""
     run = ["-o", str(tmp_path / "r"), "--no-progress"]
-    assert main([*run, "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2", "--p-redream", "0.5",
+    assert main([*run, "--steps", "2", "--scenes", "4", "--hazards", "0", "--world-views", "0", "--batch", "2", "--p-redream", "0.5",
                  "--world-dreams", "0.5", "--minutes", "1e-9"]) == 0
     assert "stopped at step 1 of 2" in capsys.readouterr().out
 
@@ -81,7 +82,7 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
 def test_a_resumed_run_logs_each_step_once(tmp_path):
     """A run killed after logging steps it had not saved trains them again on --resume; the log keeps the
     resumed run's lines for them, not the dead process's."""
-    cfg = TrainConfig(scenes=6, hazards=0, steps=3, batch=3, warmup=1, log_every=1, save_every=1000)
+    cfg = TrainConfig(scenes=6, hazards=0, world_views=0, steps=3, batch=3, warmup=1, log_every=1, save_every=1000)
     run = tmp_path / "run"
     train(TrainConfig(**{**cfg.__dict__, "time_limit_s": 1e-9}), run, TINY_TOKENIZER)  # saved at step 1
     with open(run / "loss.jsonl", "a") as log:  # what a process killed at step 2, before saving it, had logged
@@ -100,7 +101,7 @@ def test_learning_rate_warms_up_then_decays_to_a_tenth():
 
 
 def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
-    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "1", "--batch", "2",
+    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "1", "--world-views", "0", "--batch", "2",
                  "--no-progress", "--one-hot"]) == 0
     assert "finished; checkpoint:" in capsys.readouterr().out
     model = load_checkpoint(tmp_path / "r" / "checkpoint")
@@ -108,16 +109,16 @@ def test_cli_writes_a_loadable_checkpoint(tmp_path, capsys):
     training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
     assert training["config"]["hazards"] == 1 and "and 1 per scene-reaction hazard from seed 500000" in training["summary"]
     assert "grounding" in _log(tmp_path / "r")[-1] and training["config"]["loss"]["grounding_weight"] == 1.0
-    assert main(["-o", str(tmp_path / "g0"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2",
+    assert main(["-o", str(tmp_path / "g0"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--world-views", "0", "--batch", "2",
                  "--no-progress", "--grounding", "0"]) == 0
     assert "grounding" not in _log(tmp_path / "g0")[-1]
-    assert main(["-o", str(tmp_path / "m"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--batch", "2",
+    assert main(["-o", str(tmp_path / "m"), "--steps", "2", "--scenes", "4", "--hazards", "0", "--world-views", "0", "--batch", "2",
                  "--no-progress", "--motion", "0.5"]) == 0
     assert "motion" in _log(tmp_path / "m")[-1]
     assert json.loads((tmp_path / "m" / "checkpoint" / "linkvla.json").read_text())["training"]["config"]["loss"][
         "motion_weight"] == 0.5
     assert main(["-o", str(tmp_path / "bad"), "--steps", "2", "--grounding", "-1", "--no-progress"]) == 2
-    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "0", "--no-progress"]) == 1  # exists, no --resume
+    assert main(["-o", str(tmp_path / "r"), "--steps", "3", "--scenes", "4", "--hazards", "0", "--world-views", "0", "--no-progress"]) == 1  # exists, no --resume
     assert main(["-o", str(tmp_path / "q"), "--steps", "0", "--no-progress"]) == 2
 
 
@@ -142,7 +143,7 @@ def test_the_committed_default_is_the_default_recipe():
 
 def test_fused_and_reference_kernels_train_alike():
     """The same function two ways: a few steps from the same start end within float rounding of each other."""
-    cfg = TrainConfig(scenes=6, hazards=0, steps=3, batch=4, warmup=1, log_every=1, save_every=1000)
+    cfg = TrainConfig(scenes=6, hazards=0, world_views=0, steps=3, batch=4, warmup=1, log_every=1, save_every=1000)
     runs = {}
     for kernels in ("fused", "reference"):
         trainer = Trainer.create(TrainConfig(**{**cfg.__dict__, "kernels": kernels}), TINY_TOKENIZER)
