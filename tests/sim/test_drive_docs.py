@@ -1,8 +1,12 @@
-"""docs/drive.md's tables are what the committed reports render (docs/figures/drive_figures.py): a number typed
-by hand, or a report changed without the page, fails here."""
+"""docs/drive.md's tables, the notebook page's and the model card's evaluation are what the committed reports render
+(docs/figures/drive_figures.py, sim.evaluate.table): a number typed by hand, or a report changed without the page,
+fails here."""
 
 import importlib.util
+import json
 from pathlib import Path
+
+from linkvla.sim.evaluate import table as eval_table
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,3 +32,9 @@ def test_every_table_in_the_notebook_page_is_rendered_from_its_report():
     for name in figures.NOTEBOOK_TABLES:
         table = getattr(figures, name)()
         assert table in page, f"the notebook page lacks {name} as the reports render it:\n{table}"
+
+
+def test_the_model_cards_evaluation_is_rendered_from_its_report():
+    report = json.loads((ROOT / "docs" / "reports" / "eval" / "default.json").read_text())
+    card = (ROOT / "docs" / "model-card.md").read_text()
+    assert eval_table(report["results"]) in card, "docs/model-card.md lacks the default's linkvla-eval table as its report renders it"
