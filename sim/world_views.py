@@ -34,8 +34,8 @@ did not say (DREAM_SHARE), labelled with that family's speed law, as Action Drea
 on the same frame (paper, appendix). Why: the world's own views are nine in ten without an instruction, labelled
 "back up to the road's speed", and the world's target speeds are nearly all above the car's (most are the "drive
 at" after a stop) and end as soon as the car is within 20 %, so the views show almost no plan slowing on words;
-trained on them, the model drove on where told to slow (docs/notebook). Why slowing alone: twins that also sped
-up taught the model to drive on towards the car ahead (the same page). The twins draw from their own generator,
+trained on them, the model drove on where told to slow (docs/notebook/2026-12-22-closed-loop-recipes.md, "Speed
+dreams"). Why slowing alone: twins that also sped up taught the model to drive on towards the car ahead (there). The twins draw from their own generator,
 so the views themselves are the same with them or without.
 """
 
@@ -52,15 +52,7 @@ from .language import FAMILIES, phrase
 from .latency import Latency
 from .planners import BRAKE, ExpertPlanner, Observation, Waypoints, lane_waypoints
 from .render import View
-from .scene import (
-    FREE_ACCEL,
-    SPEED_LAW_MODES,
-    STAND_OFF,
-    Trajectory,
-    distance,
-    expert_accel,
-    speed_law,
-)
+from .scene import FREE_ACCEL, SPEED_LAW_MODES, STAND_OFF, Trajectory, distance, expert_accel, speed_law
 from .seeds import RECOVERY_TRAIN_SEED, WORLD_TRAIN_SEED
 from .world import EGO_LENGTH, sample_world
 
