@@ -24,6 +24,7 @@ from .scene import PASS_CLEARANCE, STAND_OFF, along, arc_lengths
 from .world import EGO_LENGTH, Pose, World
 
 EXPERT_V_MAX = 14.0  # m/s the expert drives at most
+STOP_LINE_REACH_M = 40.0  # m of room before a stop line within which the expert brakes for it
 BRAKE, ACCEL = 3.0, 1.5  # m/s^2 the expert plans with
 
 
@@ -157,7 +158,7 @@ class ExpertPlanner:
         for line in w.stops:
             if not line.cleared:
                 room = float(w.route.length_along(obs.s, line.s, obs.d)) - EGO_LENGTH / 2 - 1.0
-                if room < 40.0:
+                if room < STOP_LINE_REACH_M:
                     v = min(v, float(np.sqrt(max(0.0, 2 * BRAKE * room))) if room > 0.3 else 0.0)
         return _waypoints(obs, d_target, blend, v)
 

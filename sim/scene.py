@@ -247,9 +247,9 @@ def speed_law(mode: str, v0: float, rng: np.random.Generator, target_speed: floa
     raise ValueError(f"speed_law: {mode!r} is not one of {SPEED_LAW_MODES}")
 
 
-def draw_target_speed(v0: float, rng: np.random.Generator) -> float:
-    """The speed a target_speed instruction names: a whole 2 .. 14 m/s, at least 2 m/s from v0 (up or down)."""
-    return float(rng.choice([x for x in range(2, 15) if abs(x - v0) >= 2.0]))
+def target_speeds(v0: float) -> list[int]:
+    """The speeds a target_speed instruction may name from v0: a whole 2 .. 14 m/s, at least 2 m/s from v0 (up or down)."""
+    return [x for x in range(2, 15) if abs(x - v0) >= 2.0]
 
 
 # ---- sampling -----------------------------------------------------------------------------------------------
@@ -272,7 +272,7 @@ def dream(mode: str, rng: np.random.Generator, *, curvature: float, v0: float, n
     if mode in SPEED_LAW_MODES:
         target = None
         if mode == "target_speed":
-            target = draw_target_speed(v0, rng)
+            target = float(rng.choice(target_speeds(v0)))
         accel, limit = speed_law(mode, v0, rng, target)
         fields = {"accel": accel} if target is None else {"target_speed": target, "accel": accel}
         return trajectory(curvature, _keep_lane, v0, accel, limit), fields

@@ -28,7 +28,7 @@ A frame is kept with probability P_VIEW (one every 2 s or so at the loop's 10 Hz
 the action grid (`fits`). Views are drawn by sim.render.draw from their View, as the loop draws the camera.
 
 Speed dreams (`p_dream`, 0 unless asked for): a kept frame on a clear road (no order in force, no car the expert
-minds, no stop line within the expert's CLEAR_AHEAD_M) at DREAM_MIN_SPEED or more also gives, with that
+minds, no stop line within the expert's STOP_LINE_REACH_M) at DREAM_MIN_SPEED or more also gives, with that
 probability, a twin: the same picture told to slow, or to slow to a named speed below its own, which the world
 did not say (DREAM_SHARE), labelled with that family's speed law, as Action Dreaming redraws a scene's instruction
 on the same frame (paper, appendix). Why: the world's own views are nine in ten without an instruction, labelled
@@ -50,9 +50,9 @@ import numpy as np
 from .drive import drive
 from .language import FAMILIES, phrase
 from .latency import Latency
-from .planners import BRAKE, ExpertPlanner, Observation, Waypoints, lane_waypoints
+from .planners import BRAKE, STOP_LINE_REACH_M, ExpertPlanner, Observation, Waypoints, lane_waypoints
 from .render import View
-from .scene import FREE_ACCEL, SPEED_LAW_MODES, STAND_OFF, Trajectory, distance, expert_accel, speed_law
+from .scene import FREE_ACCEL, SPEED_LAW_MODES, STAND_OFF, Trajectory, distance, expert_accel, speed_law, target_speeds
 from .seeds import RECOVERY_TRAIN_SEED, WORLD_TRAIN_SEED
 from .world import EGO_LENGTH, sample_world
 
@@ -63,7 +63,6 @@ SPEED_KINDS = (0.4, 0.3, 0.15, 0.15)
 P_VIEW = 0.05  # share of the camera's frames kept: about one every 2 s, so that a route gives a few dozen
 DREAM_SHARE = {"target_speed": 0.5, "slower": 0.5}  # the speed dreams' families (module docstring)
 DREAM_MIN_SPEED = 4.0  # m/s: room to name a speed 2 m/s below, the lowest the scenes name being 2 (sim.scene)
-CLEAR_AHEAD_M = 40.0  # m: the expert minds a stop line from this far (sim/planners.py)
 DREAM_STREAM = 1  # the twins' generator: the world's seed and this
 
 
@@ -93,9 +92,8 @@ class WorldView:
 
 
 def dream_target_speed(v0: float, rng: np.random.Generator) -> float:
-    """A speed dream's target: a whole m/s, 2 or more as the scenes name one (sim.scene.draw_target_speed), and
-    at least 2 m/s below v0, as the scenes keep a named speed from the car's own."""
-    below = [x for x in range(2, 15) if x <= v0 - 2.0]
+    """A speed dream's target: one the scenes may name (sim.scene.target_speeds), below v0."""
+    below = [x for x in target_speeds(v0) if x < v0]
     if not below:
         raise ValueError(f"dream_target_speed: no whole speed of 2 m/s or more lies 2 m/s below {v0} m/s "
                          f"(dreams need at least DREAM_MIN_SPEED = {DREAM_MIN_SPEED} m/s)")
@@ -164,12 +162,12 @@ class NoisyExpert:
         return Trajectory(path=wp.path, speed=wp.speed)
 
     def _dreamable(self, obs: Observation, d_target: float) -> bool:
-        """At DREAM_MIN_SPEED or more, no order in force, no car the expert minds, no stop line within CLEAR_AHEAD_M:
+        """At DREAM_MIN_SPEED or more, no order in force, no car the expert minds, no stop line within STOP_LINE_REACH_M:
         nothing the picture shows or the words say asks for a speed, so a speed instruction is the one that decides."""
         if round(obs.speed, 1) < DREAM_MIN_SPEED or obs.world.active_order() is not None:
             return False
         lead, line = self._road(obs, d_target)
-        return lead is None and (line is None or line > CLEAR_AHEAD_M)
+        return lead is None and (line is None or line > STOP_LINE_REACH_M)
 
     def _dream(self, obs: Observation, d_target: float, blend: float) -> tuple[str, Trajectory]:
         """A speed dream of this frame (module docstring): the instruction and its label."""

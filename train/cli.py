@@ -42,8 +42,8 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
                    help="frames of the closed-loop world's own routes, driven by the expert with noise and labelled with "
                         f"its clean plan (sim/world_views.py; default {d.world_views})")
     p.add_argument("--world-dreams", type=float, default=d.world_dreams,
-                   help="probability that a world view on a clear road comes again under a speed instruction the world "
-                        f"did not give (sim/world_views.py, speed dreams; default {d.world_dreams:g})")
+                   help="probability that a world view on a clear road comes again, told to slow as the world did not "
+                        f"(sim/world_views.py, speed dreams; default {d.world_dreams:g})")
     p.add_argument("--recovery-crawl", type=float, default=d.recovery_crawl,
                    help=f"share of the recovery scenes at a crawl, 0 .. 1 m/s (default {d.recovery_crawl})")
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")

@@ -349,7 +349,7 @@ class Trainer:
                                + (f", the careful driver at {self.cfg.free_speed:g} m/s on a free road" if self.cfg.free_speed else "")
                                + (f", and {self.cfg.world_views} views of the world's routes from world seed "
                                   f"{WORLD_TRAIN_SEED} on" if self.cfg.world_views else "")
-                               + (f", each on a clear road dreamt again under a speed instruction with probability "
+                               + (f", each on a clear road dreamt again, told to slow, with probability "
                                   f"{self.cfg.world_dreams:g}" if self.cfg.world_views and self.cfg.world_dreams else ""),
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
         path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
