@@ -37,6 +37,15 @@ at" after a stop) and end as soon as the car is within 20 %, so the views show a
 trained on them, the model drove on where told to slow (docs/notebook/2026-12-22-closed-loop-recipes.md, "Speed
 dreams"). Why slowing alone: twins that also sped up taught the model to drive on towards the car ahead (there). The twins draw from their own generator,
 so the views themselves are the same with them or without.
+
+Drive-off views (`p_drive_off`, 0 unless asked for): any camera frame under an order that leaves the speed to the
+road (DRIVE_OFF_MODES: change lanes, drive towards an object) is also kept, with that probability, seen at a crawl
+(half of them standing, the rest 0 .. DRIVE_OFF_TOP m/s) and labelled by the same law from that speed, which drives
+off (stop lines taken as far as the expert looks for them, STOP_LINE_REACH_M). Why: the scenes start at 1 m/s or more and their lateral dreamers keep the speed they have, and the world's
+own views almost never stand under such an order (none of 600 under an objects order were below 1 m/s), so a car
+brought to a stand by a fault with "go to the green cone" in force was told to keep 0 m/s and stood for good
+(docs/drive.md, "Faults"). The top reaches past the scenes' 1 m/s, where keeping the speed would leave the car
+crawling. Their own generator too, so the views and the speed dreams are the same with them or without.
 """
 
 from __future__ import annotations
@@ -64,6 +73,9 @@ P_VIEW = 0.05  # share of the camera's frames kept: about one every 2 s, so that
 DREAM_SHARE = {"target_speed": 0.5, "slower": 0.5}  # the speed dreams' families (module docstring)
 DREAM_MIN_SPEED = 4.0  # m/s: room to name a speed 2 m/s below, the lowest the scenes name being 2 (sim.scene)
 DREAM_STREAM = 1  # the twins' generator: the world's seed and this
+DRIVE_OFF_MODES = ("lane_change", "objects")  # orders that say nothing of the speed (sim.scene.dream)
+DRIVE_OFF_TOP = 2.0  # m/s: the fastest crawl a drive-off view is seen at (module docstring)
+DRIVE_OFF_STREAM = 2  # the drive-off views' generator: the world's seed and this
 
 
 def follow_speed(distance: float) -> float:
@@ -106,14 +118,19 @@ class NoisyExpert:
     name, sees = "noisy expert", False
 
     def __init__(self, rng: np.random.Generator, fits: Callable[[np.ndarray], bool], p_view: float = P_VIEW,
-                 p_dream: float = 0.0, dreams: np.random.Generator | None = None):
+                 p_dream: float = 0.0, dreams: np.random.Generator | None = None,
+                 p_drive_off: float = 0.0, drive_offs: np.random.Generator | None = None):
         if p_dream and dreams is None:
             raise ValueError("NoisyExpert: speed dreams (p_dream > 0) need their own generator, `dreams`")
+        if p_drive_off and drive_offs is None:
+            raise ValueError("NoisyExpert: drive-off views (p_drive_off > 0) need their own generator, `drive_offs`")
         self.expert, self.rng, self.fits, self.p_view = ExpertPlanner(), rng, fits, p_view
         self.p_dream, self.dreams = p_dream, dreams
+        self.p_drive_off, self.drive_offs = p_drive_off, drive_offs
         self.drift, self.scale, self.episode_end, self.t = 0.0, 1.0, 0.0, 0.0
         self.views: list[WorldView] = []
-        self.twins: list[tuple[int, WorldView]] = []  # (index of the view, its speed dream): not counted as views
+        # (index of the view it follows, a speed dream or drive-off view): not counted as views
+        self.twins: list[tuple[int, WorldView]] = []
 
     def _advance(self, t: float) -> None:
         dt, self.t = max(0.0, t - self.t), t
@@ -125,13 +142,14 @@ class NoisyExpert:
             kind = int(self.rng.choice(len(SPEED_KINDS), p=SPEED_KINDS))
             self.scale = (1.0, float(self.rng.uniform(0.2, 0.9)), float(self.rng.uniform(1.2, 1.5)), 0.0)[kind]
 
-    def _road(self, obs: Observation, d_target: float) -> tuple[tuple[float, float] | None, float | None]:
+    def _road(self, obs: Observation, d_target: float,
+              reach: float = math.inf) -> tuple[tuple[float, float] | None, float | None]:
         """(lead, stop line) as the label's law takes them: the nearest car the expert minds, (distance, the speed
         its distance allows), and the distance to the nearest stop line not yet cleared (None where there is none).
 
         In the metres the plan drives (sim.route.Route.length_along); a scene's lead distance is where its car is
         drawn, and the world draws a car at its centre. Its speed is the one its distance allows (follow_speed),
-        not its own, which one frame does not show."""
+        not its own, which one frame does not show. Stop lines beyond `reach` are left out."""
         w = obs.world
         cars = sorted(self.expert.ahead(obs, d_target), key=lambda c: c.s)
         lead = None
@@ -140,16 +158,16 @@ class NoisyExpert:
             lead = (dist, follow_speed(dist))
         lines = [float(w.route.length_along(obs.s, line.s, obs.d)) - EGO_LENGTH / 2
                  for line in w.stops if not line.cleared and line.s > obs.s]
-        return lead, min(lines, default=None)
+        return lead, min((x for x in lines if x <= reach), default=None)
 
-    def label(self, obs: Observation, d_target: float, blend: float) -> Trajectory:
+    def label(self, obs: Observation, d_target: float, blend: float, reach: float = math.inf) -> Trajectory:
         """The clean plan from this state: the expert's path, the scenes' careful driver's speed law (module
-        docstring), in the ego frame."""
+        docstring), in the ego frame; stop lines beyond `reach` left out (_road)."""
         v0 = round(obs.speed, 1)  # as the prompt states it, as a scene's v0
         order = obs.world.active_order()
         if order is not None and order.mode in SPEED_LAW_MODES:
             return self._along(obs, d_target, blend, speed_law(order.mode, v0, self.rng, order.target_speed))
-        lead, line = self._road(obs, d_target)
+        lead, line = self._road(obs, d_target, reach)
         accel, limit = expert_accel(v0, lead, line, free_speed=self.expert.cruise)
         if accel == 0.0 and limit is None and v0 > self.expert.cruise:  # nothing in the way, faster than the road
             accel, limit = -FREE_ACCEL, self.expert.cruise
@@ -197,21 +215,43 @@ class NoisyExpert:
                     text, dreamt = self._dream(obs, *aim)
                     if self.fits(dreamt.points()):
                         self.twins.append((len(self.views) - 1, replace(kept, instruction=text, truth=dreamt)))
+        order = w.active_order()
+        # no draw without drive-offs: the views and dreams of recipes without them stay as they were
+        if (self.p_drive_off and order is not None and order.mode in DRIVE_OFF_MODES
+                and self.drive_offs.random() < self.p_drive_off):
+            self._drive_off(obs, aim)
         return Waypoints(path=clean.path + np.array([0.0, self.drift]), speed=clean.speed * self.scale)
 
+    def _drive_off(self, obs: Observation, aim: tuple[float, float]) -> None:
+        """Keep this frame at a crawl, labelled from it (module docstring, "Drive-off views")."""
+        rng, w = self.drive_offs, obs.world
+        v = 0.0 if rng.random() < 0.5 else round(float(rng.uniform(0.0, DRIVE_OFF_TOP)), 1)
+        # Stop lines as far as the expert looks for them: the scenes' law takes a line at any distance, and from a
+        # crawl 89 m before one it keeps the crawl. A lateral order's label draws nothing from self.rng.
+        truth = self.label(replace(obs, speed=v), *aim, reach=STOP_LINE_REACH_M)
+        if self.fits(truth.points()):
+            self.twins.append((len(self.views) - 1, WorldView(
+                seed=w.seed, t=round(obs.t, 2), view=w.view(obs.pose, obs.s, len(self.views) + len(self.twins)),
+                speed=v, targets=np.asarray(obs.target, float), instruction=obs.instruction,
+                offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth)))
 
-def world_views(n: int, first_seed: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0) -> list[WorldView]:
+
+def world_views(n: int, first_seed: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0,
+                p_drive_off: float = 0.0) -> list[WorldView]:
     """n views from the routes of world seeds first_seed, first_seed + 1, ... driven in turn until n are kept,
-    then the speed dreams of those n (module docstring; none at p_dream 0); the same list for the same arguments,
-    and the same n views whatever p_dream."""
-    if n < 0 or not 0.0 <= p_dream <= 1.0:
-        raise ValueError(f"world_views: n must be >= 0 and p_dream a probability in [0, 1], got n={n}, p_dream={p_dream}")
+    then the speed dreams and drive-off views made on the way to those n (module docstring; none at p_dream and
+    p_drive_off 0); the same list for the same arguments, and the same n views whatever p_dream and p_drive_off."""
+    if n < 0 or not 0.0 <= p_dream <= 1.0 or not 0.0 <= p_drive_off <= 1.0:
+        raise ValueError(f"world_views: n must be >= 0 and p_dream and p_drive_off probabilities in [0, 1], got "
+                         f"n={n}, p_dream={p_dream}, p_drive_off={p_drive_off}")
     views: list[WorldView] = []
     twins: list[WorldView] = []
     seed = first_seed
     while len(views) < n:
         planner = NoisyExpert(np.random.default_rng(seed), fits, p_dream=p_dream,
-                              dreams=np.random.default_rng([seed, DREAM_STREAM]) if p_dream else None)
+                              dreams=np.random.default_rng([seed, DREAM_STREAM]) if p_dream else None,
+                              p_drive_off=p_drive_off,
+                              drive_offs=np.random.default_rng([seed, DRIVE_OFF_STREAM]) if p_drive_off else None)
         drive(sample_world(seed), planner, Latency("fixed", 0.0))
         twins += [twin for i, twin in planner.twins if len(views) + i < n]
         views += planner.views
@@ -219,11 +259,12 @@ def world_views(n: int, first_seed: int, fits: Callable[[np.ndarray], bool], p_d
     return views[:n] + twins
 
 
-def world_training_views(n: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0) -> list[WorldView]:
-    """n training views of the world's routes from world seed WORLD_TRAIN_SEED on, and their speed dreams
-    (world_views). Here, not in sim/seeds.py: the runtime-only install imports seeds for the demo scenes, and the
-    loop needs scipy."""
-    views = world_views(n, WORLD_TRAIN_SEED, fits, p_dream)
+def world_training_views(n: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0,
+                         p_drive_off: float = 0.0) -> list[WorldView]:
+    """n training views of the world's routes from world seed WORLD_TRAIN_SEED on, with their speed dreams and
+    drive-off views (world_views). Here, not in sim/seeds.py: the runtime-only install imports seeds for the demo
+    scenes, and the loop needs scipy."""
+    views = world_views(n, WORLD_TRAIN_SEED, fits, p_dream, p_drive_off)
     if views and max(v.seed for v in views) >= RECOVERY_TRAIN_SEED:
         raise ValueError(f"world_training_views: {n} views take routes past seed {RECOVERY_TRAIN_SEED} (the recovery "
                          "scenes' block); ask for fewer")

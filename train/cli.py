@@ -44,6 +44,9 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument("--world-dreams", type=float, default=d.world_dreams,
                    help="probability that a world view on a clear road comes again, told to slow as the world did not "
                         f"(sim/world_views.py, speed dreams; default {d.world_dreams:g})")
+    p.add_argument("--world-drive-offs", type=float, default=d.world_drive_offs,
+                   help="probability that a camera frame under a lane change or an objects order is also kept at a "
+                        f"crawl, labelled with the drive-off (sim/world_views.py; default {d.world_drive_offs:g})")
     p.add_argument("--recovery-crawl", type=float, default=d.recovery_crawl,
                    help=f"share of the recovery scenes at a crawl, 0 .. 1 m/s (default {d.recovery_crawl})")
     p.add_argument("--batch", type=int, default=d.batch, help=f"sequences per step (default {d.batch})")
@@ -89,7 +92,8 @@ def _config(args: argparse.Namespace, d: TrainConfig) -> TrainConfig:
     return dataclasses.replace(
         d, steps=args.steps, scenes=args.scenes, hazards=args.hazards, recovery=args.recovery,
         recovery_crawl=args.recovery_crawl, free_speed=args.free_speed,
-        world_views=args.world_views, world_dreams=args.world_dreams, batch=args.batch, lr=args.lr, seed=args.seed,
+        world_views=args.world_views, world_dreams=args.world_dreams,
+        world_drive_offs=args.world_drive_offs, batch=args.batch, lr=args.lr, seed=args.seed,
         threads=args.threads, kernels=args.kernels, action_init=args.action_init, time_limit_s=args.minutes * 60.0,
         warmup=d.warmup if args.steps == d.steps else min(TrainConfig.warmup, max(1, args.steps // 10)),
         loss=dataclasses.replace(d.loss, soft_labels=not args.one_hot, understanding_weight=args.lam,

@@ -124,6 +124,11 @@ class TrainConfig:
     # (sim/world_views.py, "Speed dreams"); these twins come on top of world_views. Without them the views cost the
     # open loop's speed families 5 points (the same notebook page).
     world_dreams: float = 1.0
+    # The probability that a camera frame under an order that leaves the speed to the road (change lanes, drive
+    # towards an object) is also kept at a crawl, labelled with the drive-off (sim/world_views.py, "Drive-off
+    # views"); these too come on top of world_views. Without them a fault that brought the car to a stand under
+    # such an order left it standing (docs/drive.md, "Faults").
+    world_drive_offs: float = 0.0
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every open-loop C2F target
     # (objects >= 85 %, mean >= 92 %, scene reactions >= 85 %) still met; what it cost (the AR plans' stop line once
     # quantized) is in docs/model-card.md
@@ -169,6 +174,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: world_views must be >= 0, got {self.world_views}")
         if not 0.0 <= self.world_dreams <= 1.0:
             raise ValueError(f"TrainConfig: world_dreams is a probability, 0 .. 1, got {self.world_dreams}")
+        if not 0.0 <= self.world_drive_offs <= 1.0:
+            raise ValueError(f"TrainConfig: world_drive_offs is a probability, 0 .. 1, got {self.world_drive_offs}")
         if self.hazards < 0 or self.scenes > HAZARD_TRAIN_SEED:
             raise ValueError(f"TrainConfig: hazards must be >= 0 and scenes <= {HAZARD_TRAIN_SEED} (the hazard scenes' "
                              f"seeds start there), got hazards={self.hazards}, scenes={self.scenes}")
@@ -184,7 +191,8 @@ class TrainConfig:
 
     @property
     def pool_size(self) -> int:
-        """Scenes and views in the pool, less the world views' speed dreams, whose number is known once drawn."""
+        """Scenes and views in the pool, less the world views' speed dreams and drive-off views, whose numbers are
+        known once drawn."""
         return self.scenes + len(REACTIONS) * self.hazards + self.recovery + self.world_views
 
     def to_dict(self) -> dict:
@@ -203,6 +211,7 @@ class TrainConfig:
         d.setdefault("free_speed", 0.0)  # likewise: the careful driver kept its speed
         d.setdefault("world_views", 0)  # likewise: without views of the world's routes
         d.setdefault("world_dreams", 0.0)  # likewise: without their speed dreams
+        d.setdefault("world_drive_offs", 0.0)  # likewise: without drive-off views
         d.setdefault("kernels", "reference")  # likewise: before the fused kernels
         d.setdefault("action_init", "random")  # likewise: before the geometric action rows
         loss = {"grounding_weight": 0.0, "motion_weight": 0.0, **d.pop("loss", {})}  # likewise: without those terms
@@ -282,7 +291,8 @@ class Trainer:
         with HazardSearch(cfg.hazards) if cfg.hazards else nullcontext(()) as extra:
             pool = build_pool(mcfg, range(cfg.scenes), progress, extra, workers=cfg.threads,
                               also=recovery_training_scenes(cfg.recovery, cfg.recovery_crawl, cfg.scene_free_speed),
-                              free_speed=cfg.scene_free_speed, views=world_training_views(cfg.world_views, fits, cfg.world_dreams))
+                              free_speed=cfg.scene_free_speed, views=world_training_views(cfg.world_views, fits, cfg.world_dreams,
+                                                                         cfg.world_drive_offs))
         soft = SoftLabel(model.codebook, cfg.loss.sigma, cfg.loss.radius) if cfg.loss.soft_labels else None
         return cls(cfg=cfg, model=model, vocab=vocab, pool=pool, tokenizer_file=Path(tokenizer_file), optimizer=opt, soft=soft,
                    grounding=grounding, motion=motion)
@@ -350,7 +360,10 @@ class Trainer:
                                + (f", and {self.cfg.world_views} views of the world's routes from world seed "
                                   f"{WORLD_TRAIN_SEED} on" if self.cfg.world_views else "")
                                + (f", each on a clear road dreamt again, told to slow, with probability "
-                                  f"{self.cfg.world_dreams:g}" if self.cfg.world_views and self.cfg.world_dreams else ""),
+                                  f"{self.cfg.world_dreams:g}" if self.cfg.world_views and self.cfg.world_dreams else "")
+                               + (f", and their frames under a lane change or an objects order seen at a crawl with "
+                                  f"probability {self.cfg.world_drive_offs:g}"
+                                  if self.cfg.world_views and self.cfg.world_drive_offs else ""),
                     "step": self.step, "config": self.cfg.to_dict(), "last": self.last}
         path = save_checkpoint(self.model.eval(), run / "checkpoint", self.tokenizer_file, training=training)
         self._barrier()

@@ -16,7 +16,15 @@ from linkvla.sim.scene import LANE_WIDTH
 from linkvla.sim.seeds import WORLD_TRAIN_SEED
 from linkvla.sim.vehicle import Vehicle
 from linkvla.sim.world import Car, StopLine
-from linkvla.sim.world_views import DREAM_SHARE, NoisyExpert, dream_target_speed, world_training_views, world_views
+from linkvla.sim.world_views import (
+    DREAM_SHARE,
+    DRIVE_OFF_MODES,
+    DRIVE_OFF_TOP,
+    NoisyExpert,
+    dream_target_speed,
+    world_training_views,
+    world_views,
+)
 
 
 def fits(points: np.ndarray) -> bool:
@@ -225,7 +233,80 @@ def test_dreams_come_after_the_views_and_leave_them_as_they_were():
     for twin in dreamt[60:]:
         assert originals[(twin.seed, twin.t)].instruction is None
         assert family_of(twin.instruction) in DREAM_SHARE and fits(twin.truth.points())
-    with pytest.raises(ValueError, match="p_dream a probability"):
+    with pytest.raises(ValueError, match="p_dream and p_drive_off probabilities"):
         world_views(1, WORLD_TRAIN_SEED, fits, p_dream=1.5)
     with pytest.raises(ValueError, match="need their own generator"):
         NoisyExpert(np.random.default_rng(0), fits, p_dream=0.5)
+
+
+def _drive_offs_at(world, speed: float, seed: int) -> NoisyExpert:
+    start = world.start_pose()
+    cap = observe(world, Vehicle(start.x, start.y, start.yaw, v=speed), 0.0, 0.0, 0.0, 0, sees=False)
+    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0, p_drive_off=1.0,
+                          drive_offs=np.random.default_rng(seed))
+    planner(cap.obs)
+    return planner
+
+
+def _ordered(world, mode: str = "lane_change"):
+    kw = {"direction": "left"} if mode == "lane_change" else {}
+    world.orders.append(Order(s=0.0, mode=mode, variant=0, **kw))
+    world.step(0.05, 0.05, world.start_pose(), 0.0, 0.0, 8.0)  # issues the order
+    assert world.active_order() is not None
+    return world
+
+
+def test_under_a_lane_change_a_frame_is_also_seen_at_a_crawl_and_labelled_with_the_drive_off(straight_world):
+    # 8 m/s on an 8 m/s road, told to change lanes: the view keeps 8 m/s. Its drive-off, the same picture at a crawl
+    # v (half of them standing, else 0 .. 2 m/s), by hand speeds up at the expert's 1.5 m/s^2, d(t) = v t + 0.75 t^2
+    # (v + 3.75 m/s at 2.5 s stays below the road's 8), along the same path
+    speeds = []
+    for seed in range(30):
+        planner = _drive_offs_at(_ordered(straight_world(cruise=8.0)), 8.0, seed)
+        (view,), ((i, crawl),) = planner.views, planner.twins
+        assert i == 0 and crawl.instruction == view.instruction and family_of(crawl.instruction) == "lane_change"
+        assert (crawl.seed, crawl.t, crawl.offset) == (view.seed, view.t, view.offset)
+        np.testing.assert_array_equal(crawl.targets, view.targets)
+        np.testing.assert_allclose(crawl.truth.path, view.truth.path, atol=1e-9)
+        t = 0.25 * np.arange(1, 11)
+        along = np.cumsum(np.linalg.norm(np.diff(crawl.truth.speed, axis=0, prepend=[[0.0, 0.0]]), axis=1))
+        np.testing.assert_allclose(along, crawl.speed * t + 0.75 * t**2, atol=0.02)  # chords of a gently bending path
+        speeds.append(crawl.speed)
+    assert 0.0 in speeds and all(0.0 <= v <= DRIVE_OFF_TOP and round(v, 1) == v for v in speeds)
+    assert 8 <= speeds.count(0.0) <= 22  # half of 30 standing
+
+
+@pytest.mark.parametrize("line, drives_off", [(30.0, False), (60.0, True)])
+def test_a_drive_off_stands_for_a_stop_line_the_expert_sees_and_drives_off_towards_one_beyond(straight_world, line,
+                                                                                               drives_off):
+    # within the expert's 40 m the scenes' law stands before the line (from a crawl it keeps at most the crawl); a
+    # line 60 m out is beyond it, and the crawl speeds up as on a free road, 3.75 m/s in 2.5 s
+    for seed in range(6):
+        ((_, crawl),) = _drive_offs_at(_ordered(straight_world(stops=[StopLine(s=line)])), 8.0, seed).twins
+        end = float(np.linalg.norm(crawl.truth.speed[-1] - crawl.truth.speed[-2])) / 0.25
+        if drives_off:
+            assert end == pytest.approx(crawl.speed + 3.75 - 0.1875, abs=0.02)  # the mean over the last 0.25 s
+        else:
+            assert end <= crawl.speed + 1e-6
+
+
+@pytest.mark.parametrize("mode", ["stop", "slower", None])
+def test_no_drive_off_without_an_order_that_leaves_the_speed_to_the_road(straight_world, mode):
+    world = straight_world() if mode is None else _ordered(straight_world(), mode)
+    assert mode not in DRIVE_OFF_MODES and _drive_offs_at(world, 8.0, 0).twins == []
+
+
+def test_drive_offs_come_after_the_views_and_leave_them_and_the_dreams_as_they_were():
+    dreamt = world_views(60, WORLD_TRAIN_SEED, fits, p_dream=1.0)
+    both = world_views(60, WORLD_TRAIN_SEED, fits, p_dream=1.0, p_drive_off=0.2)
+    key = lambda v: (v.seed, v.t, v.speed, v.instruction, v.truth.points().tobytes())  # noqa: E731
+    assert [key(v) for v in both[:60]] == [key(v) for v in dreamt[:60]]
+    assert set(map(key, dreamt[60:])) <= set(map(key, both[60:]))
+    crawls = [v for v in both[60:] if key(v) not in set(map(key, dreamt[60:]))]
+    assert crawls, "the first routes carry lane changes and objects orders"
+    for v in crawls:
+        assert family_of(v.instruction) in DRIVE_OFF_MODES and 0.0 <= v.speed <= DRIVE_OFF_TOP and fits(v.truth.points())
+    with pytest.raises(ValueError, match=r"probabilities in \[0, 1\], got n=1, p_dream=0.0, p_drive_off=-0.1"):
+        world_views(1, WORLD_TRAIN_SEED, fits, p_drive_off=-0.1)
+    with pytest.raises(ValueError, match="need their own generator"):
+        NoisyExpert(np.random.default_rng(0), fits, p_drive_off=0.5)

@@ -61,7 +61,7 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
     naming the field, before minutes go into drawing the scene pool."""
     run = ["-o", str(tmp_path / "r"), "--no-progress"]
     assert main([*run, "--steps", "2", "--scenes", "4", "--hazards", "0", "--world-views", "0", "--batch", "2", "--p-redream", "0.5",
-                 "--world-dreams", "0.5", "--minutes", "1e-9"]) == 0
+                 "--world-dreams", "0.5", "--world-drive-offs", "0.25", "--minutes", "1e-9"]) == 0
     assert "stopped at step 1 of 2" in capsys.readouterr().out
 
     def no_pool(*args, **kwargs):
@@ -76,7 +76,7 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
     training = json.loads((tmp_path / "r" / "checkpoint" / "linkvla.json").read_text())["training"]
     config = training["config"]
     assert training["step"] == 2 and config["scenes"] == 4 and config["batch"] == 2
-    assert config["sequences"]["p_redream"] == 0.5 and config["world_dreams"] == 0.5
+    assert config["sequences"]["p_redream"] == 0.5 and config["world_dreams"] == 0.5 and config["world_drive_offs"] == 0.25
 
 
 def test_a_resumed_run_logs_each_step_once(tmp_path):
