@@ -53,7 +53,7 @@ def _load(checkpoint: Path | None, lora: Path | None, workdir: Path):
     """(model, tokenizer file, source record); a tokenizer built from slow-tokenizer files is saved in workdir."""
     from .bundle import ExportError
     from .checkpoint import import_internvl, inspect_checkpoint, load_checkpoint
-    from .default import default_model, default_source
+    from .default_checkpoint import default_model, default_source
 
     if checkpoint is None:
         if lora is not None:

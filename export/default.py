@@ -1,4 +1,5 @@
-"""The embedded default model, and the cached bundles of it (or of a preset) that commands use without a bundle.
+"""The cached bundles of the embedded default model (export/default_checkpoint.py), or of a preset, that commands
+use without a bundle.
 
 The default is the tiny preset trained by `linkvla-train` on the synthetic world (docs/model-card.md),
 shipped in the toolkit's checkpoint format under core/assets/default/ (linkvla.core.embedded): a few MB
@@ -8,7 +9,6 @@ of weights, the config and the tokenizer. It follows instructions in that world;
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 import sys
@@ -16,27 +16,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from linkvla.core.embedded import DEFAULT_MODEL_DIR, TINY_TEXT_VOCAB, TINY_TOKENIZER, default_weights_id
+from linkvla.core.embedded import TINY_TEXT_VOCAB, TINY_TOKENIZER
 from linkvla.runtime.cache import bundle_problem, cached_bundle, default_bundle_dir, shipped_bundle
 
 from .bundle import write_bundle
 from .check import check_golden_into_manifest
-from .checkpoint import load_checkpoint
 from .config import LinkVLAConfig, preset
+from .default_checkpoint import default_model, default_source
 from .model import LinkVLA, init_weights
 from .qwen2_tokenizer import qwen2_vocabulary, tokenizer_from_slow_files
-
-
-def default_source() -> dict:
-    meta = json.loads((DEFAULT_MODEL_DIR / "linkvla.json").read_text())
-    return {"kind": "default", "preset": meta["config"]["name"], "weights": default_weights_id(),
-            "trained": meta.get("training", {}).get("summary", "")}
-
-
-def default_model() -> tuple[LinkVLA, Path]:
-    """(model, tokenizer file) of the embedded default."""
-    return load_checkpoint(DEFAULT_MODEL_DIR), DEFAULT_MODEL_DIR / "tokenizer.json"
-
 
 GRAPH_CACHE = "graphs"  # beside the cached bundles: the default model's traced graphs (export/graph_cache.py)
 

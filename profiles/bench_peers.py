@@ -48,7 +48,7 @@ def source_model(bundle: Bundle):
     """The PyTorch model the bundle was exported from: the peers run on the same weights."""
     from linkvla.export.checkpoint import import_internvl, load_checkpoint
     from linkvla.export.config import preset
-    from linkvla.export.default import default_model, default_source
+    from linkvla.export.default_checkpoint import default_model, default_source
     from linkvla.export.model import LinkVLA, init_weights
 
     source = bundle.manifest["source"]

@@ -108,7 +108,7 @@ def main() -> None:
                            "ratio_action": round(action / med(ar, "decode"), 3), "paper_gpu_ratio": round(48 / 361, 3)}
     # PyTorch eager on the same weights: the int8 bundle's source model, in float32
     if args.model == "default":
-        from linkvla.export.default import default_model
+        from linkvla.export.default_checkpoint import default_model
 
         model = default_model()[0]
     else:

@@ -33,7 +33,7 @@ def bundles(tmp_path_factory, graph_cache):
     """Bundles of the embedded default model, float32, int8 and int4, built once per test session."""
     from linkvla.export.bundle import write_bundle
     from linkvla.export.check import check_golden_into_manifest
-    from linkvla.export.default import default_model, default_source
+    from linkvla.export.default_checkpoint import default_model, default_source
 
     model, tok = default_model()
     out = {}

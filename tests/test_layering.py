@@ -7,8 +7,8 @@
     train (torch)             core, runtime, sim, export
     entry points              anything: the modules of [project.scripts] are the only ones that wire packages
 
-No library module imports an entry point, no package imports one above it, the packages form no cycle,
-and torch stays out of everything the vehicle runs. docs/model.md, runtime.md and bridge.md draw the
+No library module imports an entry point, no package imports one above it, the packages form no cycle and
+neither do the modules (imports for type checking only left out there: they never run), and torch stays out of everything the vehicle runs. docs/model.md, runtime.md and bridge.md draw the
 measured graph; the last test checks that their pictures are that graph.
 """
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import graphlib
 import re
 import tomllib
 from pathlib import Path
@@ -48,8 +49,10 @@ def module_name(package: str, path: Path) -> str:
 
 def imports_of(path: Path, module: str) -> set[str]:
     """Every module this file imports, absolute; relative imports resolved against its package."""
-    tree = ast.parse(path.read_text(), filename=str(path))
-    is_package = path.name == "__init__.py"
+    return _imports_in(ast.parse(path.read_text(), filename=str(path)), module, path.name == "__init__.py")
+
+
+def _imports_in(tree: ast.AST, module: str, is_package: bool) -> set[str]:
     out: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -133,6 +136,26 @@ def cycles(edges: set[tuple[str, str]]) -> list[list[str]]:
     return found
 
 
+def runtime_imports_of(path: Path, module: str) -> set[str]:
+    """imports_of, less the imports under `if TYPE_CHECKING:`, which never run."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    typing_only = [n for n in ast.walk(tree) if isinstance(n, ast.If)
+                   and ast.unparse(n.test) in ("TYPE_CHECKING", "typing.TYPE_CHECKING")]
+    for block in typing_only:
+        block.body = []
+    return _imports_in(tree, module, path.name == "__init__.py")
+
+
+def module_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle among the modules of `graph` (module -> the names it imports), or None: graphlib's own check."""
+    edges = {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
+    try:
+        graphlib.TopologicalSorter(edges).prepare()
+    except graphlib.CycleError as e:
+        return list(e.args[1])
+    return None
+
+
 # ---- the layering holds -----------------------------------------------------------------------------------
 def test_every_package_imports_only_the_layers_below_it():
     assert violations(source_graph()) == []
@@ -142,6 +165,15 @@ def test_the_packages_form_no_cycle():
     library = {m: d for m, d in source_graph().items() if m not in ENTRY_POINTS}
     assert cycles(package_edges(library)) == []
     assert cycles({(a, b) for a, deps in ALLOWED.items() for b in deps}) == []
+
+
+def test_the_modules_form_no_cycle():
+    # lazy imports count: one inside a function is a cycle the reader has to untangle all the same
+    graph = {}
+    for package, folder in PACKAGE_DIRS.items():
+        for path in sorted(folder.rglob("*.py")):
+            graph[module_name(package, path)] = runtime_imports_of(path, module_name(package, path))
+    assert module_cycle(graph) is None, f"import cycle: {' -> '.join(module_cycle(graph))}"
 
 
 def test_core_and_the_root_package_import_nothing_else_of_linkvla():
@@ -206,6 +238,17 @@ def test_the_checker_catches_an_upward_import_an_entry_point_import_and_a_cycle(
                      "nothing imports them"]
     assert cycles({("runtime", "bridge"), ("bridge", "runtime"), ("bridge", "core")}) == [
         ["bridge", "runtime", "bridge"], ["runtime", "bridge", "runtime"]]
+
+
+def test_the_module_cycle_check_finds_a_lazy_cycle_and_leaves_type_checking_imports_out(tmp_path):
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .b import B\n")
+    b.write_text("def f():\n    from .a import A\n")
+    graph = {"linkvla.sim.a": runtime_imports_of(a, "linkvla.sim.a"), "linkvla.sim.b": runtime_imports_of(b, "linkvla.sim.b")}
+    assert module_cycle(graph) is None
+    a.write_text("def g():\n    from .b import B\n")
+    graph["linkvla.sim.a"] = runtime_imports_of(a, "linkvla.sim.a")
+    assert sorted(set(module_cycle(graph))) == ["linkvla.sim.a", "linkvla.sim.b"]
 
 
 def test_relative_imports_resolve_against_their_package(tmp_path):

@@ -43,7 +43,8 @@ def test_the_shipped_default_bundle_is_the_export_of_the_embedded_default():
     default-bundle` fails here."""
     from linkvla.core.embedded import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE
     from linkvla.export.check import check_bundle
-    from linkvla.export.default import default_source, ensure_default_bundle
+    from linkvla.export.default import ensure_default_bundle
+    from linkvla.export.default_checkpoint import default_source
     from linkvla.runtime.bundle import Bundle
 
     manifest = Bundle.open(DEFAULT_BUNDLE_DIR).manifest

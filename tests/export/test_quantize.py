@@ -48,7 +48,7 @@ def test_calibration_frames_are_training_scenes_of_every_family_and_recorded(bun
 
 
 def test_calibration_tiles_are_preprocessed_frames():
-    from linkvla.export.default import default_model
+    from linkvla.export.default_checkpoint import default_model
 
     cfg = default_model()[0].cfg
     tiles = calibration_tiles(cfg, frames=2)

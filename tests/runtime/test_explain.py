@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from linkvla.export.default import default_model
+from linkvla.export.default_checkpoint import default_model
 from linkvla.export.generate import generate_commentary
 from linkvla.runtime import Engine, InputError, build_prompt
 from linkvla.runtime.cli import main as run_main
