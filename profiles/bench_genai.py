@@ -6,7 +6,7 @@
     .venv/bin/python profiles/bench_genai.py BUNDLE GENAI_DIR [GENAI_DIR ...] [--hf QWEN2_HF_DIR]
 With --hf, transformers' Qwen2ForCausalLM on the same weights (float32, eager, 2 threads) is timed too.
 
-Phases (the issue's): a 300-token prefill, a 30-token chunk on a 300-token cache (our refine graph),
+Phases (the ones the peer comparison is made on): a 300-token prefill, a 30-token chunk on a 300-token cache (our refine graph),
 one decode step on a 330-token cache. Median of 7 runs after 2 warm-ups, 2 threads, 2 pinned cores.
 """
 

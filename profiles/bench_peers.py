@@ -16,7 +16,7 @@ runs them; the vision rows interleaved round by round, so that a drifting machin
                     --genai, onnxruntime-genai's builder models under genai's own runtime
                     (profiles/bench_genai_native.py, run by --genai-python)
   whole frame       Engine.plan, C2F, vision on onnxruntime and on OpenVINO; peak RSS of each in a fresh process
-Needs the export and openvino extras. Prints a JSON report, then the issue's rows as a table with the
+Needs the export and openvino extras. Prints a JSON report, then the comparison's rows as a table with the
 ratios; docs/performance.md quotes both.
 """
 
@@ -174,7 +174,7 @@ def genai_rows(python: str, models: list[Path], prompt_tokens: int) -> dict:
 
 
 def summary(report: dict) -> list[str]:
-    """The issue's rows: ours, the best peer, their ratio, the target (a markdown table)."""
+    """The comparison's rows: ours, the best peer, their ratio, the target (a markdown table)."""
     lines = ["| measure | ours | best peer | ratio | target |", "|---|---|---|---|---|"]
     vision = report["vision_2_tiles"]
     if vision:
