@@ -23,7 +23,7 @@ UV_TARGET := --python-version 3.11 --python-platform x86_64-manylinux_2_28 --gen
 UV_TORCH ?= --find-links /opt/wheels
 EXTRAS := --extra export --extra train --extra bridge --extra dev
 
-.PHONY: demo test install lock test-latest wheelhouse default-bundle clean
+.PHONY: demo test install lock test-latest wheelhouse default-bundle docs clean
 
 install: $(STAMP)
 
@@ -65,6 +65,10 @@ wheelhouse: $(STAMP)
 default-bundle: $(STAMP)
 	rm -rf core/assets/default-bundle
 	$(BIN)/linkvla-export --quantize -o core/assets/default-bundle
+
+# every table in docs/ that quotes a report, rendered again from the committed reports (docs/tables.py)
+docs: $(STAMP)
+	$(BIN)/python docs/tables.py
 
 clean:
 	rm -rf $(VENV) $(LATEST) $(WHEELHOUSE) build dist *.egg-info

@@ -1,7 +1,7 @@
 """The closed-loop tables and the latency curve of docs/drive.md, rendered from the committed reports.
 
     .venv/bin/python docs/figures/drive_figures.py            # prints the tables, writes drive-latency.png
-    .venv/bin/python docs/figures/drive_figures.py --tables   # the tables only (tests/sim/test_drive_docs.py)
+    .venv/bin/python docs/figures/drive_figures.py --tables   # the tables only (docs/tables.py puts them in the pages)
     .venv/bin/python docs/figures/drive_figures.py --notebook # the tables of docs/notebook/2026-12-22-closed-loop-recipes.md
 
 Reports: docs/reports/drive/*.json, each written by the linkvla-drive command it records. The curve is DS against
@@ -412,6 +412,8 @@ def speed_split_table() -> str:
     return "\n".join(rows) + f"\n\n{r['cpu']['model']}, {r['date'][:10]}, {r['revision']}; `{' '.join(r['command'])}`."
 
 
+PAGE_TABLES = ("main_table", "same_routes_table", "curve_table", "extras_table", "service_table", "time_table",
+               "noise_table")  # docs/drive.md
 NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table",
                    "world_views_table", "world_views_ends_table", "world_views_families_table", "passing_table",
                    "passing_collisions_table", "passing_families_table", "lead_braking_table", "speed_dreams_table",
@@ -422,8 +424,7 @@ if __name__ == "__main__":
     if "--notebook" in sys.argv:
         print(*(globals()[name]() for name in NOTEBOOK_TABLES), sep="\n\n")
         raise SystemExit(0)
-    print(main_table(), same_routes_table(), curve_table(), extras_table(), service_table(), time_table(),
-          noise_table(), sep="\n\n")
+    print(*(globals()[name]() for name in PAGE_TABLES), sep="\n\n")
     if "--tables" not in sys.argv:
         figure()
         print(f"wrote {OUT}")

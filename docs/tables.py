@@ -1,0 +1,94 @@
+"""Every table in docs/ that quotes a report, rendered from the committed reports into the page.
+
+    .venv/bin/python docs/tables.py           # rewrite each marked table from its report (`make docs`)
+    .venv/bin/python docs/tables.py --check   # exit 1 naming each table that differs (tests/test_docs_tables.py)
+
+A page marks a rendered table with the name of what renders it, and this script owns what lies between:
+
+    <!-- table: drive.main -->
+    | planner | routes | DS | ...
+    <!-- /table -->
+
+so a number typed by hand into such a block, or a report changed without its page, shows as a difference. The
+renderers are the closed-loop tables of docs/figures/drive_figures.py ("drive.NAME": NAME_table, one of its
+PAGE_TABLES or NOTEBOOK_TABLES) and linkvla-eval's own table of a committed eval report ("eval.NAME" for docs/reports/eval/NAME.json).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)(\n<!-- /table -->)", re.S)
+
+
+def _drive_figures():
+    spec = importlib.util.spec_from_file_location("drive_figures", DOCS / "figures" / "drive_figures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def renderer(name: str) -> Callable[[], str]:
+    """What renders the table `name` (module docstring); a clear error for a name nothing renders."""
+    kind, _, what = name.partition(".")
+    if kind == "drive":
+        figures = _drive_figures()
+        if f"{what}_table" in (*figures.PAGE_TABLES, *figures.NOTEBOOK_TABLES):
+            return getattr(figures, f"{what}_table")
+    elif kind == "eval" and (DOCS / "reports" / "eval" / f"{what}.json").is_file():
+        from linkvla.sim.evaluate import table
+
+        return lambda: table(json.loads((DOCS / "reports" / "eval" / f"{what}.json").read_text())["results"])
+    raise KeyError(f"docs/tables.py: no renderer for table {name!r}; expected drive.NAME (NAME_table among "
+                   "docs/figures/drive_figures.py's PAGE_TABLES and NOTEBOOK_TABLES) or eval.NAME (docs/reports/eval/NAME.json)")
+
+
+def pages() -> list[Path]:
+    return sorted(p for p in DOCS.rglob("*.md") if "reports" not in p.parts)
+
+
+def blocks(text: str) -> list[tuple[str, str]]:
+    """(name, body) of every marked table in a page, in order."""
+    return [(m["name"], m["body"]) for m in BLOCK.finditer(text)]
+
+
+def render(text: str) -> str:
+    """The page with every marked table rendered afresh."""
+    cache: dict[str, str] = {}
+
+    def fill(m: re.Match) -> str:
+        if m["name"] not in cache:
+            cache[m["name"]] = renderer(m["name"])()
+        return m.group(1) + cache[m["name"]] + m.group(4)
+
+    return BLOCK.sub(fill, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    check = "--check" in (sys.argv[1:] if argv is None else argv)
+    stale = []
+    for page in pages():
+        text = page.read_text()
+        fresh = render(text)
+        if fresh != text:
+            stale += [f"{page.relative_to(DOCS.parent)}: {name}" for (name, old), (_, new)
+                      in zip(blocks(text), blocks(fresh), strict=True) if old != new]
+            if not check:
+                page.write_text(fresh)
+    if check and stale:
+        print("tables that differ from what their reports render (run `make docs`):\n  " + "\n  ".join(stale))
+        return 1
+    if not check:
+        print(f"rendered {sum(len(blocks(p.read_text())) for p in pages())} tables"
+              + (f", rewrote {len(stale)}" if stale else ", every one as it was"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""The docs' tables are what the committed reports render (docs/tables.py): a number typed by hand into a marked
+table, or a report changed without its page, fails here; and the pages keep the markers of the tables they quote,
+so a table cannot leave the check by losing its marker."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+tables = _load("docs_tables", ROOT / "docs" / "tables.py")
+
+
+@pytest.mark.parametrize("page", tables.pages(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_marked_table_is_what_its_report_renders(page):
+    text = page.read_text()
+    for (name, body), (_, fresh) in zip(tables.blocks(text), tables.blocks(tables.render(text)), strict=True):
+        assert body == fresh, f"{page.relative_to(ROOT)}: table {name} differs from its report (run `make docs`)"
+
+
+def test_the_pages_mark_every_table_they_quote():
+    figures = tables._drive_figures()
+    marked = {p.relative_to(ROOT).as_posix(): {n for n, _ in tables.blocks(p.read_text())} for p in tables.pages()}
+    assert {f"drive.{n.removesuffix('_table')}" for n in figures.PAGE_TABLES} <= marked["docs/drive.md"]
+    assert {f"drive.{n.removesuffix('_table')}" for n in figures.NOTEBOOK_TABLES} <= marked[
+        "docs/notebook/2026-12-22-closed-loop-recipes.md"]
+    assert "eval.default" in marked["docs/model-card.md"]
+
+
+def test_a_number_typed_into_a_table_is_found_and_rendered_over(tmp_path, monkeypatch):
+    real = tables.renderer("eval.default")()
+    typed = real.replace("**", "**9", 1)  # a hand edit of the first mean
+    page = tmp_path / "page.md"
+    page.write_text(f"# A page\n\n<!-- table: eval.default -->\n{typed}\n<!-- /table -->\n\nprose\n")
+    monkeypatch.setattr(tables, "pages", lambda: [page])
+    monkeypatch.setattr(tables, "DOCS", tmp_path)
+    monkeypatch.setattr(tables, "renderer", lambda name: lambda: real)
+    assert tables.main(["--check"]) == 1 and typed in page.read_text()
+    assert tables.main([]) == 0
+    assert page.read_text() == f"# A page\n\n<!-- table: eval.default -->\n{real}\n<!-- /table -->\n\nprose\n"
+    assert tables.main(["--check"]) == 0
+
+
+def test_a_table_nothing_renders_is_refused_by_name():
+    with pytest.raises(KeyError, match="no renderer for table 'drive.nonesuch'"):
+        tables.renderer("drive.nonesuch")
+    with pytest.raises(KeyError, match="eval.NAME"):
+        tables.renderer("eval.no-such-report")
