@@ -33,6 +33,8 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
+from linkvla.runtime.profile_run import cpu
+from linkvla.runtime.report import revision
 from linkvla.sim.recovery import P_CRAWL
 from linkvla.sim.scene import V_MAX
 from linkvla.sim.seeds import (
@@ -457,7 +459,11 @@ def _train(cfg: TrainConfig, run: Path, tokenizer_file: Path, ranks: Ranks, *, r
     if ranks.main:
         run.mkdir(parents=True, exist_ok=True)
         kept = "glibc keeps freed memory" if allocator is None else f"allocator as the platform sets it: {allocator}"
-        (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world, "allocator": kept}, indent=2) + "\n")
+        # what made the run beside what it was asked: the code, the CPU and the pool as drawn, which holds the world
+        # views' twins on top of cfg.pool_size
+        made = {"revision": revision(), "cpu": cpu(), "pool": len(trainer.pool.scenes)}
+        (run / "train.json").write_text(json.dumps({**cfg.to_dict(), "ranks": ranks.world, "allocator": kept, **made},
+                                                   indent=2) + "\n")
     step_bar = bar(total=cfg.steps, initial=trainer.step, desc="train", unit="step") if bar else None
     with open(run / "loss.jsonl" if ranks.main else os.devnull, "a") as log:
         while trainer.step < cfg.steps:

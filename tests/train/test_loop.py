@@ -77,6 +77,8 @@ def test_cli_resume_continues_with_the_runs_own_settings(tmp_path, capsys, monke
     config = training["config"]
     assert training["step"] == 2 and config["scenes"] == 4 and config["batch"] == 2
     assert config["sequences"]["p_redream"] == 0.5 and config["world_dreams"] == 0.5 and config["world_drive_offs"] == 0.25
+    made = json.loads((tmp_path / "r" / "train.json").read_text())  # what made it: the pool as drawn, code, CPU
+    assert made["pool"] == 4 and made["world_drive_offs"] == 0.25 and made["cpu"]["model"] and made["revision"]
 
 
 def test_a_resumed_run_logs_each_step_once(tmp_path):
