@@ -24,7 +24,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 DOCS = Path(__file__).resolve().parent
-BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)(\n<!-- /table -->)", re.S)
+# a body never holds another marker, so an opening without its closing is found (blocks) instead of swallowing the
+# tables after it; an empty body is a table not rendered yet
+BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>(?:(?!<!-- /?table)[^\n]*\n)*?)(<!-- /table -->)")
+OPENING = re.compile(r"<!-- table: [\w.-]+ -->")
 
 
 def _drive_figures():
@@ -54,8 +57,13 @@ def pages() -> list[Path]:
 
 
 def blocks(text: str) -> list[tuple[str, str]]:
-    """(name, body) of every marked table in a page, in order."""
-    return [(m["name"], m["body"]) for m in BLOCK.finditer(text)]
+    """(name, body) of every marked table in a page, in order; ValueError for an opening marker without its
+    closing."""
+    found = [(m["name"], m["body"]) for m in BLOCK.finditer(text)]
+    if len(found) != len(OPENING.findall(text)):
+        raise ValueError(f"docs/tables.py: {len(OPENING.findall(text))} '<!-- table: NAME -->' markers but {len(found)} "
+                         "whole blocks; close each table with '<!-- /table -->' on its own line")
+    return found
 
 
 def render(text: str) -> str:
@@ -65,8 +73,9 @@ def render(text: str) -> str:
     def fill(m: re.Match) -> str:
         if m["name"] not in cache:
             cache[m["name"]] = renderer(m["name"])()
-        return m.group(1) + cache[m["name"]] + m.group(4)
+        return m.group(1) + cache[m["name"]] + "\n" + m.group(4)
 
+    blocks(text)
     return BLOCK.sub(fill, text)
 
 

@@ -57,3 +57,13 @@ def test_a_table_nothing_renders_is_refused_by_name():
         tables.renderer("drive.nonesuch")
     with pytest.raises(KeyError, match="eval.NAME"):
         tables.renderer("eval.no-such-report")
+
+
+def test_an_empty_block_is_rendered_and_an_unclosed_one_refused_without_touching_the_next(monkeypatch):
+    monkeypatch.setattr(tables, "renderer", lambda name: lambda: f"| {name} |\n|---|")
+    two = "<!-- table: eval.a -->\n<!-- /table -->\n\ntext\n<!-- table: eval.b -->\n| old |\n<!-- /table -->\n"
+    assert tables.render(two) == ("<!-- table: eval.a -->\n| eval.a |\n|---|\n<!-- /table -->\n\ntext\n"
+                                  "<!-- table: eval.b -->\n| eval.b |\n|---|\n<!-- /table -->\n")
+    unclosed = "<!-- table: eval.a -->\n| typed |\n\n<!-- table: eval.b -->\n| old |\n<!-- /table -->\n"
+    with pytest.raises(ValueError, match="2 '<!-- table: NAME -->' markers but 1 whole blocks"):
+        tables.render(unclosed)
