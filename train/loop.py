@@ -129,8 +129,9 @@ class TrainConfig:
     # The probability that a camera frame under an order that leaves the speed to the road (change lanes, drive
     # towards an object) is also kept at a crawl, labelled with the drive-off (sim/world_views.py, "Drive-off
     # views"); these too come on top of world_views. Without them a fault that brought the car to a stand under
-    # such an order left it standing (docs/drive.md, "Faults").
-    world_drive_offs: float = 0.0
+    # such an order left it standing for good; at 0.25 the extra frames under objects orders drove the car onto
+    # the object (docs/notebook/2026-12-22-closed-loop-recipes.md, "Drive-off views").
+    world_drive_offs: float = 0.05
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every open-loop C2F target
     # (objects >= 85 %, mean >= 92 %, scene reactions >= 85 %) still met; what it cost (the AR plans' stop line once
     # quantized) is in docs/model-card.md

@@ -412,13 +412,54 @@ def speed_split_table() -> str:
     return "\n".join(rows) + f"\n\n{r['cpu']['model']}, {r['date'][:10]}, {r['revision']}; `{' '.join(r['command'])}`."
 
 
+# Drive-off views against the default they were tried on (the notebook's "Drive-off views"; its reports frozen as
+# default-c6f54593-*): closed loop on the same 50 routes with two jobs, and the two faults that left it standing
+DRIVE_OFFS = (("default-c6f54593-c2f-int8-jobs2", "default-bundle (int8)", "the default's recipe until then (c6f54593)"),
+              ("drive-offs-25-c2f-int8", "drive-offs (int8)", "+ drive-off views, each frame under a lane change or an "
+               "objects order with probability 0.25 (7e10aef)"),
+              ("drive-offs-05-c2f-int8", "drive-offs-05 (int8)", "the same with probability 0.05"))
+DRIVE_OFF_FAULTS = (("default-c6f54593-stall-3s-c2f-int8-100ms", "drive-offs-25-stall-3s-c2f-int8-100ms",
+                     "drive-offs-05-stall-3s-c2f-int8-100ms"),
+                    ("default-c6f54593-faults-can-c2f-int8", "drive-offs-25-faults-can-c2f-int8", "drive-offs-05-faults-can-c2f-int8"))
+
+
+def drive_offs_table() -> str:
+    return candidates_table(DRIVE_OFFS, "drive-offs-candidates.json")
+
+
+def drive_offs_collisions_table() -> str:
+    return collisions_table(DRIVE_OFFS)
+
+
+def drive_offs_families_table() -> str:
+    return families_table(DRIVE_OFFS)
+
+
+def drive_offs_faults_table() -> str:
+    """Each candidate under the faults that brought the default to a stand: the same routes, the same latency."""
+    rows = ["| bundle | fault | latency | routes | DS | SR % | routes timed out | routes with a collision |", "|---" * 8 + "|"]
+    for reports in DRIVE_OFF_FAULTS:
+        for name in reports:
+            if not (REPORTS / f"{name}.json").is_file():
+                continue
+            r = load(name)
+            label, routes = _model(r)
+            n = len(routes)
+            hit = sum(x["infractions"]["collision_vehicle"] + x["infractions"]["collision_static"] > 0 for x in routes)
+            rows.append(f"| {label.split(' ')[0]} | {', '.join(r['settings']['faults'])} | {r['settings']['latency']} | {n} | "
+                        f"**{sum(x['driving_score'] for x in routes) / n:.1f}** | {100 * sum(x['success'] for x in routes) / n:.0f} | "
+                        f"{sum(x['infractions']['timeout'] > 0 for x in routes)} | {hit} |")
+    return "\n".join(rows)
+
+
 PAGE_TABLES = ("main_table", "same_routes_table", "curve_table", "extras_table", "service_table", "time_table",
                "noise_table")  # docs/drive.md
 NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table",
                    "world_views_table", "world_views_ends_table", "world_views_families_table", "passing_table",
                    "passing_collisions_table", "passing_families_table", "lead_braking_table", "speed_dreams_table",
                    "speed_dreams_collisions_table", "speed_dreams_families_table",
-                   "speed_split_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
+                   "speed_split_table", "drive_offs_table", "drive_offs_collisions_table",
+                   "drive_offs_families_table", "drive_offs_faults_table")  # docs/notebook/2026-12-22-closed-loop-recipes.md
 
 if __name__ == "__main__":
     if "--notebook" in sys.argv:

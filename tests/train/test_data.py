@@ -171,6 +171,7 @@ def test_the_world_views_speed_dreams_are_part_of_the_recipe():
 
 
 def test_the_world_views_drive_offs_are_part_of_the_recipe():
+    assert TrainConfig().world_drive_offs == 0.05
     assert TrainConfig(world_views=500, world_drive_offs=0.25).recipe()["world_drive_offs"] == 0.25
     old = {k: v for k, v in TrainConfig().to_dict().items() if k != "world_drive_offs"}  # a run saved before the field
     assert TrainConfig.from_dict(old).world_drive_offs == 0.0
