@@ -23,6 +23,13 @@ PROBE = Path(__file__).with_name("runtime_probe.py")
 LOCKS = {"locked": Path(os.environ.get("LINKVLA_RUNTIME_LOCK", ROOT / "requirements-runtime.lock")).resolve(),
          "lowest": ROOT / "requirements-runtime-lowest.lock"}
 GOLDEN_C2F_MEAN_M = 0.5  # the bundle's own bound on waypoint deviation from PyTorch (export/check.py)
+# The bundle bounds no AR plan: a near-tied token takes the rest of an AR chain elsewhere, and its check records how
+# far its AR waypoints lay from PyTorch's. Another onnxruntime's int8 kernels may flip such a token too, but no plan
+# of theirs may lie further from ours than that; and where the chain has gone elsewhere, the runtime's plausibility
+# check may judge the two chains apart (the default 29000ba5's lane change: valid at onnxruntime 1.18.1, its last
+# two path points 4.5 m apart at 1.32), so only the C2F plan, the one the vehicle drives, must be judged alike.
+GOLDEN_AR_MAX_M = json.loads((ROOT / "core" / "assets" / "default-bundle" / "bundle.json").read_text())[
+    "quantization"]["golden_deviation_m"]["ar"]["max"]
 
 
 def _run(cmd, **kw) -> subprocess.CompletedProcess:
@@ -94,9 +101,10 @@ def _same_plans(there: dict, here: dict) -> None:
     assert [s["instruction"] for s in there["scenes"]] == [s["instruction"] for s in here["scenes"]]
     for a, b in zip(there["scenes"], here["scenes"], strict=True):
         assert a["prompt_ids"] == b["prompt_ids"], (there["tokenizers"], here["tokenizers"])  # the tokenizer's contract
-        for kind in ("c2f", "ar"):
+        for kind, bound in (("c2f", GOLDEN_C2F_MEAN_M), ("ar", GOLDEN_AR_MAX_M)):
             deviation = np.linalg.norm(np.subtract(a[f"{kind}_path"], b[f"{kind}_path"]), axis=-1).mean()
-            assert deviation <= GOLDEN_C2F_MEAN_M and a[f"{kind}_valid"] == b[f"{kind}_valid"], (kind, deviation)
+            assert deviation <= bound, (kind, deviation, bound)
+        assert a["c2f_valid"] == b["c2f_valid"], (a["instruction"], a["c2f_valid"], b["c2f_valid"])
         assert a["caption"], "no caption"
 
 
