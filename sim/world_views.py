@@ -41,11 +41,13 @@ so the views themselves are the same with them or without.
 Drive-off views (`p_drive_off`, 0 unless asked for): any camera frame under an order that leaves the speed to the
 road (DRIVE_OFF_MODES: change lanes, drive towards an object) is also kept, with that probability, seen at a crawl
 (half of them standing, the rest 0 .. DRIVE_OFF_TOP m/s) and labelled by the same law from that speed, which drives
-off (stop lines taken as far as the expert looks for them, STOP_LINE_REACH_M). Why: the scenes start at 1 m/s or more and their lateral dreamers keep the speed they have, and the world's
-own views almost never stand under such an order (none of 600 under an objects order were below 1 m/s), so a car
-brought to a stand by a fault with "go to the green cone" in force was told to keep 0 m/s and stood for good
-(docs/drive.md, "Faults"). The top reaches past the scenes' 1 m/s, where keeping the speed would leave the car
-crawling. Their own generator too, so the views and the speed dreams are the same with them or without.
+off (stop lines taken as far as the expert looks for them, STOP_LINE_REACH_M). Why: the scenes start at 1 m/s or
+more and their lateral dreamers keep the speed they have, and the world's own views almost never stand under such
+an order (none of 600 under an objects order were below 1 m/s), so a car brought to a stand by a fault with "go to
+the green cone" in force was told to keep 0 m/s and stood for good (docs/notebook/2026-12-22-closed-loop-recipes.md,
+"Drive-off views", which also shows what too many of them cost). The top reaches past the scenes' 1 m/s, where
+keeping the speed would leave the car crawling. Their own generator too, so the views and the speed dreams are the
+same with them or without.
 """
 
 from __future__ import annotations
