@@ -452,8 +452,31 @@ def drive_offs_faults_table() -> str:
     return "\n".join(rows)
 
 
+# int8 against float32 on many routes at one fixed latency, the measured p50 of both (so the plans' precision is all
+# that differs, and the runs do not depend on the machine's load)
+PRECISION = (("precision-int8-200", "int8"), ("precision-float32-200", "float32"))
+
+
+def precision_table() -> str:
+    """Each precision's DS and SR on the same routes, and the paired difference float32 - int8 with its standard error."""
+    (_, a), (_, b) = (_model(load(name)) for name, _ in PRECISION)
+    by = {r["seed"]: r["driving_score"] for r in a}
+    diff = [r["driving_score"] - by[r["seed"]] for r in b]
+    n, mean = len(diff), statistics.mean(diff)
+    rows = ["| bundle | latency | routes | DS | SR % | routes with a collision |", "|---" * 6 + "|"]
+    for name, label in PRECISION:
+        r = load(name)
+        _, routes = _model(r)
+        hit = sum(x["infractions"]["collision_vehicle"] + x["infractions"]["collision_static"] > 0 for x in routes)
+        rows.append(f"| {label} | {r['settings']['latency']} | {len(routes)} | **{statistics.mean(x['driving_score'] for x in routes):.1f}** | "
+                    f"{100 * statistics.mean(x['success'] for x in routes):.0f} | {hit} |")
+    rows.append(f"\nfloat32 − int8, route by route: **{mean:+.1f}** DS, standard error {statistics.stdev(diff) / n ** 0.5:.1f} "
+                f"({n} routes; {sum(d != 0 for d in diff)} differ).")
+    return "\n".join(rows)
+
+
 PAGE_TABLES = ("main_table", "same_routes_table", "curve_table", "extras_table", "service_table", "time_table",
-               "noise_table")  # docs/drive.md
+               "noise_table", "precision_table")  # docs/drive.md
 NOTEBOOK_TABLES = ("recovery_table", "free_speed_table", "ends_table", "families_table", "bias_table",
                    "world_views_table", "world_views_ends_table", "world_views_families_table", "passing_table",
                    "passing_collisions_table", "passing_families_table", "lead_braking_table", "speed_dreams_table",
