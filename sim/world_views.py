@@ -207,10 +207,7 @@ class NoisyExpert:
         if self.rng.random() < self.p_view:
             truth = self.label(obs, *aim)
             if self.fits(truth.points()):
-                kept = WorldView(
-                    seed=w.seed, t=round(obs.t, 2), view=w.view(obs.pose, obs.s, len(self.views)), speed=round(obs.speed, 1),
-                    targets=np.asarray(obs.target, float), instruction=obs.instruction,
-                    offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth)
+                kept = self._seen(obs, truth, frame=len(self.views))
                 self.views.append(kept)
                 # no draw without dreams: the views of recipes without them stay as they were
                 if self.p_dream and self._dreamable(obs, aim[0]) and self.dreams.random() < self.p_dream:
@@ -226,16 +223,21 @@ class NoisyExpert:
 
     def _drive_off(self, obs: Observation, aim: tuple[float, float]) -> None:
         """Keep this frame at a crawl, labelled from it (module docstring, "Drive-off views")."""
-        rng, w = self.drive_offs, obs.world
-        v = 0.0 if rng.random() < 0.5 else round(float(rng.uniform(0.0, DRIVE_OFF_TOP)), 1)
+        rng = self.drive_offs
+        crawl = replace(obs, speed=0.0 if rng.random() < 0.5 else round(float(rng.uniform(0.0, DRIVE_OFF_TOP)), 1))
         # Stop lines as far as the expert looks for them: the scenes' law takes a line at any distance, and from a
         # crawl 89 m before one it keeps the crawl. A lateral order's label draws nothing from self.rng.
-        truth = self.label(replace(obs, speed=v), *aim, reach=STOP_LINE_REACH_M)
+        truth = self.label(crawl, *aim, reach=STOP_LINE_REACH_M)
         if self.fits(truth.points()):
-            self.twins.append((len(self.views) - 1, WorldView(
-                seed=w.seed, t=round(obs.t, 2), view=w.view(obs.pose, obs.s, len(self.views) + len(self.twins)),
-                speed=v, targets=np.asarray(obs.target, float), instruction=obs.instruction,
-                offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth)))
+            self.twins.append((len(self.views) - 1, self._seen(crawl, truth, frame=len(self.views) + len(self.twins))))
+
+    @staticmethod
+    def _seen(obs: Observation, truth: Trajectory, frame: int) -> WorldView:
+        """The kept frame of `obs` with its label; `frame` varies the sensor noise (sim.world.World.view)."""
+        w = obs.world
+        return WorldView(seed=w.seed, t=round(obs.t, 2), view=w.view(obs.pose, obs.s, frame), speed=round(obs.speed, 1),
+                         targets=np.asarray(obs.target, float), instruction=obs.instruction,
+                         offset=float(obs.d - w.route.lane_centre(w.lane)), truth=truth)
 
 
 def world_views(n: int, first_seed: int, fits: Callable[[np.ndarray], bool], p_dream: float = 0.0,

@@ -53,13 +53,20 @@ def test_a_standing_car_on_a_free_road_is_labelled_with_the_drive_off_and_execut
     np.testing.assert_allclose(executed.speed, 0.5 * view.truth.speed, atol=1e-12)
 
 
-def _label_at(world, speed: float) -> "np.ndarray":
+def _expert_at(world, speed: float, **kw):
+    """(planner, observation): a NoisyExpert (`kw` its options) that kept the world's first frame, the car at its
+    start pose at `speed`."""
     start = world.start_pose()
     cap = observe(world, Vehicle(start.x, start.y, start.yaw, v=speed), 0.0, 0.0, 0.0, 0, sees=False)
-    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0)
+    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0, **kw)
     planner(cap.obs)
+    return planner, cap.obs
+
+
+def _label_at(world, speed: float) -> "np.ndarray":
+    planner, obs = _expert_at(world, speed)
     (view,) = planner.views
-    assert view.instruction == cap.obs.instruction
+    assert view.instruction == obs.instruction
     np.testing.assert_allclose(view.truth.speed[:, 1], 0.0, atol=1e-9)  # a straight lane centre
     return view.truth.speed[:, 0]
 
@@ -160,12 +167,7 @@ def test_world_views_refuses_a_negative_count():
 
 
 def _dreams_at(world, speed: float, dream_seed: int) -> NoisyExpert:
-    start = world.start_pose()
-    cap = observe(world, Vehicle(start.x, start.y, start.yaw, v=speed), 0.0, 0.0, 0.0, 0, sees=False)
-    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0, p_dream=1.0,
-                          dreams=np.random.default_rng(dream_seed))
-    planner(cap.obs)
-    return planner
+    return _expert_at(world, speed, p_dream=1.0, dreams=np.random.default_rng(dream_seed))[0]
 
 
 def test_on_a_clear_road_a_view_is_dreamt_again_slowing_by_the_scenes_laws(straight_world):
@@ -240,12 +242,7 @@ def test_dreams_come_after_the_views_and_leave_them_as_they_were():
 
 
 def _drive_offs_at(world, speed: float, seed: int) -> NoisyExpert:
-    start = world.start_pose()
-    cap = observe(world, Vehicle(start.x, start.y, start.yaw, v=speed), 0.0, 0.0, 0.0, 0, sees=False)
-    planner = NoisyExpert(np.random.default_rng(0), fits, p_view=1.0, p_drive_off=1.0,
-                          drive_offs=np.random.default_rng(seed))
-    planner(cap.obs)
-    return planner
+    return _expert_at(world, speed, p_drive_off=1.0, drive_offs=np.random.default_rng(seed))[0]
 
 
 def _ordered(world, mode: str = "lane_change"):
