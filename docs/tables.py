@@ -16,6 +16,7 @@ PAGE_TABLES or NOTEBOOK_TABLES) and linkvla-eval's own table of a committed eval
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import re
@@ -30,6 +31,7 @@ BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>(?:(?!<!-- /?
 OPENING = re.compile(r"<!-- table: [\w.-]+ -->")
 
 
+@functools.cache  # one module for every table a run renders, not one per table
 def _drive_figures():
     spec = importlib.util.spec_from_file_location("drive_figures", DOCS / "figures" / "drive_figures.py")
     mod = importlib.util.module_from_spec(spec)
@@ -81,10 +83,11 @@ def render(text: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     check = "--check" in (sys.argv[1:] if argv is None else argv)
-    stale = []
+    stale, total = [], 0
     for page in pages():
         text = page.read_text()
         fresh = render(text)
+        total += len(blocks(fresh))
         if fresh != text:
             stale += [f"{page.relative_to(DOCS.parent)}: {name}" for (name, old), (_, new)
                       in zip(blocks(text), blocks(fresh), strict=True) if old != new]
@@ -94,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         print("tables that differ from what their reports render (run `make docs`):\n  " + "\n  ".join(stale))
         return 1
     if not check:
-        print(f"rendered {sum(len(blocks(p.read_text())) for p in pages())} tables"
+        print(f"rendered {total} tables"
               + (f", rewrote {len(stale)}" if stale else ", every one as it was"))
     return 0
 
