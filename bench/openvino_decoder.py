@@ -1,4 +1,4 @@
-"""OpenVINO's recipes for the decoder, on the bundle's source weights: the peer rows of bench_peers.py.
+"""OpenVINO's recipes for the decoder, on the bundle's source weights: the peer rows of `linkvla-bench peers`.
 
 The unified decoder graph (core/contract.py, `decoder`: prompt chunk, refinement block or one token, with
 the KV cache as explicit input and output) is exported afresh in float32 and run by OpenVINO's CPU plugin
@@ -18,10 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.openvino_vision import compile_cpu
 from linkvla.runtime.phases import decoder_feeds
+
+from .common import median_ms
 
 
 @dataclass(frozen=True)

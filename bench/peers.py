@@ -1,6 +1,6 @@
 """The real-size frame against its peers on the same weights, in one run: onnxruntime CPU, OpenVINO CPU, ours.
 
-    .venv/bin/python profiles/bench_peers.py [BUNDLE] [--runs 5]    # default: the cached internvl2-1b int8 bundle
+    linkvla-bench peers [BUNDLE] [--runs 5]    # default: the cached internvl2-1b int8 bundle
 
 Rows (2 pinned cores, 2 threads everywhere, median of --runs after a warm-up, one tile a run as the runtime
 runs them; the vision rows interleaved round by round, so that a drifting machine slows them alike):
@@ -12,19 +12,18 @@ runs them; the vision rows interleaved round by round, so that a drifting machin
                     onnxruntime on the split prefill / refine / decode graphs (one session each) and on the
                     decoder graph (one session for all three, what the runtime runs), the prompt in one call;
                     the runtime's default, the decoder graph with the prompt in causal chunks; OpenVINO's
-                    recipes on the same decoder graph exported afresh (profiles/openvino_decoder.py); with
+                    recipes on the same decoder graph exported afresh (bench/openvino_decoder.py); with
                     --genai, onnxruntime-genai's builder models under genai's own runtime
-                    (profiles/bench_genai_native.py, run by --genai-python)
+                    (bench/genai_native.py, run by --genai-python)
   whole frame       Engine.plan, C2F, vision on onnxruntime and on OpenVINO; peak RSS of each in a fresh process
-Needs the export and openvino extras. Prints a JSON report, then the comparison's rows as a table with the
-ratios; docs/performance.md quotes both.
+  where the time goes onnxruntime's own profiler over one vision run and one prefill, per operator type
+Needs the export and openvino extras. Its table is the comparison's rows: ours, the best peer, their ratio.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -34,13 +33,18 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
-from benchmarks import median_ms  # profiles/benchmarks.py, beside this script
 from linkvla.core import contract as C
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases, session_options
-from linkvla.runtime.profile_run import cpu, peak_rss_mb
+from linkvla.runtime.profile_run import peak_rss_mb
 
+from .common import BenchError, Table, median_ms, progress
+from .genai import native_rows
+
+NAME = "peers"
+HELP = "the real-size frame against onnxruntime, OpenVINO and onnxruntime-genai recipes on the same weights"
+RUNS = 5
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
 
 
@@ -60,7 +64,7 @@ def source_model(bundle: Bundle):
         return import_internvl(source["path"], lora=source.get("lora", {}).get("path")).model
     if source == default_source():
         return default_model()[0]
-    raise SystemExit(f"bench_peers: the bundle's source {source} cannot be rebuilt here")
+    raise BenchError(f"the bundle's source {source} cannot be rebuilt here")
 
 
 def _openvino(model, threads: int):
@@ -118,7 +122,7 @@ def vision_rows(bundle: Bundle, runs: int, threads: int) -> dict:
         outputs = {name: np.concatenate([f(t) for t in tiles]) for name, f in peers.items()}  # also the warm-up
         ref = outputs["onnxruntime float32"].ravel()
         times = {name: [] for name in peers}
-        for _ in range(runs):
+        for _ in progress(range(runs), "peers: vision rounds"):
             for name, f in peers.items():
                 t0 = time.perf_counter()
                 for t in tiles:
@@ -154,59 +158,52 @@ def decoder_rows(bundle: Bundle, runs: int, threads: int, prompt_tokens: int, op
     rows[OURS_DECODER] = ("unified", DEFAULT_PREFILL_CHUNK)
     out = {name: _decoder_phases(bundle, mode, chunk, runs, threads, ids, coarse) for name, (mode, chunk) in rows.items()}
     if openvino:
-        from openvino_decoder import decoder_peers  # profiles/openvino_decoder.py, beside this script
+        from .openvino_decoder import decoder_peers
 
         with tempfile.TemporaryDirectory() as tmp:
             out.update(decoder_peers(source_model(bundle), Path(tmp), threads, ids, bundle.layout.action_ids(coarse), runs))
     return out
 
 
-def genai_rows(python: str, models: list[Path], prompt_tokens: int) -> dict:
-    """onnxruntime-genai's models timed by genai's own runtime, in its own venv (it brings its onnxruntime)."""
-    script = Path(__file__).with_name("bench_genai_native.py")
-    done = subprocess.run([python, str(script), "--prompt-tokens", str(prompt_tokens), *map(str, models)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        raise SystemExit(f"bench_peers: {script.name} failed: {done.stderr.strip()[-2000:]}")
+def genai_rows(python: str, models: list[Path], prompt_tokens: int, threads: int) -> dict:
+    """onnxruntime-genai's models timed by genai's own runtime, in its own venv, as decoder rows."""
     return {f"onnxruntime-genai {name}": {"prefill_ms": r["prefill_300"], "refine_ms": r["chunk_30_on_300"],
                                           "decode_step_ms": r["decode_on_330"]}
-            for name, r in json.loads(done.stdout.strip().splitlines()[-1]).items()}
+            for name, r in native_rows(python, models, prompt_tokens, threads).items()}
 
 
-def summary(report: dict) -> list[str]:
-    """The comparison's rows: ours, the best peer, their ratio, the target (a markdown table)."""
-    lines = ["| measure | ours | best peer | ratio | target |", "|---|---|---|---|---|"]
+def table(report: dict) -> Table:
+    """The comparison's rows: ours, the best peer, their ratio (ours / peer)."""
+    rows = []
     vision = report["vision_2_tiles"]
     if vision:
         best = vision["best_openvino_peer"]
-        lines.append(f"| vision, 2 tiles | {vision['rows'][vision['fastest_ours']]['ms']} ms | {best}: "
-                     f"{vision['rows'][best]['ms']} ms | {vision['ours_over_best_openvino_peer']} | <= 0.8 |")
+        rows.append(("vision, 2 tiles", vision["rows"][vision["fastest_ours"]]["ms"], f"{best}: {vision['rows'][best]['ms']}",
+                     vision["ours_over_best_openvino_peer"]))
     dec = report["decoder"]
     ours = dec[OURS_DECODER]
-    for phase, target in (("prefill_ms", "<= 0.8 (OpenVINO), <= 0.3 (genai)"), ("refine_ms", ""),
-                          ("decode_step_ms", "<= 1.0 (genai int4)")):
+    for phase in ("prefill_ms", "refine_ms", "decode_step_ms"):
         for family in ("openvino", "onnxruntime-genai"):
             peers = {n: r[phase] for n, r in dec.items() if n.startswith(family)}
             if peers:
                 best = min(peers, key=peers.get)
-                lines.append(f"| {phase[:-3]} ({report['prompt_tokens']}-token prompt) | {ours[phase]:.1f} ms | {best}: "
-                             f"{peers[best]:.1f} ms | {ours[phase] / peers[best]:.2f} | {target} |")
+                rows.append((f"{phase[:-3]} ({report['prompt_tokens']}-token prompt)", round(ours[phase], 1),
+                             f"{best}: {peers[best]:.1f}", round(ours[phase] / peers[best], 2)))
     for backend, frame in report["frame"].items():
         if "ms" in frame:
-            ms = frame["ms"]
-            lines.append(f"| C2F action, vision on {backend} | {ms['action']} ms | | | <= 20 ms |")
-            lines.append(f"| whole C2F frame, vision on {backend} | {ms['total']} ms | | | <= 1,300 ms |")
-            lines.append(f"| peak RSS, vision on {backend} | {frame['peak_rss_mb']} MB | bundle {report['bundle_mb']} MB | "
-                         f"{frame['peak_rss_mb'] / report['bundle_mb']:.2f} | <= 1.3 |")
-    return lines
+            rows.append((f"C2F action, vision on {backend}", frame["ms"]["action"], "", ""))
+            rows.append((f"whole C2F frame, vision on {backend}", frame["ms"]["total"], "", ""))
+            rows.append((f"peak RSS MB, vision on {backend}", frame["peak_rss_mb"], f"bundle {report['bundle_mb']}",
+                         round(frame["peak_rss_mb"] / report["bundle_mb"], 2)))
+    return Table(("measure", "ours, ms", "best peer, ms", "ours / peer"), tuple(rows))
 
 
 def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -> dict:
     """Where the time goes inside onnxruntime: its own profiler over one vision run (2 tiles) and one prefill,
     milliseconds summed per operator type (the graph as onnxruntime optimised it), the top few."""
-    import tempfile
-
     rng = np.random.default_rng(0)
+    side = bundle.graph_io(C.VISION)["inputs"][0]["shape"][2]
+    n_image = 0  # the image rows 2 tiles give, from the vision run, which comes first
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for graph in (C.VISION, C.DECODER):
@@ -215,17 +212,21 @@ def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -
             so.profile_file_prefix = str(Path(tmp) / graph)
             s = ort.InferenceSession(str(bundle.graph_file(graph)), so, providers=["CPUExecutionProvider"])
             if graph == C.VISION:
-                feeds = {C.PIXEL_VALUES: rng.standard_normal((2, 3, 448, 448)).astype(np.float32)}
+                feeds = {C.PIXEL_VALUES: rng.standard_normal((2, 3, side, side)).astype(np.float32)}
             else:
                 io = {i["name"]: i for i in bundle.graph_io(graph)["inputs"]}
                 empty = {n: np.zeros((1, e["shape"][1], 0, e["shape"][3]), np.float32) for n, e in io.items() if n.startswith("past_")}
                 width = io[C.IMAGE_EMBEDS]["shape"][1]
+                if prompt_tokens < n_image + 12:
+                    raise BenchError(f"--prompt-tokens {prompt_tokens} cannot hold the {n_image} image rows of 2 tiles "
+                                     f"and the prompt's text; give at least {n_image + 12}")
                 feeds = {C.INPUT_IDS: rng.integers(0, bundle.layout.text_vocab, (1, prompt_tokens)),
-                         C.IMAGE_EMBEDS: rng.standard_normal((512, width)).astype(np.float32),
-                         C.IMAGE_POSITIONS: np.arange(10, 522), C.POSITION_IDS: np.arange(prompt_tokens)[None],
+                         C.IMAGE_EMBEDS: rng.standard_normal((n_image, width)).astype(np.float32),
+                         C.IMAGE_POSITIONS: np.arange(10, 10 + n_image), C.POSITION_IDS: np.arange(prompt_tokens)[None],
                          C.BLOCK: np.array([0]), C.ACTION_ROWS: np.array([prompt_tokens - 2, prompt_tokens - 1]),
                          C.TEXT_ROWS: np.array([prompt_tokens - 1]), **empty}
-            s.run(None, feeds)  # warm-up, then the profiled run
+            warm = s.run(None, feeds)  # warm-up, then the profiled run
+            n_image = len(warm[0]) if graph == C.VISION else n_image
             s.run(None, feeds)
             trace = json.loads(Path(s.end_profiling()).read_text())
             runs = [e for e in trace if e.get("cat") == "Session" and e.get("name") == "model_run"]
@@ -264,42 +265,33 @@ print(json.dumps({{"ms": med, "backends": e.phases.backends,
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bundle", nargs="?", type=Path, help="a real-size bundle (default: the cached internvl2-1b int8)")
-    p.add_argument("--runs", type=int, default=5)
-    p.add_argument("--threads", type=int, default=2)
     p.add_argument("--prompt-tokens", type=int, default=548,
                    help="prefill length (the 2-tile planning prompt in Qwen2's tokens, docs/performance.md)")
     p.add_argument("--skip-vision", action="store_true", help="leave out the vision peers (the slowest part of the run)")
     p.add_argument("--skip-openvino-decoder", action="store_true", help="leave out OpenVINO's decoder recipes")
     p.add_argument("--genai", type=Path, action="append", default=[], metavar="GENAI_DIR",
                    help="an onnxruntime-genai builder model of the same decoder weights (repeatable; "
-                        "docs/performance.md, Commands)")
+                        "`linkvla-bench genai --help` says how to build one)")
     p.add_argument("--genai-python", default="python3", help="the python of the venv with onnxruntime-genai")
-    args = p.parse_args()
-    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.threads])
+
+
+def run(args: argparse.Namespace) -> dict:
     if args.bundle is None:
         from linkvla.export.default import ensure_default_bundle
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     bundle = Bundle.open(args.bundle, verify=False)
     if bundle.manifest["quantization"]["recipe"] == "float32":
-        raise SystemExit("bench_peers: give a quantized bundle (its static-int8 vision graph is what is compared)")
+        raise BenchError("give a quantized bundle (its static-int8 vision graph is what is compared)")
     bundle_mb = sum(e["bytes"] for e in bundle.manifest["files"].values()) / 1e6
     decoder = decoder_rows(bundle, args.runs, args.threads, args.prompt_tokens, not args.skip_openvino_decoder)
     if args.genai:
-        decoder.update(genai_rows(args.genai_python, args.genai, args.prompt_tokens))
-    report = {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "threads": args.threads, "cpu": cpu(),
-              "prompt_tokens": args.prompt_tokens,
-              "vision_2_tiles": None if args.skip_vision else vision_rows(bundle, args.runs, args.threads),
-              "decoder": decoder,
-              "op_profile": op_profile(bundle, args.threads, args.prompt_tokens),
-              "frame": {b: frame_in_fresh_process(args.bundle, b, args.runs, args.threads) for b in ("onnxruntime", "openvino")},
-              "this_process_peak_rss_mb": round(peak_rss_mb())}
-    print(json.dumps(report, indent=1))
-    print("\n".join(summary(report)))
-
-
-if __name__ == "__main__":
-    main()
+        decoder.update(genai_rows(args.genai_python, args.genai, args.prompt_tokens, args.threads))
+    return {"bundle": str(args.bundle), "bundle_mb": round(bundle_mb), "prompt_tokens": args.prompt_tokens,
+            "vision_2_tiles": None if args.skip_vision else vision_rows(bundle, args.runs, args.threads),
+            "decoder": decoder,
+            "op_profile": op_profile(bundle, args.threads, args.prompt_tokens),
+            "frame": {b: frame_in_fresh_process(args.bundle, b, args.runs, args.threads) for b in ("onnxruntime", "openvino")},
+            "this_process_peak_rss_mb": round(peak_rss_mb())}

@@ -1,20 +1,18 @@
 """Prefill in one call against causal chunks, on the same bundle in one process, rounds interleaved.
 
-    .venv/bin/python profiles/bench_prefill_chunks.py [BUNDLE] [--chunks 288 256 187] [--rounds 6]
+    linkvla-bench prefill [BUNDLE] [--chunks 288 256 187] [--runs 6]
 
-Default bundle: the cached internvl2-1b int8. Rows (2 pinned cores, 2 threads, medians over the rounds
-after one warm-up round; each round runs every setting once, so a drifting machine slows them alike):
+Default bundle: the cached internvl2-1b int8 (exported once). Rows (medians over --runs rounds after one
+warm-up round; each round runs every setting once, so a drifting machine slows them alike):
   prefill alone   Phases.prefill of the bundle's golden prompt (its image rows spliced in), one call and
                   each --chunks size; with the golden logits' correlation with PyTorch for each
   in the frame    Engine.plan (C2F) with the vision graph on each backend given in --backends, one call
                   against the runtime's default chunk
-Prints a JSON report; docs/performance.md quotes it.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -24,9 +22,13 @@ from linkvla.export.bundle import load_golden
 from linkvla.runtime import Engine
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases
-from linkvla.runtime.profile_run import restrict_cores
 from linkvla.sim.render import road_frame
 
+from .common import Table, progress
+
+NAME = "prefill"
+HELP = "prefill in one call against causal chunks, alone and in the frame"
+RUNS = 6
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
 
 
@@ -40,7 +42,7 @@ def prefill_alone(bundle: Bundle, chunks: list[int | None], rounds: int, threads
     image = ph.encode_image(case["pixel_values"])
     times: dict[int | None, list[float]] = {c: [] for c in chunks}
     r: dict[int | None, float] = {}
-    for i in range(rounds + 1):
+    for i in progress(range(rounds + 1), "prefill: alone"):
         for c in chunks:
             ph.prefill_chunk = c
             t0 = time.perf_counter()
@@ -60,7 +62,7 @@ def in_frame(bundle_dir: Path, backend: str, rounds: int, threads: int) -> dict:
     frame = road_frame(0.002)
     settings = (None, DEFAULT_PREFILL_CHUNK)
     samples: dict[int | None, dict[str, list[float]]] = {c: {} for c in settings}
-    for i in range(rounds + 1):
+    for i in progress(range(rounds + 1), f"prefill: in the frame, {backend}"):
         for c in settings:
             engine.phases.prefill_chunk = c
             plan = engine.plan(frame, **FRAME)
@@ -68,29 +70,33 @@ def in_frame(bundle_dir: Path, backend: str, rounds: int, threads: int) -> dict:
                 for k in ("encode_image", "prefill", "refine", "total"):
                     samples[c].setdefault(k, []).append(plan.timings_ms[k])
     rows = {_label(c): {k: round(statistics.median(v), 1) for k, v in s.items()} for c, s in samples.items()}
-    rows["prefill_ratio"] = round(rows[_label(DEFAULT_PREFILL_CHUNK)]["prefill"] / rows[_label(None)]["prefill"], 3)
     return {"backends": engine.phases.backends, "rows": rows}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("bundle", nargs="?", type=Path, help="a real-size bundle (default: the cached internvl2-1b int8)")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bundle", nargs="?", type=Path, help="a bundle (default: the cached internvl2-1b int8)")
     p.add_argument("--chunks", type=int, nargs="*", default=[DEFAULT_PREFILL_CHUNK, 256, 187])
-    p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--threads", type=int, default=2)
     p.add_argument("--backends", nargs="*", default=["onnxruntime", "openvino"])
-    args = p.parse_args()
-    restrict_cores(args.threads)
+
+
+def run(args: argparse.Namespace) -> dict:
     if args.bundle is None:
         from linkvla.export.default import ensure_default_bundle
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     bundle = Bundle.open(args.bundle, verify=False)
-    report = {"bundle": str(args.bundle), "threads": args.threads, "rounds": args.rounds,
-              "prefill_alone": prefill_alone(bundle, [None, *args.chunks], args.rounds, args.threads),
-              "in_frame": {b: in_frame(args.bundle, b, args.rounds, args.threads) for b in args.backends}}
-    print(json.dumps(report, indent=1))
+    return {"bundle": str(args.bundle),
+            "prefill_alone": prefill_alone(bundle, [None, *args.chunks], args.runs, args.threads),
+            "in_frame": {b: in_frame(args.bundle, b, args.runs, args.threads) for b in args.backends}}
 
 
-if __name__ == "__main__":
-    main()
+def table(results: dict) -> Table:
+    alone = results["prefill_alone"]
+    rows = [(f"prefill alone ({alone['prompt_tokens']} tokens), {name}", r["ms"], r["vs_one_call"], r["golden_min_logit_r"])
+            for name, r in alone["rows"].items()]
+    for backend, f in results["in_frame"].items():
+        one = f["rows"][_label(None)]
+        rows += [(f"in the frame, vision on {backend}, prefill in {name} (total {r['total']:.0f} ms)", r["prefill"],
+                  round(r["prefill"] / one["prefill"], 3), "")
+                 for name, r in f["rows"].items()]
+    return Table(("setting", "ms", "vs one call", "golden logit r (min)"), tuple(rows))

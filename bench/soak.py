@@ -1,14 +1,14 @@
 """Soak: `linkvla-run --zenoh` as a subprocess, fed frames at a fixed rate for a long time, sampled as it runs.
 
-    .venv/bin/python profiles/soak.py                          # the embedded default, 10 Hz, 30 minutes
-    .venv/bin/python profiles/soak.py BUNDLE --rate 0.3 --minutes 10 --vision-backend openvino   # real size
+    linkvla-bench soak                          # the embedded default, 10 Hz, 30 minutes, 180 samples
+    linkvla-bench soak BUNDLE --rate 0.3 --minutes 10 --runs 60 --vision-backend openvino   # real size
 
 The service runs as a user would start it (loopback zenoh, plans also on a python-can virtual bus that
-nobody reads); this process is its client: one JPEG frame every 1/rate s (sequence number and stamp in
-the attachment), a new ego speed every second, a new instruction every 10 s. Every --sample-s seconds it
-samples the service process from /proc (RSS, open file descriptors, threads) and the plans that came back
-(service-side latency_ms, and client-side put-to-plan time). Flat means RSS grows less than 5 % after the
-first minute. Prints a JSON report; with --plot draws docs/figures/soak.png. docs/bridge.md quotes it.
+nobody reads, --threads intra-op threads); this process is its client: one JPEG frame every 1/rate s (sequence
+number and stamp in the attachment), a new ego speed every second, a new instruction every 10 s. --runs times
+over the run it samples the service process from /proc (RSS, open file descriptors, threads) and the plans that
+came back (service-side latency_ms, and client-side put-to-plan time). Flat means RSS grows less than 5 % after
+the first minute. With --plot it draws the samples (docs/figures/soak.png). Needs the bridge extra.
 """
 
 from __future__ import annotations
@@ -26,6 +26,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from .common import Table
+
+NAME = "soak"
+HELP = "the zenoh service fed frames for a long time: memory, fds, threads and latency as it runs"
+RUNS = 180  # samples over the run
 
 FLAT_GROWTH = 0.05
 WARMUP_S = 60.0
@@ -50,7 +56,7 @@ def _pct(values: list[float]) -> dict:
         "max": round(max(values), 2)}
 
 
-def soak(bundle: str | None, rate: float, minutes: float, sample_s: float, vision_backend: str) -> dict:
+def soak(bundle: str | None, rate: float, minutes: float, sample_s: float, vision_backend: str, threads: int) -> dict:
     import zenoh
     from linkvla.bridge import payloads as pl
     from linkvla.sim.render import road_frame
@@ -58,7 +64,7 @@ def soak(bundle: str | None, rate: float, minutes: float, sample_s: float, visio
     port = _free_port()
     cmd = [sys.executable, "-m", "linkvla.runtime.cli", *([bundle] if bundle else []), "--zenoh", "--vehicle-id", "soak",
            "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--can", f"virtual:soak-{os.getpid()}",
-           "--vision-backend", vision_backend, "--deadline-ms", str(max(1000.0, 3000.0 / rate))]
+           "--vision-backend", vision_backend, "--threads", str(threads), "--deadline-ms", str(max(1000.0, 3000.0 / rate))]
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=open(Path(tmp) / "stderr", "w"), text=True, cwd=tmp)
         try:
@@ -154,20 +160,30 @@ def plot(report: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bundle", nargs="?", help="bundle directory (default: the embedded default, as linkvla-run takes it)")
     p.add_argument("--rate", type=float, default=10.0, help="frames per second (default 10)")
-    p.add_argument("--minutes", type=float, default=30.0)
-    p.add_argument("--sample-s", type=float, default=10.0, help="seconds between samples (default 10)")
+    p.add_argument("--minutes", type=float, default=30.0, help="how long (default 30)")
     p.add_argument("--vision-backend", default="onnxruntime", choices=("onnxruntime", "openvino"))
-    p.add_argument("--plot", type=Path, help="write the plot here (e.g. docs/figures/soak.png)")
-    args = p.parse_args()
-    report = soak(args.bundle, args.rate, args.minutes, args.sample_s, args.vision_backend)
+    p.add_argument("--plot", type=Path, help="draw the samples here (e.g. docs/figures/soak.png)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    report = soak(args.bundle, args.rate, args.minutes, args.minutes * 60 / args.runs, args.vision_backend, args.threads)
     if args.plot:
         plot(report, args.plot)
-    print(json.dumps(report, indent=1))
+    return report
 
 
-if __name__ == "__main__":
-    main()
+def table(results: dict) -> Table:
+    s, last = results["summary"], results["samples"][-1]
+    c = s["final_counters"]
+    return Table(("measure", "value"), (
+        ("rate, minutes", f"{results['rate_hz']:g} Hz, {results['minutes']:g} min"),
+        ("RSS after the first minute, at the end (MB)", f"{s['rss_mb_first_minute_end']:.0f}, {s['rss_mb_end']:.0f}"),
+        ("RSS growth after the first minute", f"{100 * s['rss_growth_after_first_minute']:.1f} % ({'flat' if s['flat'] else 'growing'})"),
+        ("open fds, threads (every sample)", f"{s['fds']}, {s['threads']}"),
+        ("put to plan, last window p50 / p99 (ms)", f"{last['put_to_plan_ms'].get('p50', '')} / {last['put_to_plan_ms'].get('p99', '')}"),
+        ("frames in, dropped, malformed", f"{c['frames_in']}, {c['frames_dropped']}, {c['malformed']}"),
+        ("plans out, plan errors, CAN send errors", f"{c['plans_out']}, {c['plan_errors']}, {c['can_send_errors']}"),
+    ))

@@ -1,9 +1,9 @@
 """The training loop's speed on this machine: a step as the loop ran it before 2026-12-16 against the loop
 of now, and the scene pool drawn by one thread against two; rounds interleaved.
 
-    .venv/bin/python profiles/bench_train.py [--steps 30] [--rounds 3] [--scenes 400] [--threads 2] [--against REV]
+    linkvla-bench train [--steps 30] [--runs 3] [--scenes 400] [--threads 2] [--against REV]
 
-Rows (the default recipe's model and batch, 32 sequences; medians over the rounds of each run's median step
+Rows (the default recipe's model and batch, 32 sequences; medians over --runs rounds of each run's median step
 after 3 warm-up steps):
   step, as before      Trainer.train_step in a plain loop: it draws its own batch, glibc's allocator as it is
   + freed memory kept  the same loop after train.allocator.keep_freed_memory()
@@ -12,15 +12,13 @@ after 3 warm-up steps):
   code of REV          with --against: the second row's loop, importing git revision REV's source tree
                        (git archive, laid out by its pyproject's package-dir) instead of the installed one
 Each step row runs in a process of its own (the allocator setting cannot be undone). The pool rows draw
---scenes training scenes with build_pool, workers 1 and --threads. Prints a JSON report;
-docs/performance.md quotes it.
+--scenes training scenes with build_pool, workers 1 and --threads. Needs torch.
 """
 
 from __future__ import annotations
 
 import argparse
 import io
-import json
 import shutil
 import statistics
 import subprocess
@@ -31,8 +29,11 @@ import time
 import tomllib
 from pathlib import Path
 
-from linkvla.export.config import preset
-from linkvla.train.data import build_pool
+from .common import Table, progress
+
+NAME = "train"
+HELP = "the training step and the scene pool's draw on this machine"
+RUNS = 3
 
 # One process per measurement; argv: mode, steps, threads. Prints the median step in ms.
 STEP = """
@@ -89,21 +90,23 @@ def source_tree(rev: str, into: Path) -> Path:
     return tree
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=30)
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--scenes", type=int, default=400)
-    p.add_argument("--threads", type=int, default=2)
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=30, help="timed steps a run (default 30)")
+    p.add_argument("--scenes", type=int, default=400, help="scenes the pool rows draw (default 400)")
     p.add_argument("--against", metavar="REV", help="add a row: the step (freed memory kept) with the code of git "
                    "revision REV, in the same rounds")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> dict:
+    from linkvla.export.config import preset
+    from linkvla.train.data import build_pool
+
     modes = dict(MODES) | ({"against": f"+ freed memory kept, code of {args.against}"} if args.against else {})
     steps: dict[str, list[float]] = {m: [] for m in modes}
     pool: dict[int, list[float]] = {1: [], args.threads: []}
     with tempfile.TemporaryDirectory() as tmp:
         tree = source_tree(args.against, Path(tmp)) if args.against else None
-        for _ in range(args.rounds):
+        for _ in progress(range(args.runs), "train: rounds"):
             for m in modes:
                 steps[m].append(step_ms("kept", args.steps, args.threads, tree) if m == "against"
                                 else step_ms(m, args.steps, args.threads))
@@ -112,15 +115,12 @@ def main(argv: list[str] | None = None) -> int:
                 build_pool(preset("tiny"), range(args.scenes), workers=w)
                 pool[w].append((time.perf_counter() - t0) * 1e3 / args.scenes)
     med = {m: statistics.median(v) for m, v in steps.items()}
-    report = {
-        "step_ms": {modes[m]: round(v, 1) for m, v in med.items()},
-        "step_speedup": {modes[m]: round(med["before"] / v, 2) for m, v in med.items()},
-        "pool_ms_per_scene": {f"{w} worker(s)": round(statistics.median(v), 2) for w, v in pool.items()},
-        "rounds": args.rounds, "steps": args.steps, "threads": args.threads,
-    }
-    print(json.dumps(report, indent=2))
-    return 0
+    return {"step_ms": {modes[m]: round(v, 1) for m, v in med.items()},
+            "pool_ms_per_scene": {f"{w} worker(s)": round(statistics.median(v), 2) for w, v in pool.items()}}
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def table(results: dict) -> Table:
+    before = results["step_ms"][MODES["before"]]
+    rows = [(f"step: {name}", ms, round(before / ms, 2)) for name, ms in results["step_ms"].items()]
+    rows += [(f"pool, a scene: {name}", ms, "") for name, ms in results["pool_ms_per_scene"].items()]
+    return Table(("measure", "ms", "speed-up against the step as before"), tuple(rows))

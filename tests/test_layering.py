@@ -5,6 +5,7 @@
     bridge                    core, runtime
     export (torch)            core, runtime, sim
     train (torch)             core, runtime, sim, export
+    bench                     any package: the benchmarks measure them all (torch imported only where one runs)
     entry points              anything: the modules of [project.scripts] are the only ones that wire packages
 
 No library module imports an entry point, no package imports one above it, the packages form no cycle and
@@ -35,6 +36,7 @@ ALLOWED = {
     "bridge": {"core", "runtime"},
     "export": {"core", "runtime", "sim"},
     "train": {"core", "runtime", "sim", "export"},
+    "bench": {"core", "runtime", "sim", "bridge", "export", "train"},
 }
 TORCH_FREE = ("core", "runtime", "sim", "bridge")
 ENTRY = "entry"  # the entry points' node in the pictures
