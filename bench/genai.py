@@ -22,8 +22,9 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+from linkvla.runtime.report import Table
 
-from .common import BenchError, Table, median_ms, progress
+from .common import BenchError, median_ms, progress
 
 NAME = "genai"
 HELP = "our decoder graphs against onnxruntime-genai's builder models and transformers on the same weights"

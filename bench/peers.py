@@ -38,8 +38,9 @@ from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases, session_options
 from linkvla.runtime.profile_run import peak_rss_mb
+from linkvla.runtime.report import Table
 
-from .common import BenchError, Table, median_ms, progress
+from .common import BenchError, median_ms, progress
 from .genai import native_rows
 
 NAME = "peers"

@@ -15,8 +15,9 @@ import argparse
 import statistics
 
 import numpy as np
+from linkvla.runtime.report import Table
 
-from .common import Table, median_ms, progress
+from .common import median_ms, progress
 
 NAME = "plans"
 HELP = "C2F against AR, and the runtime against PyTorch eager, per phase"

@@ -22,9 +22,10 @@ from linkvla.export.bundle import load_golden
 from linkvla.runtime import Engine
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases
+from linkvla.runtime.report import Table
 from linkvla.sim.render import road_frame
 
-from .common import Table, progress
+from .common import progress
 
 NAME = "prefill"
 HELP = "prefill in one call against causal chunks, alone and in the frame"

@@ -17,7 +17,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .common import BenchError, Table, progress
+from linkvla.runtime.report import Table
+
+from .common import BenchError, progress
 
 NAME = "recipes"
 HELP = "float32, int8 and int4 bundles of one model: latency, size, memory, deviation from PyTorch"

@@ -14,8 +14,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from linkvla.runtime.report import Table
 
-from .common import Table, median_ms, progress
+from .common import median_ms, progress
 
 NAME = "roofline"
 HELP = "GEMM rates (float32, int8) and memory bandwidth of this CPU"

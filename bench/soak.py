@@ -26,8 +26,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
-from .common import Table
+from linkvla.runtime.report import Table
 
 NAME = "soak"
 HELP = "the zenoh service fed frames for a long time: memory, fds, threads and latency as it runs"

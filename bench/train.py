@@ -29,7 +29,9 @@ import time
 import tomllib
 from pathlib import Path
 
-from .common import Table, progress
+from linkvla.runtime.report import Table
+
+from .common import progress
 
 NAME = "train"
 HELP = "the training step and the scene pool's draw on this machine"

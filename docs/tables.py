@@ -11,7 +11,9 @@ A page marks a rendered table with the name of what renders it, and this script 
 
 so a number typed by hand into such a block, or a report changed without its page, shows as a difference. The
 renderers are the closed-loop tables of docs/figures/drive_figures.py ("drive.NAME": NAME_table, one of its
-PAGE_TABLES or NOTEBOOK_TABLES) and linkvla-eval's own table of a committed eval report ("eval.NAME" for docs/reports/eval/NAME.json).
+PAGE_TABLES or NOTEBOOK_TABLES), and the table each tool prints of its own committed report: linkvla-eval's
+("eval.NAME" for docs/reports/eval/NAME.json), linkvla-bench's ("bench.NAME", docs/reports/bench/NAME.json)
+and linkvla-profile's ("profile.NAME", docs/reports/profile/NAME.json).
 """
 
 from __future__ import annotations
@@ -46,12 +48,33 @@ def renderer(name: str) -> Callable[[], str]:
         figures = _drive_figures()
         if f"{what}_table" in (*figures.PAGE_TABLES, *figures.NOTEBOOK_TABLES):
             return getattr(figures, f"{what}_table")
-    elif kind == "eval" and (DOCS / "reports" / "eval" / f"{what}.json").is_file():
-        from linkvla.sim.evaluate import table
-
-        return lambda: table(json.loads((DOCS / "reports" / "eval" / f"{what}.json").read_text())["results"])
+    elif kind in REPORT_TABLES and (path := DOCS / "reports" / kind / f"{what}.json").is_file():
+        return lambda: REPORT_TABLES[kind](json.loads(path.read_text()))
     raise KeyError(f"docs/tables.py: no renderer for table {name!r}; expected drive.NAME (NAME_table among "
-                   "docs/figures/drive_figures.py's PAGE_TABLES and NOTEBOOK_TABLES) or eval.NAME (docs/reports/eval/NAME.json)")
+                   "docs/figures/drive_figures.py's PAGE_TABLES and NOTEBOOK_TABLES), or eval.NAME, bench.NAME or "
+                   "profile.NAME for a report docs/reports/KIND/NAME.json")
+
+
+def _eval_table(report: dict) -> str:
+    from linkvla.sim.evaluate import table
+
+    return table(report["results"])
+
+
+def _bench_table(report: dict) -> str:
+    from linkvla.bench import table
+
+    return table(report)
+
+
+def _profile_table(report: dict) -> str:
+    from linkvla.runtime.profile_run import table
+
+    return table(report).markdown()
+
+
+# the report kinds under docs/reports/ -> the table their tool prints of one
+REPORT_TABLES = {"eval": _eval_table, "bench": _bench_table, "profile": _profile_table}
 
 
 def pages() -> list[Path]:

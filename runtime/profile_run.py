@@ -12,7 +12,8 @@ from linkvla.core.prompt import build_prompt
 from linkvla.core.vocab import N_GOAL_TOKENS
 
 from .engine import Engine
-from .profile_spec import Profile, ProfileError
+from .profile_spec import PHASES, Profile, ProfileError
+from .report import Table, cpu
 
 # What every profiled frame asks for; the throughput estimate counts the tokens of this same prompt.
 FRAME_INPUTS = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
@@ -41,20 +42,6 @@ def operations(manifest: dict, prompt_tokens: int) -> dict[str, float]:
     prefill = prompt_tokens * per_token + 2 * 2 * a * k + lang["layers"] * 4 * prompt_tokens**2 * a / 2
     refine = 30 * per_token + 30 * 2 * a * k + lang["layers"] * 4 * 30 * (prompt_tokens + 30) * a
     return {"encode_image": float(vision), "prefill": float(prefill), "refine": float(refine)}
-
-
-# The instruction sets that decide which int8 / bf16 kernels onnxruntime and OpenVINO can use
-ISA_FLAGS = ("avx2", "avx_vnni", "avx512f", "avx512_vnni", "avx512_bf16", "amx_int8", "amx_bf16")
-
-
-def cpu(info: Path = Path("/proc/cpuinfo")) -> dict:
-    """The CPU a profile ran on: its model name and which of ISA_FLAGS it has (Linux /proc/cpuinfo). Timings
-    from CPUs with different flags are not comparable: without VNNI or AMX, int8 GEMMs and bf16 run slower."""
-    if not info.is_file():
-        return {"model": "unknown (no /proc/cpuinfo)", "flags": []}
-    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in info.read_text().splitlines() if ":" in line)}
-    flags = set(fields.get("flags", "").split())  # the last core's; the cores of one machine share them
-    return {"model": fields.get("model name", "unknown"), "flags": [f for f in ISA_FLAGS if f in flags]}
 
 
 def peak_rss_mb() -> float:
@@ -108,3 +95,14 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
             "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
             "throughput_gops": throughput, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}
+
+
+def table(report: dict) -> Table:
+    """A profile report's rows, as linkvla-profile prints them and docs/tables.py renders them ("profile.NAME"):
+    each phase's percentiles, then the frame's memory against the bundle."""
+    phases = report["phases_ms"]
+    rows = [(phase, phases[phase]["p50"], phases[phase]["p90"], phases[phase]["p99"]) for phase in PHASES if phase in phases]
+    rows.append((f"peak RSS, MB (bundle {report['bundle_mb']:.0f} MB)", report["peak_rss_mb"],
+                 f"{report['peak_rss_mb'] / report['bundle_mb']:.2f}x the bundle", ""))
+    return Table((f"{report['profile']}: {report['prompt_tokens']}-token prompt, vision on {report['backends']['vision']}",
+                  "p50 ms", "p90 ms", "p99 ms"), tuple(rows))

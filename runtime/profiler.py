@@ -26,8 +26,9 @@ from .bundle import BundleError
 from .cache import cached_bundle, default_bundle_dir, shipped_bundle
 from .openvino_vision import BACKENDS
 from .profile_budget import check
-from .profile_run import ISA_FLAGS, run
-from .profile_spec import PHASES, Profile, ProfileError
+from .profile_run import run, table
+from .profile_spec import Profile, ProfileError
+from .report import ISA_FLAGS, header
 
 PROFILE_FRAME_CURVATURE = 0.002  # the road every profile plans on: a gentle right bend
 
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.vision_backend:
             profile = replace(profile, vision_backend=args.vision_backend)
         bundle = args.bundle or (Path(profile.bundle) if profile.bundle else profile_bundle(profile))
-        report = run(profile, bundle, args.frames, args.warmup, road_frame(PROFILE_FRAME_CURVATURE))
+        report = {**header(["linkvla-profile", *(sys.argv[1:] if argv is None else argv)]),
+                  **run(profile, bundle, args.frames, args.warmup, road_frame(PROFILE_FRAME_CURVATURE))}
     except (ProfileError, BundleError) as e:
         print(f"linkvla-profile: {e}", file=sys.stderr)
         return 2
@@ -82,10 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")
     png = write_chart(report, out.with_suffix(".png"))
-    for phase in PHASES:
-        if phase in report["phases_ms"]:
-            s = report["phases_ms"][phase]
-            print(f"  {phase:<14} p50 {s['p50']:9.2f}  p90 {s['p90']:9.2f}  p99 {s['p99']:9.2f} ms")
+    print(table(report).markdown())
     print(f"  cpu {report['cpu']['model']} ({', '.join(report['cpu']['flags']) or 'none of ' + ', '.join(ISA_FLAGS)})")
     print(f"  prompt {report['prompt_tokens']} tokens; peak RSS {report['peak_rss_mb']:.0f} MB (bundle "
           f"{report['bundle_mb']:.0f} MB); throughput GOPS {report['throughput_gops']}")

@@ -1,17 +1,36 @@
-"""What every JSON report the toolkit writes opens with: the command, the date, the git revision and the CPU.
+"""What every JSON report the toolkit writes opens with (the command, the date, the git revision, the CPU and
+the versions of the packages that set its numbers), and the markdown table its rows print as.
 
 A timing or a score means little without the machine and the code it came from (CPUs differ in the int8 and
-bf16 kernels they allow: runtime.profile_run.cpu), and the docs render their tables from committed reports, so
-a report must say how to make it again.
+bf16 kernels they allow: cpu below), and the docs render their tables from committed reports, so
+a report must say how to make it again. A report's table is the same whether printed when it ran or rendered
+from the committed report into a page (docs/tables.py).
 """
 
 from __future__ import annotations
 
 import datetime
+import importlib.metadata
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
-from .profile_run import cpu
+# the packages whose kernels, graphs or draws set a report's numbers; a missing one is reported as such
+VERSIONED = ("numpy", "onnxruntime", "onnx", "openvino", "nncf", "torch", "tokenizers", "onnxruntime-genai", "eclipse-zenoh")
+
+
+# The instruction sets that decide which int8 / bf16 kernels onnxruntime and OpenVINO can use
+ISA_FLAGS = ("avx2", "avx_vnni", "avx512f", "avx512_vnni", "avx512_bf16", "amx_int8", "amx_bf16")
+
+
+def cpu(info: Path = Path("/proc/cpuinfo")) -> dict:
+    """The CPU a profile ran on: its model name and which of ISA_FLAGS it has (Linux /proc/cpuinfo). Timings
+    from CPUs with different flags are not comparable: without VNNI or AMX, int8 GEMMs and bf16 run slower."""
+    if not info.is_file():
+        return {"model": "unknown (no /proc/cpuinfo)", "flags": []}
+    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in info.read_text().splitlines() if ":" in line)}
+    flags = set(fields.get("flags", "").split())  # the last core's; the cores of one machine share them
+    return {"model": fields.get("model name", "unknown"), "flags": [f for f in ISA_FLAGS if f in flags]}
 
 
 def revision(where: Path = Path(__file__).parent) -> str:
@@ -29,6 +48,39 @@ def revision(where: Path = Path(__file__).parent) -> str:
 
 
 def header(command: list[str]) -> dict:
-    """{command, date (UTC, ISO 8601), revision, cpu}: the first keys of a report."""
+    """{command, date (UTC, ISO 8601), revision, cpu, versions}: the first keys of a report."""
     return {"command": list(command), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "revision": revision(), "cpu": cpu()}
+            "revision": revision(), "cpu": cpu(), "versions": versions()}
+
+
+def versions() -> dict[str, str]:
+    """package -> installed version, or 'not installed'."""
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+@dataclass(frozen=True)
+class Table:
+    """A benchmark's rows as printed and as the docs render them."""
+
+    columns: tuple[str, ...]
+    rows: tuple[tuple[object, ...], ...]
+
+    def markdown(self) -> str:
+        lines = ["| " + " | ".join(self.columns) + " |", "|" + "---|" * len(self.columns)]
+        lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in self.rows]
+        return "\n".join(lines)
+
+
+def _cell(v: object) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:,.3g}" if abs(v) < 10 else f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.1f}"
+    return str(v)
+

@@ -5,6 +5,7 @@ so a table cannot leave the check by losing its marker."""
 from __future__ import annotations
 
 import importlib.util
+import os
 from pathlib import Path
 
 import pytest
@@ -55,8 +56,33 @@ def test_a_number_typed_into_a_table_is_found_and_rendered_over(tmp_path, monkey
 def test_a_table_nothing_renders_is_refused_by_name():
     with pytest.raises(KeyError, match="no renderer for table 'drive.nonesuch'"):
         tables.renderer("drive.nonesuch")
-    with pytest.raises(KeyError, match="eval.NAME"):
-        tables.renderer("eval.no-such-report")
+    for kind in ("eval", "bench", "profile"):
+        with pytest.raises(KeyError, match="docs/reports/KIND/NAME.json"):
+            tables.renderer(f"{kind}.no-such-report")
+
+
+@pytest.mark.parametrize("kind", ["bench", "profile"])
+def test_a_tools_report_renders_as_the_tool_printed_it(kind, tmp_path, monkeypatch, capsys):
+    # the tool's own run, its report committed under reports/KIND/: the page's table is what the tool printed
+    out = tmp_path / "reports" / kind / "run.json"
+    out.parent.mkdir(parents=True)
+    if kind == "bench":
+        from linkvla.bench.cli import main
+
+        argv = ["roofline", "--runs", "1", "--gemm", "32", "64", "64", "--copy-mb", "4", "--threads", "1"]
+    else:
+        from linkvla.runtime.profiler import main
+
+        argv = [str(ROOT / "profiles" / "tiny-2core.toml"), "--frames", "2", "--warmup", "1"]
+    cores = os.sched_getaffinity(0)
+    try:
+        main([*argv, "--report", str(out)])
+    finally:
+        os.sched_setaffinity(0, cores)
+    printed = capsys.readouterr().out
+    monkeypatch.setattr(tables, "DOCS", tmp_path)
+    rendered = tables.renderer(f"{kind}.run")()
+    assert rendered.startswith("| ") and f"{rendered}\n" in printed
 
 
 def test_an_empty_block_is_rendered_and_an_unclosed_one_refused_without_touching_the_next(monkeypatch):

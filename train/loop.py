@@ -33,8 +33,7 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
-from linkvla.runtime.profile_run import cpu
-from linkvla.runtime.report import revision
+from linkvla.runtime.report import cpu, revision
 from linkvla.sim.recovery import P_CRAWL
 from linkvla.sim.scene import V_MAX
 from linkvla.sim.seeds import (

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from linkvla.runtime import Engine
 from linkvla.runtime.cache import default_bundle
-from linkvla.runtime.profile_run import cpu
+from linkvla.runtime.report import cpu
 from linkvla.sim.controller import Controller
 from linkvla.sim.render import draw, render
 from linkvla.sim.seeds import held_out

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.metadata
-
-import numpy as np
-import onnxruntime
 from linkvla.bench import common
-from linkvla.bench.common import Table, median_ms, report
+from linkvla.bench.common import median_ms, report
 
 
 def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):
@@ -21,24 +17,6 @@ def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):
 
 def test_the_report_says_how_to_make_it_again():
     r = report("roofline", ["linkvla-bench", "roofline"], {"runs": 3}, {"memory_gb_s": 1.0})
-    assert list(r) == ["command", "date", "revision", "cpu", "bench", "versions", "settings", "results"]
+    assert list(r) == ["command", "date", "revision", "cpu", "versions", "bench", "settings", "results"]
     assert r["command"] == ["linkvla-bench", "roofline"] and r["bench"] == "roofline"
-    assert r["versions"]["numpy"] == np.__version__ and r["versions"]["onnxruntime"] == onnxruntime.__version__
-    assert r["versions"]["onnxruntime-genai"] in ("not installed", _installed("onnxruntime-genai"))
     assert r["settings"] == {"runs": 3} and r["results"] == {"memory_gb_s": 1.0}
-
-
-def _installed(name: str) -> str | None:
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def test_a_table_is_markdown_with_numbers_at_their_precision():
-    t = Table(("measure", "ms", "ratio"), (("prefill", 567.4, 1.6349), ("frame", 3372.0, None), ("x", 0.01234, "n/a")))
-    assert t.markdown() == ("| measure | ms | ratio |\n"
-                            "|---|---|---|\n"
-                            "| prefill | 567.4 | 1.63 |\n"
-                            "| frame | 3,372 |  |\n"
-                            "| x | 0.0123 | n/a |")

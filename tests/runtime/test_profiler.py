@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 from linkvla.runtime.profile_budget import check
-from linkvla.runtime.profile_run import cpu, operations
+from linkvla.runtime.profile_run import operations
 from linkvla.runtime.profile_spec import Profile, ProfileError
+from linkvla.runtime.report import cpu
 
 PROFILES = sorted((Path(__file__).resolve().parents[2] / "profiles").glob("*.toml"))
 
