@@ -13,16 +13,23 @@ so a number typed by hand into such a block, or a report changed without its pag
 renderers are the closed-loop tables of docs/figures/drive_figures.py ("drive.NAME": NAME_table, one of its
 PAGE_TABLES or NOTEBOOK_TABLES), and the table each tool prints of its own committed report: linkvla-eval's
 ("eval.NAME" for docs/reports/eval/NAME.json), linkvla-bench's ("bench.NAME", docs/reports/bench/NAME.json)
-and linkvla-profile's ("profile.NAME", docs/reports/profile/NAME.json).
+and linkvla-profile's ("profile.NAME", docs/reports/profile/NAME.json). A "cli.PROG" block (or "cli.PROG.SUBCOMMAND")
+is that entry point's --help as argparse prints it at 100 columns, so the CLI reference (docs/reference/cli.md)
+is the parsers' own text.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import importlib
 import importlib.util
+import io
 import json
+import os
 import re
 import sys
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -31,6 +38,8 @@ DOCS = Path(__file__).resolve().parent
 # tables after it; an empty body is a table not rendered yet
 BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>(?:(?!<!-- /?table)[^\n]*\n)*?)(<!-- /table -->)")
 OPENING = re.compile(r"<!-- table: [\w.-]+ -->")
+SCRIPTS = tomllib.loads((DOCS.parent / "pyproject.toml").read_text())["project"]["scripts"]  # entry point -> module:main
+HELP_COLUMNS = 100
 
 
 @functools.cache  # one module for every table a run renders, not one per table
@@ -48,11 +57,13 @@ def renderer(name: str) -> Callable[[], str]:
         figures = _drive_figures()
         if f"{what}_table" in (*figures.PAGE_TABLES, *figures.NOTEBOOK_TABLES):
             return getattr(figures, f"{what}_table")
+    elif kind == "cli" and what.partition(".")[0] in SCRIPTS:
+        return lambda: cli_help(what)
     elif kind in REPORT_TABLES and (path := DOCS / "reports" / kind / f"{what}.json").is_file():
         return lambda: REPORT_TABLES[kind](json.loads(path.read_text()))
     raise KeyError(f"docs/tables.py: no renderer for table {name!r}; expected drive.NAME (NAME_table among "
                    "docs/figures/drive_figures.py's PAGE_TABLES and NOTEBOOK_TABLES), or eval.NAME, bench.NAME or "
-                   "profile.NAME for a report docs/reports/KIND/NAME.json")
+                   "profile.NAME for a report docs/reports/KIND/NAME.json, or cli.PROG for an entry point of pyproject.toml")
 
 
 def _eval_table(report: dict) -> str:
@@ -71,6 +82,24 @@ def _profile_table(report: dict) -> str:
     from linkvla.runtime.profile_run import table
 
     return table(report).markdown()
+
+
+def cli_help(what: str) -> str:
+    """`PROG [SUBCOMMAND] --help` of an entry point, in a text block, at a fixed width."""
+    prog, _, sub = what.partition(".")
+    module, _, func = SCRIPTS[prog].partition(":")
+    main = getattr(importlib.import_module(module), func)
+    out, width = io.StringIO(), os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(HELP_COLUMNS)  # argparse wraps to the terminal's width
+    try:
+        with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+            main([sub, "--help"] if sub else ["--help"])
+    finally:
+        if width is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = width
+    return "```text\n" + out.getvalue() + "```"
 
 
 # the report kinds under docs/reports/ -> the table their tool prints of one

@@ -28,7 +28,7 @@ DEMO_MODES = ("lane_change", "stop", "objects")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="linkvla-demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demo-output"), help="where to write the overlay PNGs")
     args = parser.parse_args(argv)
     bundle = default_bundle()

@@ -37,6 +37,11 @@ def test_the_pages_mark_every_table_they_quote():
     assert {f"drive.{n.removesuffix('_table')}" for n in figures.NOTEBOOK_TABLES} <= marked[
         "docs/notebook/2026-12-22-closed-loop-recipes.md"]
     assert "eval.default" in marked["docs/model-card.md"]
+    from linkvla.bench import SUBCOMMANDS
+
+    # the CLI reference shows every entry point's parser and every benchmark's
+    assert {f"cli.{prog}" for prog in tables.SCRIPTS} | {f"cli.linkvla-bench.{s}" for s in SUBCOMMANDS} <= marked[
+        "docs/reference/cli.md"]
 
 
 def test_a_number_typed_into_a_table_is_found_and_rendered_over(tmp_path, monkeypatch):
@@ -51,6 +56,12 @@ def test_a_number_typed_into_a_table_is_found_and_rendered_over(tmp_path, monkey
     assert tables.main([]) == 0
     assert page.read_text() == f"# A page\n\n<!-- table: eval.default -->\n{real}\n<!-- /table -->\n\nprose\n"
     assert tables.main(["--check"]) == 0
+
+
+def test_the_cli_reference_is_the_parsers_help():
+    block = tables.renderer("cli.linkvla-bench.roofline")()
+    assert block.startswith("```text\nusage: linkvla-bench roofline [-h] [--runs RUNS]") and block.endswith("```")
+    assert "--gemm M K N" in block and len(block.splitlines()[1]) <= tables.HELP_COLUMNS  # argparse wrapped it
 
 
 def test_a_table_nothing_renders_is_refused_by_name():
