@@ -22,6 +22,7 @@ from linkvla.bench import SUBCOMMANDS, subcommand
 from linkvla.bench.common import BenchError, report
 from linkvla.runtime.profile_run import restrict_cores
 from linkvla.runtime.profile_spec import ProfileError
+from linkvla.runtime.report import header
 
 # what each extra brings, for the error when a subcommand's package is missing
 EXTRAS = "pip install -e '.[dev]' (torch first, README), or the extras the subcommand's --help names"
@@ -49,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"linkvla-bench {args.bench}: --runs must be at least 1, got {args.runs}", file=sys.stderr)
         return 2
     mod = subcommand(args.bench)
+    head = header(["linkvla-bench", *argv])
     try:
         restrict_cores(args.threads)
         with contextlib.redirect_stdout(sys.stderr):  # what the libraries print is not the table
@@ -63,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = {k: v for k, v in vars(args).items() if k not in ("bench", "report")}
     out = args.report or Path(f"bench-{args.bench}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report(args.bench, ["linkvla-bench", *argv], settings, results), indent=1, default=str) + "\n")
+    out.write_text(json.dumps(report(args.bench, head, settings, results), indent=1, default=str) + "\n")
     print(mod.table(results).markdown())
     print(f"report: {out}")
     return 0

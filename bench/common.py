@@ -15,8 +15,6 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
-from linkvla.runtime.report import header
-
 T = TypeVar("T")
 
 
@@ -43,6 +41,14 @@ def progress(items: Iterable[T], desc: str, total: int | None = None) -> Iterato
     return iter(tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False, dynamic_ncols=True))
 
 
-def report(bench: str, argv: list[str], settings: dict, results: dict) -> dict:
-    """The report of one run: how to make it again (header, settings), then its results."""
-    return {**header(argv), "bench": bench, "settings": settings, "results": results}
+def progress_bar(total: int, desc: str, unit: str = "it"):
+    """A progress bar on stderr to update by hand, for a benchmark that runs for a time rather than a count."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True)
+
+
+def report(bench: str, head: dict, settings: dict, results: dict) -> dict:
+    """The report of one run: how to make it again (runtime.report.header, taken as the run started, so its date
+    and revision are those of the code that ran; the settings), then its results."""
+    return {**head, "bench": bench, "settings": settings, "results": results}

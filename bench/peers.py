@@ -183,6 +183,10 @@ def table(report: dict) -> Table:
                      vision["ours_over_best_openvino_peer"]))
     dec = report["decoder"]
     ours = dec[OURS_DECODER]
+    for name, r in dec.items():  # every form of our decoder, then the peers' best against ours
+        if not name.startswith(("openvino", "onnxruntime-genai")):
+            rows += [(f"{phase[:-3]} ({report['prompt_tokens']}-token prompt): {name}", round(r[phase], 1), "", "")
+                     for phase in ("prefill_ms", "refine_ms", "decode_step_ms")]
     for phase in ("prefill_ms", "refine_ms", "decode_step_ms"):
         for family in ("openvino", "onnxruntime-genai"):
             peers = {n: r[phase] for n, r in dec.items() if n.startswith(family)}
@@ -196,6 +200,9 @@ def table(report: dict) -> Table:
             rows.append((f"whole C2F frame, vision on {backend}", frame["ms"]["total"], "", ""))
             rows.append((f"peak RSS MB, vision on {backend}", frame["peak_rss_mb"], f"bundle {report['bundle_mb']}",
                          round(frame["peak_rss_mb"] / report["bundle_mb"], 2)))
+    for graph, prof in report["op_profile"].items():  # where the time goes, onnxruntime's own profiler
+        rows += [(f"where the time goes: {graph}, {op}", ms, "", f"{ms / prof['total_ms']:.0%} of {prof['total_ms']:,.0f} ms")
+                 for op, ms in prof["top_ms"].items()]
     return Table(("measure", "ours, ms", "best peer, ms", "ours / peer"), tuple(rows))
 
 

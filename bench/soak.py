@@ -28,6 +28,8 @@ import cv2
 import numpy as np
 from linkvla.runtime.report import Table
 
+from .common import progress_bar
+
 NAME = "soak"
 HELP = "the zenoh service fed frames for a long time: memory, fds, threads and latency as it runs"
 RUNS = 180  # samples over the run
@@ -90,6 +92,7 @@ def soak(bundle: str | None, rate: float, minutes: float, sample_s: float, visio
             camera = client.declare_publisher(f"{prefix}/camera", congestion_control=zenoh.CongestionControl.DROP)
             frames = [cv2.imencode(".jpg", road_frame(c))[1].tobytes() for c in np.linspace(-0.004, 0.004, 9)]
             samples, start = [], time.monotonic()
+            bar = progress_bar(round(minutes * 60), "soak", unit="s")
             next_frame = next_sample = start
             seq = 0
             while (now := time.monotonic()) < start + minutes * 60:
@@ -118,7 +121,9 @@ def soak(bundle: str | None, rate: float, minutes: float, sample_s: float, visio
                                     "counters": {k: status[k] for k in ("frames_in", "frames_dropped", "malformed",
                                                                         "plans_out", "plan_errors", "can_send_errors")}})
                     next_sample += sample_s
+                    bar.update(round(now - start) - bar.n)
                 time.sleep(max(0.0, min(next_frame, next_sample) - time.monotonic()))
+            bar.close()
             client.close()
         finally:
             if proc.poll() is None:

@@ -80,6 +80,8 @@ class Table:
 def _cell(v: object) -> str:
     if v is None:
         return ""
+    if isinstance(v, int) and not isinstance(v, bool):
+        return f"{v:,}"
     if isinstance(v, float):
         return f"{v:,.3g}" if abs(v) < 10 else f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.1f}"
     return str(v)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from linkvla.bench import common
 from linkvla.bench.common import median_ms, report
+from linkvla.runtime.report import header
 
 
 def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):
@@ -16,7 +17,7 @@ def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):
 
 
 def test_the_report_says_how_to_make_it_again():
-    r = report("roofline", ["linkvla-bench", "roofline"], {"runs": 3}, {"memory_gb_s": 1.0})
+    r = report("roofline", header(["linkvla-bench", "roofline"]), {"runs": 3}, {"memory_gb_s": 1.0})
     assert list(r) == ["command", "date", "revision", "cpu", "versions", "bench", "settings", "results"]
     assert r["command"] == ["linkvla-bench", "roofline"] and r["bench"] == "roofline"
     assert r["settings"] == {"runs": 3} and r["results"] == {"memory_gb_s": 1.0}

@@ -59,9 +59,10 @@ def test_the_versions_are_the_installed_packages_and_say_which_are_missing():
 
 
 def test_a_table_is_markdown_with_numbers_at_their_precision():
-    t = Table(("measure", "ms", "ratio"), (("prefill", 567.4, 1.6349), ("frame", 3372.0, None), ("x", 0.01234, "n/a")))
+    t = Table(("measure", "ms", "ratio"), (("prefill", 567.4, 1.6349), ("frame", 3372.0, None), ("x", 0.01234, "n/a"), ("rss", 1248, 3)))
     assert t.markdown() == ("| measure | ms | ratio |\n"
                             "|---|---|---|\n"
                             "| prefill | 567.4 | 1.63 |\n"
                             "| frame | 3,372 |  |\n"
-                            "| x | 0.0123 | n/a |")
+                            "| x | 0.0123 | n/a |\n"
+                            "| rss | 1,248 | 3 |")
