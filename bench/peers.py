@@ -276,7 +276,7 @@ print(json.dumps({{"ms": med, "backends": e.phases.backends,
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bundle", nargs="?", type=Path, help="a real-size bundle (default: the cached internvl2-1b int8)")
     p.add_argument("--prompt-tokens", type=int, default=548,
-                   help="prefill length (the 2-tile planning prompt in Qwen2's tokens, docs/performance.md)")
+                   help="prefill length (the 2-tile planning prompt in Qwen2's tokens, docs/notebook/2026-12-17-performance-log.md)")
     p.add_argument("--skip-vision", action="store_true", help="leave out the vision peers (the slowest part of the run)")
     p.add_argument("--skip-openvino-decoder", action="store_true", help="leave out OpenVINO's decoder recipes")
     p.add_argument("--genai", type=Path, action="append", default=[], metavar="GENAI_DIR",

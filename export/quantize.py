@@ -155,7 +155,7 @@ def calibrated_int8_vision(src: Path, dst: Path, tiles: list[np.ndarray]) -> Pat
     pairs: per-channel symmetric int8 weights, per-tensor activations, with SmoothQuant and bias correction
     (its transformer preset). Both engines read that one file: OpenVINO fuses the pairs into int8 AMX GEMMs
     and runs the rest in bf16, faster than its bf16 on the float graph on CPUs with AMX, where quantizing the
-    attention MatMuls as well made it slower than that (docs/performance.md); onnxruntime runs it as fast as
+    attention MatMuls as well made it slower than that (docs/notebook/2026-12-17-performance-log.md); onnxruntime runs it as fast as
     a dynamic int8 graph. src is the unfused export: nncf knows the standard ops, and either
     engine fuses at load.
     """

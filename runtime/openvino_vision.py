@@ -2,7 +2,8 @@
 
 On CPUs with AMX (Xeon 4th generation on) OpenVINO runs the vision encoder of a quantized bundle with its
 linear layers as int8 AMX GEMMs and the rest (attention, norms) in bf16, well ahead of onnxruntime on the
-same cores (docs/performance.md). It reads the bundle's own `vision.onnx`: in a quantized bundle that graph
+same cores (docs/notebook/2026-12-17-performance-log.md). On a CPU without VNNI or native bf16 it computes in
+f32 and runs behind onnxruntime (docs/performance.md). It reads the bundle's own `vision.onnx`: in a quantized bundle that graph
 is static int8 (calibrated QuantizeLinear/DequantizeLinear pairs, export/quantize.py), which OpenVINO fuses
 into int8 kernels; in a float32 bundle OpenVINO computes it in bf16. The decoder graphs stay on
 onnxruntime, whose IOBinding keeps the KV cache in place between calls; the plan and the bundle contract

@@ -97,7 +97,7 @@ BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
 
 MIN_PREFILL_CHUNK = 16
 # A 2-tile real-size prompt (~560 tokens) in two chunks: 0.75-0.86x the time of one call on 2 cores, the golden
-# logits as close to PyTorch (docs/performance.md, "Real size, 2026-12-16 (later)"). Shorter prompts: one call.
+# logits as close to PyTorch (docs/notebook/2026-12-17-performance-log.md, "Real size, 2026-12-16 (later)"). Shorter prompts: one call.
 DEFAULT_PREFILL_CHUNK = 288
 
 
@@ -117,7 +117,7 @@ def chunk_bounds(t: int, chunk: int | None) -> list[int]:
 
     Why chunk: the causal scores of a T-token prompt are T x T per head, half of them masked, and onnxruntime
     computes (and soft-maxes) all of them; c chunks compute about (c + 1) / 2c of that, and each chunk's
-    activations are smaller (docs/performance.md, "Real size, 2026-12-16 (later)")."""
+    activations are smaller (docs/notebook/2026-12-17-performance-log.md, "Real size, 2026-12-16 (later)")."""
     if chunk is None or t <= chunk:
         return [0, t]
     edges = list(range(0, t, chunk)) + [t]
@@ -218,7 +218,7 @@ class Phases:
         if self._openvino is not None:
             return self._openvino(pixels)
         # One tile a run: a tile's attention (1,025 x 1,025 scores per head) is the largest transient of the
-        # frame, and a 2-tile batch holds two; measured the same speed (docs/performance.md).
+        # frame, and a 2-tile batch holds two; measured the same speed (docs/notebook/2026-12-17-performance-log.md).
         session, tiles = self.sessions[C.VISION], np.ascontiguousarray(pixels, np.float32)
         return np.concatenate([session.run([C.IMAGE_EMBEDS], {C.PIXEL_VALUES: tiles[i : i + 1]}, self._release)[0]
                                for i in range(len(tiles))])

@@ -3,7 +3,7 @@
 A step of the tiny model allocates and frees tensors of 10-35 MB many times over: the (Na, K) action
 logits and their gradient, the (B, H, T, T) attention weights. glibc serves an allocation that large with
 a fresh mmap and unmaps it when it is freed, so every step pays again the page faults of touching new
-memory: most of a step's page faults, and a large share of its time (docs/performance.md, "Training on 2
+memory: most of a step's page faults, and a large share of its time (docs/notebook/2026-12-17-performance-log.md, "Training on 2
 cores"). With mmap off and the heap never trimmed, freed memory stays in the process for the next step: the
 peak is what it was, but resident memory no longer falls back between steps.
 
