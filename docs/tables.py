@@ -15,7 +15,8 @@ PAGE_TABLES or NOTEBOOK_TABLES), and the table each tool prints of its own commi
 ("eval.NAME" for docs/reports/eval/NAME.json), linkvla-bench's ("bench.NAME", docs/reports/bench/NAME.json)
 and linkvla-profile's ("profile.NAME", docs/reports/profile/NAME.json). A "cli.PROG" block (or "cli.PROG.SUBCOMMAND")
 is that entry point's --help as argparse prints it at 100 columns, so the CLI reference (docs/reference/cli.md)
-is the parsers' own text.
+is the parsers' own text. A "contract.PRESET" table is core/contract.py's graph table at that preset's
+dimensions, the table every bundle of that preset carries in bundle.json.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>(?:(?!<!-- /?
 OPENING = re.compile(r"<!-- table: [\w.-]+ -->")
 SCRIPTS = tomllib.loads((DOCS.parent / "pyproject.toml").read_text())["project"]["scripts"]  # entry point -> module:main
 HELP_COLUMNS = 100
+PRESETS = ("tiny", "internvl2-1b")  # the presets whose contract tables the reference shows
 
 
 @functools.cache  # one module for every table a run renders, not one per table
@@ -57,13 +59,16 @@ def renderer(name: str) -> Callable[[], str]:
         figures = _drive_figures()
         if f"{what}_table" in (*figures.PAGE_TABLES, *figures.NOTEBOOK_TABLES):
             return getattr(figures, f"{what}_table")
+    elif kind == "contract" and what in PRESETS:
+        return lambda: contract_table(what)
     elif kind == "cli" and what.partition(".")[0] in SCRIPTS:
         return lambda: cli_help(what)
     elif kind in REPORT_TABLES and (path := DOCS / "reports" / kind / f"{what}.json").is_file():
         return lambda: REPORT_TABLES[kind](json.loads(path.read_text()))
     raise KeyError(f"docs/tables.py: no renderer for table {name!r}; expected drive.NAME (NAME_table among "
                    "docs/figures/drive_figures.py's PAGE_TABLES and NOTEBOOK_TABLES), or eval.NAME, bench.NAME or "
-                   "profile.NAME for a report docs/reports/KIND/NAME.json, or cli.PROG for an entry point of pyproject.toml")
+                   "profile.NAME for a report docs/reports/KIND/NAME.json, or cli.PROG for an entry point of pyproject.toml, "
+                   f"or contract.PRESET for one of {PRESETS}")
 
 
 def _eval_table(report: dict) -> str:
@@ -82,6 +87,36 @@ def _profile_table(report: dict) -> str:
     from linkvla.runtime.profile_run import table
 
     return table(report).markdown()
+
+
+def contract_table(preset_name: str) -> str:
+    """The ONNX contract at a preset's dimensions: each graph's inputs and outputs, the KV cache as one row."""
+    from linkvla.export.config import preset
+
+    return contract_markdown(graph_table_of(preset(preset_name)))
+
+
+def contract_markdown(table: dict) -> str:
+    """A graph table (core/contract.py's, or a bundle.json's "graphs") as markdown, the cache as one row."""
+    from linkvla.core.contract import is_cache
+
+    def cell(ios: list[dict]) -> str:
+        plain = [f"`{io['name']}` {io['dtype']} {io['shape']}" for io in ios if not is_cache(io["name"])]
+        cache = [io for io in ios if is_cache(io["name"])]
+        if cache:  # key.0, value.0, key.1, ... : one shape for all
+            kind = cache[0]["name"].split("_")[0]
+            plain.append(f"`{kind}_key.i`, `{kind}_value.i` {cache[0]['dtype']} {cache[0]['shape']} for i < {len(cache) // 2}")
+        return " · ".join(plain).replace("'", "")
+
+    lines = ["| graph | inputs | outputs |", "|---|---|---|"]
+    lines += [f"| {name} | {cell(g['inputs'])} | {cell(g['outputs'])} |" for name, g in table.items()]
+    return "\n".join(lines)
+
+
+def graph_table_of(cfg) -> dict:
+    from linkvla.core.contract import graph_table
+
+    return graph_table(cfg.graph_dims())
 
 
 def cli_help(what: str) -> str:

@@ -5,6 +5,7 @@ so a table cannot leave the check by losing its marker."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 from pathlib import Path
 
@@ -65,6 +66,15 @@ def test_the_cli_reference_is_the_parsers_help():
     block = tables.renderer("cli.linkvla-bench.roofline")()
     assert block.startswith("```text\nusage: linkvla-bench roofline [-h] [--runs RUNS]") and block.endswith("```")
     assert "--gemm M K N" in block and len(block.splitlines()[1]) <= tables.HELP_COLUMNS  # argparse wrapped it
+
+
+def test_the_contract_reference_is_the_table_bundles_carry():
+    # the shipped bundle's bundle.json holds the table export wrote: the page's rendering of the code's table
+    # at the tiny preset must be the same, and the real-size page names every cache tensor of 24 layers
+    manifest = json.loads((ROOT / "core" / "assets" / "default-bundle" / "bundle.json").read_text())
+    assert tables.contract_markdown(manifest["graphs"]) == tables.renderer("contract.tiny")()
+    real = tables.renderer("contract.internvl2-1b")()
+    assert "`past_key.i`, `past_value.i` float32 [1, 2, past, 64] for i < 24" in real and "[1, 157313]" in real
 
 
 def test_a_table_nothing_renders_is_refused_by_name():
