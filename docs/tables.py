@@ -16,7 +16,8 @@ PAGE_TABLES or NOTEBOOK_TABLES), and the table each tool prints of its own commi
 and linkvla-profile's ("profile.NAME", docs/reports/profile/NAME.json). A "cli.PROG" block (or "cli.PROG.SUBCOMMAND")
 is that entry point's --help as argparse prints it at 100 columns, so the CLI reference (docs/reference/cli.md)
 is the parsers' own text. A "contract.PRESET" table is core/contract.py's graph table at that preset's
-dimensions, the table every bundle of that preset carries in bundle.json.
+dimensions, the table every bundle of that preset carries in bundle.json. A "can.NAME" table lists every message
+and signal of bridge/assets/NAME.dbc as cantools reads it, the file the bus encodes and decodes with.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ BLOCK = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>(?:(?!<!-- /?
 OPENING = re.compile(r"<!-- table: [\w.-]+ -->")
 SCRIPTS = tomllib.loads((DOCS.parent / "pyproject.toml").read_text())["project"]["scripts"]  # entry point -> module:main
 HELP_COLUMNS = 100
+DBC_DIR = DOCS.parent / "bridge" / "assets"
 PRESETS = ("tiny", "internvl2-1b")  # the presets whose contract tables the reference shows
 
 
@@ -61,6 +63,8 @@ def renderer(name: str) -> Callable[[], str]:
             return getattr(figures, f"{what}_table")
     elif kind == "contract" and what in PRESETS:
         return lambda: contract_table(what)
+    elif kind == "can" and (DBC_DIR / f"{what}.dbc").is_file():
+        return lambda: can_table(DBC_DIR / f"{what}.dbc")
     elif kind == "cli" and what.partition(".")[0] in SCRIPTS:
         return lambda: cli_help(what)
     elif kind in REPORT_TABLES and (path := DOCS / "reports" / kind / f"{what}.json").is_file():
@@ -117,6 +121,24 @@ def graph_table_of(cfg) -> dict:
     from linkvla.core.contract import graph_table
 
     return graph_table(cfg.graph_dims())
+
+
+def can_table(dbc: Path) -> str:
+    """Every message of a DBC file and each of its signals: bits, type, scale and unit, named values."""
+    import cantools
+
+    lines = ["| message | id | bytes | signal | start bit, length | type | scale, unit | values |",
+             "|---|---|---|---|---|---|---|---|"]
+    for m in cantools.database.load_file(str(dbc)).messages:
+        head = f"`{m.name}`" + (f" (every {m.cycle_time} ms)" if m.cycle_time else "")
+        for i, sig in enumerate(m.signals):
+            order = "Intel" if sig.byte_order == "little_endian" else "Motorola"
+            kind = f"{'signed' if sig.is_signed else 'unsigned'}, {order}"
+            unit = f"{sig.scale:g}" + (f" {sig.unit}" if sig.unit else "")
+            values = ", ".join(f"{k} {v}" for k, v in sig.choices.items()) if sig.choices else ""
+            lines.append(f"| {head if i == 0 else ''} | {f'0x{m.frame_id:03X}' if i == 0 else ''} | "
+                         f"{m.length if i == 0 else ''} | `{sig.name}` | {sig.start}, {sig.length} | {kind} | {unit} | {values} |")
+    return "\n".join(lines)
 
 
 def cli_help(what: str) -> str:

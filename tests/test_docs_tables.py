@@ -38,6 +38,8 @@ def test_the_pages_mark_every_table_they_quote():
     assert {f"drive.{n.removesuffix('_table')}" for n in figures.NOTEBOOK_TABLES} <= marked[
         "docs/notebook/2026-12-22-closed-loop-recipes.md"]
     assert "eval.default" in marked["docs/model-card.md"]
+    # the reference pages are rendered from the code and files they describe
+    assert "can.linkvla" in marked["docs/reference/can.md"] and "contract.internvl2-1b" in marked["docs/export.md"]
     # performance.md quotes a roofline and a profile of each CPU class it names, from reports
     perf = marked["docs/performance.md"]
     assert any(n.startswith("bench.roofline-") for n in perf) and any(n.startswith("profile.internvl2-1b") for n in perf)
