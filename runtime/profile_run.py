@@ -1,4 +1,5 @@
-"""Running a profile: pin the cores, plan the frames, take percentiles, peak memory and achieved throughput."""
+"""Running a profile: pin the cores, plan the frames, take percentiles, peak memory, achieved throughput, and each
+phase against its floor on this CPU (runtime/floors.py)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 from linkvla.core.prompt import build_prompt
-from linkvla.core.vocab import N_GOAL_TOKENS
 
 from .engine import Engine
+from .floors import Roofline, floors, phase_work
 from .profile_spec import PHASES, Profile, ProfileError
 from .report import Table, cpu
 
@@ -26,22 +27,6 @@ def restrict_cores(n: int) -> list[int]:
         raise ProfileError(f"the profile wants {n} cores, this process may use {len(allowed)}")
     os.sched_setaffinity(0, allowed[:n])
     return allowed[:n]
-
-
-def operations(manifest: dict, prompt_tokens: int) -> dict[str, float]:
-    """Multiply-accumulate operations x 2 of the compute-heavy phases, from the model's dimensions."""
-    m = manifest["model"]
-    v, lang = m["vision"], m["language"]
-    tiles = manifest["image"]["tiles_per_frame"]
-    t_vis = 1 + (v["image_size"] // v["patch_size"]) ** 2
-    d, f = v["hidden"], v["mlp"]
-    vision = tiles * v["layers"] * (2 * t_vis * (4 * d * d + 2 * d * f) + 4 * t_vis * t_vis * d)
-    a, kv = lang["hidden"], lang["hidden"] // lang["heads"] * lang["kv_heads"]
-    per_token = lang["layers"] * 2 * (a * a * 2 + 2 * a * kv + 3 * a * lang["intermediate"])
-    k = manifest["layout"]["n_action"] + N_GOAL_TOKENS  # head_action's rows
-    prefill = prompt_tokens * per_token + 2 * 2 * a * k + lang["layers"] * 4 * prompt_tokens**2 * a / 2
-    refine = 30 * per_token + 30 * 2 * a * k + lang["layers"] * 4 * 30 * (prompt_tokens + 30) * a
-    return {"encode_image": float(vision), "prefill": float(prefill), "refine": float(refine)}
 
 
 def peak_rss_mb() -> float:
@@ -63,8 +48,10 @@ def plan_prompt_ids(engine: Engine) -> np.ndarray:
                         instruction=FRAME_INPUTS["instruction"], template=engine.template).ids
 
 
-def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.ndarray) -> dict:
-    """Plan `frame` warmup + frames times under the profile -> the report (JSON-ready)."""
+def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.ndarray,
+        roof: Roofline | str) -> dict:
+    """Plan `frame` warmup + frames times under the profile -> the report (JSON-ready). roof: this CPU's roofline,
+    measured on the profile's cores, or why there is none (the report then has no floors and says why)."""
     cores = restrict_cores(profile.threads)
     engine = Engine.load(bundle_dir, threads=profile.threads, vision_backend=profile.vision_backend,
                          prefill_chunk=profile.prefill_chunk)
@@ -84,8 +71,16 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
              for k, v in samples.items()}
     manifest = engine.bundle.manifest
     prompt_tokens = len(plan_prompt_ids(engine))
-    ops = operations(manifest, prompt_tokens)
-    throughput = {k: round(ops[k] / (stats[k]["p50"] / 1e3) / 1e9, 2) for k in ops if k in stats}
+    work = phase_work(manifest, prompt_tokens, profile.prefill_chunk)
+    throughput = {k: round((w.linear_flops + w.attn_flops) / (stats[k]["p50"] / 1e3) / 1e9, 2)
+                  for k, w in work.items() if k in stats}
+    if isinstance(roof, Roofline):
+        floor = {k: round(v, 3) for k, v in floors(manifest, prompt_tokens, roof, profile.prefill_chunk).items()
+                 if k in stats}
+        against = {"roofline": vars(roof), "floors_ms": floor,
+                   "vs_floor": {k: round(stats[k]["p50"] / v, 3) for k, v in floor.items()}}
+    else:
+        against = {"roofline": None, "floors_ms": {}, "vs_floor": {}, "no_floors": roof}
     bundle_mb = sum(e["bytes"] for e in manifest["files"].values()) / 1e6
     peak_mb = peak_rss_mb()
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
@@ -94,15 +89,17 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
             "prefill_chunk": profile.prefill_chunk, "prompt_tokens": prompt_tokens, "frames": frames, "warmup": warmup,
             "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
-            "throughput_gops": throughput, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}
+            "throughput_gops": throughput, **against, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}
 
 
 def table(report: dict) -> Table:
     """A profile report's rows, as linkvla-profile prints them and docs/tables.py renders them ("profile.NAME"):
     each phase's percentiles, then the frame's memory against the bundle."""
-    phases = report["phases_ms"]
-    rows = [(phase, phases[phase]["p50"], phases[phase]["p90"], phases[phase]["p99"]) for phase in PHASES if phase in phases]
+    phases, floor = report["phases_ms"], report.get("floors_ms", {})
+    rows = [(phase, phases[phase]["p50"], phases[phase]["p90"], phases[phase]["p99"], floor.get(phase),
+             f"{phases[phase]['p50'] / floor[phase]:.2f}x" if phase in floor else None)
+            for phase in PHASES if phase in phases]
     rows.append((f"peak RSS, MB (bundle {report['bundle_mb']:.0f} MB)", report["peak_rss_mb"],
-                 f"{report['peak_rss_mb'] / report['bundle_mb']:.2f}x the bundle", ""))
+                 f"{report['peak_rss_mb'] / report['bundle_mb']:.2f}x the bundle", "", None, None))
     return Table((f"{report['profile']}: {report['prompt_tokens']}-token prompt, vision on {report['backends']['vision']}",
-                  "p50 ms", "p90 ms", "p99 ms"), tuple(rows))
+                  "p50 ms", "p90 ms", "p99 ms", "floor ms", "p50 / floor"), tuple(rows))

@@ -6,6 +6,8 @@
                   prefill_chunk (tokens a prefill call takes at most; 0: the whole prompt in one call; default
                   the runtime's DEFAULT_PREFILL_CHUNK)
     [budget.p50_ms] / [budget.p99_ms]  per phase (PHASES), ms      [budget.memory]  peak_rss_mb, peak_rss_vs_bundle
+    [budget.vs_floor]  per phase (FLOOR_PHASES), the most its p50 may be as a multiple of its floor on the CPU it
+                  runs on (runtime/floors.py): a budget that carries across CPUs, where milliseconds do not
     [service]  deadline_ms (optional): how long `linkvla-run --zenoh --profile` lets a plan stay fresh on CAN
 """
 
@@ -23,6 +25,9 @@ from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
+
+
+FLOOR_PHASES = ("encode_image", "prefill", "refine", "action", "total")  # the phases runtime/floors.py bounds
 
 
 class ProfileError(ValueError):
@@ -51,6 +56,7 @@ class Profile:
     p99_ms: dict[str, float] = field(default_factory=dict)
     peak_rss_mb: float | None = None
     peak_rss_vs_bundle: float | None = None
+    vs_floor: dict[str, float] = field(default_factory=dict)
     service_deadline_ms: float | None = None
     vision_backend: str = "onnxruntime"
     prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK
@@ -74,6 +80,13 @@ class Profile:
                     raise ProfileError(f"{self.name}: budget for unknown phase {phase!r}; phases are {PHASES}")
                 if not (isinstance(ms, (int, float)) and ms > 0):
                     raise ProfileError(f"{self.name}: budget {phase} must be a positive number of ms, got {ms!r}")
+        for phase, ratio in self.vs_floor.items():
+            if phase not in FLOOR_PHASES:
+                raise ProfileError(f"{self.name}: budget.vs_floor for {phase!r}, which has no floor; phases with a "
+                                   f"floor are {FLOOR_PHASES}")
+            if not (isinstance(ratio, (int, float)) and ratio >= 1):
+                raise ProfileError(f"{self.name}: budget.vs_floor {phase} must be a number >= 1 (a multiple of the "
+                                   f"floor, which no run can beat), got {ratio!r}")
         if self.service_deadline_ms is not None and not self.service_deadline_ms > 0:
             raise ProfileError(f"{self.name}: service.deadline_ms must be > 0, got {self.service_deadline_ms!r}")
 
@@ -103,6 +116,7 @@ class Profile:
                        commentary=bool(dep["commentary"]), bundle=dep.get("bundle"),
                        p50_ms=dict(budget.get("p50_ms", {})), p99_ms=dict(budget.get("p99_ms", {})),
                        peak_rss_mb=memory.get("peak_rss_mb"), peak_rss_vs_bundle=memory.get("peak_rss_vs_bundle"),
+                       vs_floor=dict(budget.get("vs_floor", {})),
                        service_deadline_ms=d.get("service", {}).get("deadline_ms"),
                        vision_backend=dep.get("vision_backend", "onnxruntime"),
                        prefill_chunk=_chunk(d["name"], dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)))

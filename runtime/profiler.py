@@ -4,8 +4,9 @@
     linkvla-profile profiles/internvl2-1b-2core.toml --frames 20 --report out/real.json
 
 Restricts the process to `threads` cores (CPU affinity) and onnxruntime to `threads` intra-op threads,
-warms up, plans the frames, and reports p50 / p90 / p99 per phase and end to end, peak RSS, and the
-throughput the compute-heavy phases achieve (operations from the model's dimensions over measured time).
+measures this CPU's roofline on those cores (runtime/roofline.py), warms up, plans the frames, and reports p50 /
+p90 / p99 per phase and end to end, each phase's floor and its p50 as a multiple of it (runtime/floors.py), peak
+RSS, and the throughput the compute-heavy phases achieve.
 Writes a JSON report and, where matplotlib is installed, a PNG chart (per-phase breakdown and latency
 histogram) beside it. The pieces: profile_spec.py (the TOML schema), profile_run.py (the runner),
 profile_budget.py (the budget check), profile_chart.py (the chart).
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from dataclasses import replace
@@ -24,9 +26,10 @@ from linkvla.sim.render import road_frame
 
 from .bundle import BundleError
 from .cache import cached_bundle, default_bundle_dir, shipped_bundle
+from .floors import Roofline
 from .openvino_vision import BACKENDS
 from .profile_budget import check
-from .profile_run import run, table
+from .profile_run import restrict_cores, run, table
 from .profile_spec import Profile, ProfileError
 from .report import ISA_FLAGS, header
 
@@ -45,6 +48,43 @@ def profile_bundle(profile: Profile) -> Path:
     if subprocess.run([sys.executable, "-c", code]).returncode != 0:
         raise BundleError(f"exporting the {profile.model} model for {profile.name} failed (see above)")
     return default_bundle_dir(profile.quantization, profile.model)
+
+
+def measured_roofline(threads: int) -> Roofline | str:
+    """This CPU's roofline, or why it cannot be measured here (said on stderr; the report then has no floors).
+    Measured in a child process pinned to this process's cores, on the same threads: its probe arrays (half a
+    GB) must not count in the profile's peak memory."""
+    code = ("import json, os, sys; from linkvla.runtime.roofline import RooflineError, measure\n"
+            f"os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))})\n"
+            f"try:\n    print(json.dumps(vars(measure({threads}))))\n"
+            "except RooflineError as e:\n    print(json.dumps({'error': str(e)}))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if done.returncode != 0:
+        reason = f"the roofline probe failed: {done.stderr.strip()[-500:]}"
+    else:
+        out = json.loads(done.stdout.strip().splitlines()[-1])
+        if "error" not in out:
+            return Roofline(**out)
+        reason = out["error"]
+    print(f"linkvla-profile: no floors: {reason}", file=sys.stderr)
+    return reason
+
+
+def roofline_from_report(path: Path, here: dict) -> Roofline:
+    """The roofline a `linkvla-bench roofline` report holds, if it was measured on this CPU."""
+    try:
+        r = json.loads(path.read_text())
+        res = r["results"]
+        roof = Roofline(float32_tops=res["gemm_float32_tops"], int8_tops=res["gemm_int8_tops"],
+                        memory_gb_s=res["memory_gb_s"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ProfileError(f"--roofline {path}: not a `linkvla-bench roofline` report ({type(e).__name__}: {e})") from None
+    if r.get("bench") != "roofline":
+        raise ProfileError(f"--roofline {path}: a {r.get('bench')!r} report; give one that `linkvla-bench roofline` wrote")
+    if r.get("cpu") != here:
+        raise ProfileError(f"--roofline {path} was measured on {r.get('cpu')}, this CPU is {here}: a floor from another "
+                           "CPU says nothing here; run `linkvla-bench roofline` on this one")
+    return roof
 
 
 def write_chart(report: dict, path: Path) -> Path | None:
@@ -67,14 +107,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=5, help="plans before measuring (default 5)")
     p.add_argument("--vision-backend", choices=BACKENDS, help="override the profile's deployment.vision_backend")
     p.add_argument("--report", type=Path, help="JSON report path (default profile-<name>.json); the PNG goes beside it")
+    p.add_argument("--roofline", type=Path, metavar="REPORT",
+                   help="take this CPU's roofline from a `linkvla-bench roofline` report instead of measuring it here "
+                        "(a runtime-only install has no onnx to build the probe with)")
     args = p.parse_args(argv)
     try:
         profile = Profile.load(args.profile)
         if args.vision_backend:
             profile = replace(profile, vision_backend=args.vision_backend)
         bundle = args.bundle or (Path(profile.bundle) if profile.bundle else profile_bundle(profile))
-        report = {**header(["linkvla-profile", *(sys.argv[1:] if argv is None else argv)]),
-                  **run(profile, bundle, args.frames, args.warmup, road_frame(PROFILE_FRAME_CURVATURE))}
+        head = header(["linkvla-profile", *(sys.argv[1:] if argv is None else argv)])
+        restrict_cores(profile.threads)  # the roofline on the cores and threads the frames will run on
+        roof = roofline_from_report(args.roofline, head["cpu"]) if args.roofline else measured_roofline(profile.threads)
+        report = {**head, **run(profile, bundle, args.frames, args.warmup, road_frame(PROFILE_FRAME_CURVATURE), roof)}
     except (ProfileError, BundleError) as e:
         print(f"linkvla-profile: {e}", file=sys.stderr)
         return 2

@@ -1,4 +1,4 @@
-"""Shipped profiles validate; linkvla-profile measures, reports and fails by phase."""
+"""Shipped profiles validate; linkvla-profile measures, reports each phase against its floor, and fails by phase."""
 
 import json
 import subprocess
@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 from linkvla.runtime.profile_budget import check
-from linkvla.runtime.profile_run import operations
 from linkvla.runtime.profile_spec import Profile, ProfileError
 from linkvla.runtime.report import cpu
 
@@ -22,7 +21,7 @@ def test_the_required_profiles_ship():
 def test_every_shipped_profile_validates_and_says_where_its_numbers_come_from(path):
     profile = Profile.load(path)
     assert profile.name == path.stem and profile.threads == 2
-    assert profile.p50_ms or profile.p99_ms
+    assert profile.p50_ms or profile.p99_ms or profile.vs_floor
     assert path.read_text().lstrip().startswith("#")  # the comment that sources the budgets
 
 
@@ -34,6 +33,8 @@ def test_every_shipped_profile_validates_and_says_where_its_numbers_come_from(pa
     (lambda t: t + "\n[[broken", "cannot read profile"),
     (lambda t: t.replace("[deployment]", "[deployment]\nprefill_chunk = 8"), "prefill_chunk must be 0"),
     (lambda t: t.replace("[deployment]", "[deployment]\nprefill_chunk = \"all\""), "prefill_chunk must be an integer"),
+    (lambda t: t + "\n[budget.vs_floor]\npreprocess = 2.0\n", "'preprocess', which has no floor"),
+    (lambda t: t + "\n[budget.vs_floor]\naction = 0.9\n", "a number >= 1"),
 ])
 def test_bad_profiles_name_the_field(tmp_path, edit, message):
     bad = tmp_path / "bad.toml"
@@ -64,15 +65,15 @@ def test_check_names_each_exceeded_budget():
                                       "peak RSS 140 MB > 1.3 x bundle (100 MB)"]
 
 
-def test_operation_counts_of_the_real_size_model():
-    manifest = {"model": {"vision": {"image_size": 448, "patch_size": 14, "hidden": 1024, "mlp": 4096, "layers": 24},
-                          "language": {"hidden": 896, "heads": 14, "kv_heads": 2, "layers": 24, "intermediate": 4864}},
-                "image": {"tiles_per_frame": 2}, "layout": {"n_action": 5656}}
-    ops = operations(manifest, prompt_tokens=560)
-    # vision: 2 tiles x 1025 tokens x 2 x 302M weights in the 24 blocks is about 1.24 TOPs, attention adds ~0.2
-    assert 1.3e12 < ops["encode_image"] < 1.6e12
-    # prefill: 560 tokens x 2 x 358M decoder weights = 0.40 TOPs, plus attention
-    assert 0.40e12 < ops["prefill"] < 0.45e12
+def test_check_holds_each_phase_to_its_multiple_of_the_floor():
+    profile = Profile(name="t", threads=2, model="default", quantization="int8", tiles_per_frame=2, plan="c2f",
+                      commentary=False, vs_floor={"action": 1.3, "prefill": 1.3, "total": 1.2})
+    report = {"phases_ms": {"action": {"p50": 54.0}, "prefill": {"p50": 100.0}, "total": {"p50": 130.0}},
+              "floors_ms": {"action": 18.0, "prefill": 80.0, "total": 110.0},
+              "vs_floor": {"action": 3.0, "prefill": 1.25, "total": 1.182}, "peak_rss_mb": 1.0, "bundle_mb": 1.0}
+    assert check(profile, report) == ["action p50 54.00 ms = 3.00x its floor 18.00 ms > budget 1.3x (2.31x over)"]
+    bare = {**report, "floors_ms": {}, "vs_floor": {}, "no_floors": "no onnx here"}
+    assert check(profile, bare)[0] == "action: budgeted against its floor, but this run has no floors (no onnx here)"
 
 
 def test_tiny_profile_runs_and_reports(bundles, tmp_path):
@@ -91,6 +92,10 @@ def test_tiny_profile_runs_and_reports(bundles, tmp_path):
     assert r["frames"] == 50 and len(r["cores"]) == 2
     assert {"p50", "p90", "p99"} == set(r["phases_ms"]["total"]) and r["phases_ms"]["action"]["p50"] > 0
     assert r["throughput_gops"]["prefill"] > 0 and report.with_suffix(".png").stat().st_size > 10_000
+    # the roofline measured first on the same cores, and every floored phase's ratio is its p50 over its floor
+    assert r["roofline"]["int8_tops"] > 0 and set(r["floors_ms"]) == {"encode_image", "prefill", "refine", "action", "total"}
+    assert all(r["vs_floor"][k] == round(r["phases_ms"][k]["p50"] / f, 3) >= 1 for k, f in r["floors_ms"].items())
+    assert r["command"][:2] == ["linkvla-profile", str(PROFILES[-1].parent / "tiny-2core.toml")] and r["versions"]
     # the prompt it planned with, counted: the image tokens, then the text of FRAME_INPUTS in the bundle's tokens
     from linkvla.runtime import Engine
     from linkvla.runtime.profile_run import FRAME_INPUTS
@@ -126,3 +131,37 @@ def test_without_matplotlib_the_chart_is_left_out_saying_so(monkeypatch, tmp_pat
     monkeypatch.delitem(sys.modules, "linkvla.runtime.profile_chart", raising=False)
     assert write_chart({"phases_ms": {}}, tmp_path / "r.png") is None
     assert "no chart" in capsys.readouterr().err and not (tmp_path / "r.png").exists()
+
+
+def test_a_roofline_report_stands_in_for_the_probe_only_on_its_own_cpu(bundles, tmp_path):
+    from linkvla.runtime.profiler import main
+
+    roof = tmp_path / "roofline.json"
+    here = cpu()
+    roof.write_text(json.dumps({"bench": "roofline", "cpu": here, "results": {
+        "gemm_float32_tops": 0.2, "gemm_int8_tops": 0.4, "memory_gb_s": 20.0}}))
+    tiny = str(PROFILES[-1].parent / "tiny-2core.toml")
+    out = tmp_path / "r.json"
+    main([tiny, "--bundle", str(bundles["int8"]), "--frames", "3", "--warmup", "1", "--roofline", str(roof),
+          "--report", str(out)])
+    r = json.loads(out.read_text())
+    assert r["roofline"] == {"float32_tops": 0.2, "int8_tops": 0.4, "memory_gb_s": 20.0}
+    roof.write_text(json.dumps({"bench": "roofline", "cpu": {"model": "Another CPU", "flags": []}, "results": {
+        "gemm_float32_tops": 0.2, "gemm_int8_tops": 0.4, "memory_gb_s": 20.0}}))
+    assert main([tiny, "--bundle", str(bundles["int8"]), "--frames", "1", "--roofline", str(roof)]) == 2
+    roof.write_text(json.dumps({"bench": "plans", "results": {}}))
+    assert main([tiny, "--bundle", str(bundles["int8"]), "--frames", "1", "--roofline", str(roof)]) == 2
+
+
+def test_without_onnx_the_profile_reports_no_floors_and_says_why(monkeypatch, capsys):
+    from linkvla.runtime import profiler
+
+    real_run = subprocess.run
+
+    def child_without_onnx(argv, **kw):  # the probe's child process as a runtime-only install runs it
+        return real_run([argv[0], "-c", "import sys; sys.modules['onnx'] = None\n" + argv[2]], **kw)
+
+    monkeypatch.setattr(profiler.subprocess, "run", child_without_onnx)
+    reason = profiler.measured_roofline(1)
+    assert "needs the 'onnx' package" in reason and "--roofline REPORT" in reason
+    assert "no floors" in capsys.readouterr().err

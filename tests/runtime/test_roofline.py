@@ -1,0 +1,42 @@
+"""The roofline's arithmetic against hand counts (2 M K N operations a GEMM; a copy reads and writes its array), and
+the probe's int8 GEMM computing the same product as float32."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+from linkvla.runtime import roofline
+
+
+def test_rates_are_the_hand_counted_work_over_the_measured_time():
+    every_probe_takes_1_ms = lambda fn, runs: 1.0  # noqa: E731
+    # 2 x 1000 x 1000 x 500 = 1e9 operations in 1 ms: 1 TOP/s; 16 MB copied: 2 x 16 x 2^20 bytes in 1 ms
+    r = roofline.measure(1, gemm=(1000, 1000, 500), copy_mb=16, runs=3, timer=every_probe_takes_1_ms)
+    assert r.float32_tops == 1.0 and r.int8_tops == 1.0
+    assert r.memory_gb_s == pytest.approx(2 * 16 * 2**20 / 1e-3 / 1e9)  # 33.6 GB/s
+
+
+def test_the_int8_gemm_is_onnxruntimes_dynamic_quantization_and_agrees_with_float32(monkeypatch):
+    seen = {}
+
+    class Recording(ort.InferenceSession):
+        def run(self, names, feeds, *a):
+            out = super().run(names, feeds, *a)
+            seen.setdefault(self._model_path, (feeds["x"], out[0]))
+            return out
+
+    monkeypatch.setattr(roofline.ort, "InferenceSession", Recording)
+    roofline.gemm_tops(1, 8, 64, 32, runs=1)
+    (x, y32), (_, y8) = [seen[k] for k in sorted(seen)]  # f32.onnx, q8.onnx
+    w = np.random.default_rng(0).standard_normal((64, 32)).astype(np.float32)  # the probe's weights, drawn first
+    np.testing.assert_allclose(y32, x @ w, rtol=1e-4, atol=1e-4)
+    assert np.corrcoef(y8.ravel(), (x @ w).ravel())[0, 1] > 0.999
+
+
+def test_without_onnx_the_error_says_what_to_install_or_pass(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnx", None)
+    with pytest.raises(roofline.RooflineError, match=r"needs the 'onnx' package .* --roofline REPORT"):
+        roofline.gemm_tops(1, 8, 8, 8, runs=1)
