@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -181,13 +182,17 @@ def run(args: argparse.Namespace) -> dict:
 
 def table(results: dict) -> Table:
     s, last = results["summary"], results["samples"][-1]
+    windows = [x["put_to_plan_ms"] for x in results["samples"] if x["put_to_plan_ms"]]
+    p50s, p99s = [w["p50"] for w in windows], [w["p99"] for w in windows]
     c = s["final_counters"]
     return Table(("measure", "value"), (
         ("rate, minutes", f"{results['rate_hz']:g} Hz, {results['minutes']:g} min"),
         ("RSS after the first minute, at the end (MB)", f"{s['rss_mb_first_minute_end']:.0f}, {s['rss_mb_end']:.0f}"),
         ("RSS growth after the first minute", f"{100 * s['rss_growth_after_first_minute']:.1f} % ({'flat' if s['flat'] else 'growing'})"),
         ("open fds, threads (every sample)", f"{s['fds']}, {s['threads']}"),
+        ("put to plan: the windows' median p50, the worst window's p99 (ms)",
+         f"{statistics.median(p50s):.1f}, {max(p99s):.1f}" if p50s else "no plans"),
         ("put to plan, last window p50 / p99 (ms)", f"{last['put_to_plan_ms'].get('p50', '')} / {last['put_to_plan_ms'].get('p99', '')}"),
-        ("frames in, dropped, malformed", f"{c['frames_in']}, {c['frames_dropped']}, {c['malformed']}"),
-        ("plans out, plan errors, CAN send errors", f"{c['plans_out']}, {c['plan_errors']}, {c['can_send_errors']}"),
+        ("frames in, dropped, malformed", f"{c['frames_in']:,}, {c['frames_dropped']:,}, {c['malformed']:,}"),
+        ("plans out, plan errors, CAN send errors", f"{c['plans_out']:,}, {c['plan_errors']:,}, {c['can_send_errors']:,}"),
     ))
