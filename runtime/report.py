@@ -34,14 +34,16 @@ def cpu(info: Path = Path("/proc/cpuinfo")) -> dict:
 
 
 def revision(where: Path = Path(__file__).parent) -> str:
-    """The short git revision of the checkout `where` lies in, with "-dirty" where tracked files differ from it
-    (the report then came from code no commit holds), or why there is none (an installed wheel)."""
+    """The short git revision of the checkout `where` lies in, with "-dirty" where tracked files outside docs/
+    differ from it (the report then came from code no commit holds), or why there is none (an installed wheel)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
                              cwd=where)
         if out.returncode != 0:
             return "unknown (not a git checkout)"
-        changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], capture_output=True, timeout=30, cwd=where)
+        # docs/ left out: the reports a run writes are tracked there, and pages change nothing a report measures
+        changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ":/", ":(exclude,top)docs"], capture_output=True,
+                                 timeout=30, cwd=where)
     except (OSError, subprocess.TimeoutExpired) as e:
         return f"unknown ({type(e).__name__})"
     return out.stdout.strip() + ("-dirty" if changed.returncode == 1 else "")

@@ -23,8 +23,8 @@ def test_the_header_names_the_command_date_revision_and_cpu():
     git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT)
     if git.returncode:
         pytest.skip(f"the tests run outside a git checkout: {git.stderr.strip()}")
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
-                           cwd=ROOT).stdout.strip()
+    dirty = [line for line in subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                             text=True, cwd=ROOT).stdout.splitlines() if not line[3:].startswith("docs/")]
     assert h["revision"] == git.stdout.strip() + ("-dirty" if dirty else "")
 
 
@@ -40,6 +40,13 @@ def test_a_change_to_a_tracked_file_marks_the_revision_dirty(tmp_path):
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
     (tmp_path / "untracked.txt").write_text("not the code of any commit, nor of this one\n")
     assert revision(tmp_path) == head
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "report.json").write_text("{}\n")
+    git("add", "docs/report.json")
+    git("commit", "-q", "-m", "a report")
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    (tmp_path / "docs" / "report.json").write_text('{"a report": "written by a run"}\n')
+    assert revision(tmp_path) == head  # a report a run writes into docs/ is not code
     (tmp_path / "a.txt").write_text("two\n")
     assert revision(tmp_path) == f"{head}-dirty"
 
