@@ -31,6 +31,7 @@ from .openvino_vision import BACKENDS
 from .overlay import draw
 from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
 from .preprocess import InputError
+from .profile_spec import Profile, ProfileError
 from .sources import FrameIn, frames
 
 FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; the service (--zenoh) refuses them
@@ -109,14 +110,30 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-topic", default=None, metavar="TOPIC",
                    help="--replay: the camera topic, CompressedImage or Image (default: the recording's one camera topic)")
     p.add_argument("--overlay", type=Path, help="write overlay PNGs into this directory")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
-    p.add_argument("--vision-backend", choices=BACKENDS, default="onnxruntime",
-                   help="run the vision graph on onnxruntime (default) or openvino (pip install 'linkvla-edge[openvino]')")
-    p.add_argument("--prefill-chunk", type=_prefill_chunk, default=DEFAULT_PREFILL_CHUNK, metavar="TOKENS",
+    # the deployment's settings: each flag as given, else the --profile's (linkvla-profile --tune writes one), else
+    # the runtime's default (deployment() below)
+    p.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads (default: the --profile's, else 2)")
+    p.add_argument("--vision-backend", choices=BACKENDS, default=None,
+                   help="run the vision graph on onnxruntime or openvino (pip install 'linkvla-edge[openvino]'; "
+                        "default: the --profile's, else onnxruntime)")
+    p.add_argument("--prefill-chunk", type=_prefill_chunk, default=argparse.SUPPRESS, metavar="TOKENS",
                    help=f"prefill a longer prompt in causal chunks of at most this many tokens, 0 for one call "
-                        f"(default {DEFAULT_PREFILL_CHUNK}; faster at real size, docs/runtime.md)")
+                        f"(default: the --profile's, else {DEFAULT_PREFILL_CHUNK}; faster at real size, docs/runtime.md)")
     add_service_args(p)
     return p
+
+
+def deployment(args: argparse.Namespace) -> tuple[int, str, int | None]:
+    """(threads, vision backend, prefill chunk): each flag as given, else the --profile's, else the runtime's
+    default. ProfileError for a profile that does not load."""
+    profile = Profile.load(args.profile) if getattr(args, "profile", None) is not None else None
+    threads = args.threads if args.threads is not None else profile.threads if profile else 2
+    backend = args.vision_backend or (profile.vision_backend if profile else "onnxruntime")
+    if hasattr(args, "prefill_chunk"):
+        chunk = args.prefill_chunk
+    else:
+        chunk = profile.prefill_chunk if profile else DEFAULT_PREFILL_CHUNK
+    return threads, backend, chunk
 
 
 def _rate(text: str) -> float | str:
@@ -181,10 +198,11 @@ def main(argv: list[str] | None = None) -> int:
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
+        threads, vision_backend, prefill_chunk = deployment(args)
         # default_bundle() hands back a bundle it has just verified: hash its files only once
-        engine = Engine.load(args.bundle or default_bundle(), threads=args.threads, vision_backend=args.vision_backend,
-                             prefill_chunk=args.prefill_chunk, verify=args.bundle is not None)
-    except BundleError as e:
+        engine = Engine.load(args.bundle or default_bundle(), threads=threads, vision_backend=vision_backend,
+                             prefill_chunk=prefill_chunk, verify=args.bundle is not None)
+    except (BundleError, ProfileError) as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
     if service is not None:

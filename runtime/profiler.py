@@ -32,6 +32,7 @@ from .profile_budget import check
 from .profile_run import restrict_cores, run, table
 from .profile_spec import Profile, ProfileError
 from .report import ISA_FLAGS, header
+from .tune import profile_toml, tune, tuned_profile
 
 PROFILE_FRAME_CURVATURE = 0.002  # the road every profile plans on: a gentle right bend
 
@@ -48,6 +49,22 @@ def profile_bundle(profile: Profile) -> Path:
     if subprocess.run([sys.executable, "-c", code]).returncode != 0:
         raise BundleError(f"exporting the {profile.model} model for {profile.name} failed (see above)")
     return default_bundle_dir(profile.quantization, profile.model)
+
+
+def tune_profile(args: argparse.Namespace, profile: Profile, bundle: Path) -> int:
+    """--tune: the search of runtime/tune.py on the profile's cores, its trials printed, the winner written."""
+    if args.output is None:
+        raise ProfileError("--tune writes the tuned profile to -o TUNED_TOML; give that path")
+    restrict_cores(profile.threads)
+    tuning = tune(profile, bundle, road_frame(PROFILE_FRAME_CURVATURE), frames=args.frames or 5)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(profile_toml(tuned_profile(profile, tuning), tuning, args.profile))
+    for t in tuning.trials:
+        print(f"  {t.settings():<64} p50 {t.p50_ms:10.2f} ms  p99 {t.p99_ms:10.2f} ms" + ("  <- fastest" if t == tuning.best else ""))
+    for why in tuning.left_out:
+        print(f"linkvla-profile: not tried: {why}", file=sys.stderr)
+    print(f"tuned profile: {args.output} (linkvla-run --profile {args.output} runs with it)")
+    return 0
 
 
 def measured_roofline(threads: int) -> Roofline | str:
@@ -103,10 +120,14 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     p.add_argument("profile", type=Path, help="a profiles/*.toml file")
     p.add_argument("--bundle", type=Path, help="bundle to profile (default: the profile's bundle or model)")
-    p.add_argument("--frames", type=int, default=100, help="plans to measure (default 100)")
+    p.add_argument("--frames", type=int, default=None, help="plans to measure (default 100; with --tune, 5 a candidate)")
     p.add_argument("--warmup", type=int, default=5, help="plans before measuring (default 5)")
     p.add_argument("--vision-backend", choices=BACKENDS, help="override the profile's deployment.vision_backend")
     p.add_argument("--report", type=Path, help="JSON report path (default profile-<name>.json); the PNG goes beside it")
+    p.add_argument("--tune", action="store_true",
+                   help="try the profile's threads, vision backends and prefill chunks on this CPU instead, and write "
+                        "the fastest as a profile to -o (runtime/tune.py)")
+    p.add_argument("-o", "--output", type=Path, metavar="TUNED_TOML", help="with --tune: where to write the tuned profile")
     p.add_argument("--roofline", type=Path, metavar="REPORT",
                    help="take this CPU's roofline from a `linkvla-bench roofline` report instead of measuring it here "
                         "(a runtime-only install has no onnx to build the probe with)")
@@ -116,10 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.vision_backend:
             profile = replace(profile, vision_backend=args.vision_backend)
         bundle = args.bundle or (Path(profile.bundle) if profile.bundle else profile_bundle(profile))
+        if args.tune:
+            return tune_profile(args, profile, bundle)
         head = header(["linkvla-profile", *(sys.argv[1:] if argv is None else argv)])
         restrict_cores(profile.threads)  # the roofline on the cores and threads the frames will run on
         roof = roofline_from_report(args.roofline, head["cpu"]) if args.roofline else measured_roofline(profile.threads)
-        report = {**head, **run(profile, bundle, args.frames, args.warmup, road_frame(PROFILE_FRAME_CURVATURE), roof)}
+        report = {**head, **run(profile, bundle, args.frames or 100, args.warmup, road_frame(PROFILE_FRAME_CURVATURE), roof)}
     except (ProfileError, BundleError) as e:
         print(f"linkvla-profile: {e}", file=sys.stderr)
         return 2

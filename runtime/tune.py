@@ -1,0 +1,139 @@
+"""`linkvla-profile --tune PROFILE -o TUNED.toml`: try a deployment's settings on this CPU and keep the fastest.
+
+Which vision backend, prefill chunk and thread count is fastest depends on the CPU: OpenVINO's vision was 0.4x
+onnxruntime's time on an AMX Xeon and 1.6x it on an AVX2-only EPYC, and chunked prefill saved a quarter of the
+prefill on one and 6 % on the other (docs/performance.md). So the search runs on the user's machine:
+
+    knob          candidates                                                   tried
+    threads       1 .. the profile's threads (never more cores than it gives)  first, the other knobs as given
+    vision        onnxruntime, and OpenVINO where it is installed               then, at the best threads
+    prefill       one call, and chunks of 288, 256 and 192 tokens where the     last, at the best of both
+                  prompt is longer than a chunk
+
+one knob at a time, each candidate planning `frames` frames after a warm-up in this process, ranked by p50 of the
+whole frame. The tuned profile is the given one with the winning settings, its budgets unchanged, a [measured]
+table of the winner's p50 and p99 (which `linkvla-drive --latency` reads), and every candidate's numbers in
+its comments. `linkvla-run --profile TUNED.toml` and the service then run with its settings.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.util
+import statistics
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .engine import Engine
+from .phases import DEFAULT_PREFILL_CHUNK
+from .profile_run import FRAME_INPUTS, plan_prompt_ids
+from .profile_spec import Profile
+from .report import cpu, revision
+
+CHUNKS = (None, DEFAULT_PREFILL_CHUNK, 256, 192)  # None: the whole prompt in one call
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One candidate's settings and what it measured."""
+
+    threads: int
+    vision_backend: str
+    prefill_chunk: int | None
+    p50_ms: float
+    p99_ms: float
+
+    def settings(self) -> str:
+        chunk = "one call" if self.prefill_chunk is None else f"{self.prefill_chunk}-token chunks"
+        return f"threads {self.threads}, vision on {self.vision_backend}, prefill in {chunk}"
+
+
+@dataclass(frozen=True)
+class Tuning:
+    trials: tuple[Trial, ...]
+    best: Trial
+    left_out: tuple[str, ...]  # what could not be tried here, and why
+
+
+def measure(profile: Profile, bundle: Path, frame: np.ndarray, frames: int, threads: int, vision_backend: str,
+            prefill_chunk: int | None) -> Trial:
+    engine = Engine.load(bundle, threads=threads, vision_backend=vision_backend, prefill_chunk=prefill_chunk)
+    totals = [engine.plan(frame, **FRAME_INPUTS, plan=profile.plan, cot=profile.commentary).timings_ms["total"]
+              for _ in range(frames + 1)][1:]  # the first plan warms the sessions up
+    return Trial(threads, vision_backend, prefill_chunk, round(statistics.median(totals), 2),
+                 round(float(np.percentile(totals, 99)), 2))
+
+
+def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> Tuning:
+    """The search of the module docstring, on this process's cores (pinned by the caller)."""
+    left_out = []
+    backends = ["onnxruntime"]
+    if importlib.util.find_spec("openvino") is not None:
+        backends.append("openvino")
+    else:
+        left_out.append("the OpenVINO vision backend: openvino is not installed (pip install 'linkvla-edge[openvino]')")
+    prompt_tokens = len(plan_prompt_ids(Engine.load(bundle, threads=1)))
+    chunks = [c for c in CHUNKS if c is None or c < prompt_tokens]
+    if len(chunks) == 1:
+        left_out.append(f"prefill chunks: the {prompt_tokens}-token prompt is shorter than every chunk tried")
+    trials: list[Trial] = []
+
+    def best_of(candidates: list[dict]) -> Trial:
+        found = []
+        for c in candidates:
+            done = next((t for t in trials if (t.threads, t.vision_backend, t.prefill_chunk)
+                         == (c["threads"], c["vision_backend"], c["prefill_chunk"])), None)
+            if done is None:
+                done = measure(profile, bundle, frame, frames, **c)
+                trials.append(done)
+            found.append(done)
+        return min(found, key=lambda t: t.p50_ms)
+
+    given = profile.prefill_chunk  # a chunk no shorter than the prompt is one call: the same setting, named once
+    now = {"threads": profile.threads, "vision_backend": profile.vision_backend,
+           "prefill_chunk": given if given is not None and given < prompt_tokens else None}
+    if now["vision_backend"] not in backends:
+        now["vision_backend"] = "onnxruntime"
+    best = best_of([{**now, "threads": n} for n in range(1, profile.threads + 1)])
+    best = best_of([{**now, "threads": best.threads, "vision_backend": b} for b in backends])
+    best = best_of([{"threads": best.threads, "vision_backend": best.vision_backend, "prefill_chunk": c}
+                    for c in dict.fromkeys([*chunks, now["prefill_chunk"]])])
+    return Tuning(tuple(trials), best, tuple(left_out))
+
+
+def tuned_profile(profile: Profile, tuning: Tuning) -> Profile:
+    b = tuning.best
+    return replace(profile, name=f"{profile.name}-tuned", threads=b.threads, vision_backend=b.vision_backend,
+                   prefill_chunk=b.prefill_chunk)
+
+
+def profile_toml(profile: Profile, tuning: Tuning, source: Path) -> str:
+    """The tuned profile as TOML, with what was measured in its comments."""
+    c = cpu()
+    lines = [f"# Tuned by `linkvla-profile --tune {source}` on {c['model']} ({', '.join(c['flags']) or 'none of the ISA flags'}),",
+             f"# {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, revision {revision()}: "
+             "the settings below are the fastest of these",
+             "# (whole-frame ms, one knob at a time; runtime/tune.py):"]
+    lines += [f"#   {t.settings():<64} p50 {t.p50_ms:>10.2f}  p99 {t.p99_ms:>10.2f}" for t in tuning.trials]
+    lines += [f"# Not tried: {why}" for why in tuning.left_out]
+    lines += ["# The budgets are the source profile's.", f'name = "{profile.name}"', "", "[deployment]",
+              f"threads = {profile.threads}", f'model = "{profile.model}"', f'quantization = "{profile.quantization}"',
+              f"tiles_per_frame = {profile.tiles_per_frame}", f'plan = "{profile.plan}"',
+              f"commentary = {str(profile.commentary).lower()}", f'vision_backend = "{profile.vision_backend}"',
+              f"prefill_chunk = {profile.prefill_chunk or 0}"]
+    if profile.bundle:
+        lines.append(f'bundle = "{profile.bundle}"')
+    for table, values in (("budget.p50_ms", profile.p50_ms), ("budget.p99_ms", profile.p99_ms),
+                          ("budget.vs_floor", profile.vs_floor)):
+        if values:
+            lines += ["", f"[{table}]", *(f"{k} = {float(v)!r}" for k, v in values.items())]
+    memory = {"peak_rss_mb": profile.peak_rss_mb, "peak_rss_vs_bundle": profile.peak_rss_vs_bundle}
+    if any(v is not None for v in memory.values()):
+        lines += ["", "[budget.memory]", *(f"{k} = {float(v)!r}" for k, v in memory.items() if v is not None)]
+    if profile.service_deadline_ms is not None:
+        lines += ["", "[service]", f"deadline_ms = {float(profile.service_deadline_ms)!r}"]
+    lines += ["", "# what the tuned settings measured, for linkvla-drive --latency", "[measured]",
+              f"total_p50_ms = {tuning.best.p50_ms!r}", f"total_p99_ms = {tuning.best.p99_ms!r}", ""]
+    return "\n".join(lines)
