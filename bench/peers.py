@@ -148,6 +148,7 @@ def _decoder_phases(bundle: Bundle, mode: str, chunk: int | None, runs: int, thr
             "decode_step_ms": median_ms(lambda: ph.decode_step(5, len(ids), cache), runs)}
 
 
+OPS_SHOWN = 5  # operator types a graph's rows show; the report keeps the top 8
 OURS_DECODER = f"ours: onnxruntime unified, prefill in {DEFAULT_PREFILL_CHUNK}-token chunks"
 
 
@@ -202,7 +203,7 @@ def table(report: dict) -> Table:
                          round(frame["peak_rss_mb"] / report["bundle_mb"], 2)))
     for graph, prof in report["op_profile"].items():  # where the time goes, onnxruntime's own profiler
         rows += [(f"where the time goes: {graph}, {op}", ms, "", f"{ms / prof['total_ms']:.0%} of {prof['total_ms']:,.0f} ms")
-                 for op, ms in prof["top_ms"].items()]
+                 for op, ms in list(prof["top_ms"].items())[:OPS_SHOWN]]
     return Table(("measure", "ours, ms", "best peer, ms", "ours / peer"), tuple(rows))
 
 
