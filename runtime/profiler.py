@@ -53,8 +53,6 @@ def profile_bundle(profile: Profile) -> Path:
 
 def tune_profile(args: argparse.Namespace, profile: Profile, bundle: Path) -> int:
     """--tune: the search of runtime/tune.py on the profile's cores, its trials printed, the winner written."""
-    if args.output is None:
-        raise ProfileError("--tune writes the tuned profile to -o TUNED_TOML; give that path")
     restrict_cores(profile.threads)
     tuning = tune(profile, bundle, road_frame(PROFILE_FRAME_CURVATURE), frames=args.frames or 5)
     args.output.parent.mkdir(parents=True, exist_ok=True)
@@ -133,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(a runtime-only install has no onnx to build the probe with)")
     args = p.parse_args(argv)
     try:
+        if args.tune and args.output is None:  # before a bundle that may take minutes to export
+            raise ProfileError("--tune writes the tuned profile to -o TUNED_TOML; give that path")
         profile = Profile.load(args.profile)
         if args.vision_backend:
             profile = replace(profile, vision_backend=args.vision_backend)
