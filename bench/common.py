@@ -1,18 +1,16 @@
-"""What every benchmark shares: how it times, what its report holds, and how its rows print.
+"""What every benchmark shares: what its report holds, its progress bars and its errors.
 
 A benchmark's numbers mean little without the machine, the code and the library versions they came from, and
-these machines drift within an hour: so a benchmark times with medians after a warm-up, interleaves what it
-compares, and writes a report that says how to make it again (runtime/report.py's header, plus the versions of
+these machines drift within an hour: so a benchmark times with medians after a warm-up (runtime.roofline's
+median_ms, the profiler's too), interleaves what it compares, and writes a report that says how to make it again (runtime/report.py's header, plus the versions of
 the packages that set the speed). Its rows (runtime.report.Table) are what `linkvla-bench` prints and what
 docs/tables.py renders into the docs from the committed report, one markdown table for both.
 """
 
 from __future__ import annotations
 
-import statistics
 import sys
-import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -20,18 +18,6 @@ T = TypeVar("T")
 
 class BenchError(RuntimeError):
     """A benchmark cannot run as asked; the message says what it expected and what to do."""
-
-
-def median_ms(fn: Callable[[], object], runs: int, warmup: int = 2) -> float:
-    """The median wall time of fn() over `runs` calls after `warmup` calls, in milliseconds."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
 
 
 def progress(items: Iterable[T], desc: str, total: int | None = None) -> Iterator[T]:

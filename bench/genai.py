@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 from linkvla.runtime.report import Table
+from linkvla.runtime.roofline import median_ms
 
-from .common import BenchError, median_ms, progress
+from .common import BenchError, progress
 
 NAME = "genai"
 HELP = "our decoder graphs against onnxruntime-genai's builder models and transformers on the same weights"

@@ -21,8 +21,7 @@ import numpy as np
 from linkvla.core import contract as C
 from linkvla.runtime.openvino_vision import compile_cpu
 from linkvla.runtime.phases import decoder_feeds
-
-from .common import median_ms
+from linkvla.runtime.roofline import median_ms
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,9 @@ from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases, session_options
 from linkvla.runtime.profile_run import peak_rss_mb
 from linkvla.runtime.report import Table
+from linkvla.runtime.roofline import median_ms
 
-from .common import BenchError, median_ms, progress
+from .common import BenchError, progress
 from .genai import native_rows
 
 NAME = "peers"
@@ -255,7 +256,7 @@ def frame_in_fresh_process(bundle_dir: Path, backend: str, runs: int, threads: i
     """Engine.plan in a child process, so that each backend's peak RSS is its own."""
     code = f"""
 import json, os, statistics
-from linkvla.runtime.profile_run import cpu, peak_rss_mb
+from linkvla.runtime.profile_run import peak_rss_mb
 os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:{threads}])
 from linkvla.runtime import Engine
 from linkvla.sim.render import road_frame

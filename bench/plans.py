@@ -16,8 +16,9 @@ import statistics
 
 import numpy as np
 from linkvla.runtime.report import Table
+from linkvla.runtime.roofline import median_ms
 
-from .common import median_ms, progress
+from .common import progress
 
 NAME = "plans"
 HELP = "C2F against AR, and the runtime against PyTorch eager, per phase"

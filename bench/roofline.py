@@ -15,8 +15,6 @@ import argparse
 from linkvla.runtime import roofline as rl
 from linkvla.runtime.report import Table
 
-from .common import median_ms
-
 NAME = "roofline"
 HELP = "GEMM rates (float32, int8) and memory bandwidth of this CPU"
 RUNS = 20
@@ -29,8 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
-    roof = rl.measure(args.threads, tuple(args.gemm), args.copy_mb, args.runs,
-                      timer=lambda fn, runs: median_ms(fn, runs=runs))
+    roof = rl.measure(args.threads, tuple(args.gemm), args.copy_mb, args.runs)
     return {"gemm_float32_tops": round(roof.float32_tops, 3), "gemm_int8_tops": round(roof.int8_tops, 3),
             "int8_over_float32": round(roof.int8_tops / roof.float32_tops, 2), "memory_gb_s": round(roof.memory_gb_s, 1)}
 

@@ -29,7 +29,9 @@ class RooflineError(RuntimeError):
     """The roofline cannot be measured here; the message says what to install or pass instead."""
 
 
-def _median_ms(fn: Callable[[], object], runs: int, warmup: int = 2) -> float:
+def median_ms(fn: Callable[[], object], runs: int, warmup: int = 2) -> float:
+    """The median wall time of fn() over `runs` calls after `warmup` calls, in milliseconds (every benchmark's
+    timing: linkvla-bench imports it from here)."""
     for _ in range(warmup):
         fn()
     times = []
@@ -41,7 +43,7 @@ def _median_ms(fn: Callable[[], object], runs: int, warmup: int = 2) -> float:
 
 
 def gemm_tops(threads: int, m: int, k: int, n: int, runs: int,
-              timer: Callable[[Callable[[], object], int], float] = _median_ms) -> dict[str, float]:
+              timer: Callable[[Callable[[], object], int], float] = median_ms) -> dict[str, float]:
     """{float32, int8}: tera-operations a second (2 M K N per product) of onnxruntime's CPU provider."""
     try:
         import onnx
@@ -70,7 +72,7 @@ def gemm_tops(threads: int, m: int, k: int, n: int, runs: int,
     return out
 
 
-def memory_gb_s(megabytes: int, runs: int, timer: Callable[[Callable[[], object], int], float] = _median_ms) -> float:
+def memory_gb_s(megabytes: int, runs: int, timer: Callable[[Callable[[], object], int], float] = median_ms) -> float:
     a = np.ones(megabytes * 2**20 // 4, np.float32)
     b = np.empty_like(a)
     ms = timer(lambda: np.copyto(b, a), max(3, runs // 2))
@@ -78,7 +80,7 @@ def memory_gb_s(megabytes: int, runs: int, timer: Callable[[Callable[[], object]
 
 
 def measure(threads: int, gemm: tuple[int, int, int] = GEMM, copy_mb: int = 256, runs: int = 20,
-            timer: Callable[[Callable[[], object], int], float] = _median_ms) -> Roofline:
+            timer: Callable[[Callable[[], object], int], float] = median_ms) -> Roofline:
     """The roofline of this process's cores, on `threads` intra-op threads."""
     tops = gemm_tops(threads, *gemm, runs, timer)
     return Roofline(float32_tops=tops["float32"], int8_tops=tops["int8"], memory_gb_s=memory_gb_s(copy_mb, runs, timer))

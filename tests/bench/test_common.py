@@ -1,19 +1,9 @@
-"""What every benchmark shares: its timing, its report's envelope, its table."""
+"""What every benchmark shares: its report's envelope."""
 
 from __future__ import annotations
 
-from linkvla.bench import common
-from linkvla.bench.common import median_ms, report
+from linkvla.bench.common import report
 from linkvla.runtime.report import header
-
-
-def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):
-    # a clock that advances 1, 2, ... 9 ms a call: two warm-up calls are not timed, then 3, 5 and 4 ms
-    ticks = iter([0, 3, 3, 8, 8, 12])
-    monkeypatch.setattr(common.time, "perf_counter", lambda: next(ticks) / 1e3)
-    calls = []
-    assert median_ms(lambda: calls.append(1), runs=3, warmup=2) == 4.0
-    assert len(calls) == 5
 
 
 def test_the_report_says_how_to_make_it_again():

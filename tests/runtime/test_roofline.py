@@ -9,6 +9,15 @@ import pytest
 from linkvla.runtime import roofline
 
 
+def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):
+    # a clock that advances 1, 2, ... 9 ms a call: two warm-up calls are not timed, then 3, 5 and 4 ms
+    ticks = iter([0, 3, 3, 8, 8, 12])
+    monkeypatch.setattr(roofline.time, "perf_counter", lambda: next(ticks) / 1e3)
+    calls = []
+    assert roofline.median_ms(lambda: calls.append(1), runs=3, warmup=2) == 4.0
+    assert len(calls) == 5
+
+
 def test_rates_are_the_hand_counted_work_over_the_measured_time():
     every_probe_takes_1_ms = lambda fn, runs: 1.0  # noqa: E731
     # 2 x 1000 x 1000 x 500 = 1e9 operations in 1 ms: 1 TOP/s; 16 MB copied: 2 x 16 x 2^20 bytes in 1 ms
