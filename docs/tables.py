@@ -95,9 +95,10 @@ def _profile_table(report: dict) -> str:
 
 def contract_table(preset_name: str) -> str:
     """The ONNX contract at a preset's dimensions: each graph's inputs and outputs, the KV cache as one row."""
+    from linkvla.core.contract import graph_table
     from linkvla.export.config import preset
 
-    return contract_markdown(graph_table_of(preset(preset_name)))
+    return contract_markdown(graph_table(preset(preset_name).graph_dims()))
 
 
 def contract_markdown(table: dict) -> str:
@@ -115,12 +116,6 @@ def contract_markdown(table: dict) -> str:
     lines = ["| graph | inputs | outputs |", "|---|---|---|"]
     lines += [f"| {name} | {cell(g['inputs'])} | {cell(g['outputs'])} |" for name, g in table.items()]
     return "\n".join(lines)
-
-
-def graph_table_of(cfg) -> dict:
-    from linkvla.core.contract import graph_table
-
-    return graph_table(cfg.graph_dims())
 
 
 def can_table(dbc: Path) -> str:

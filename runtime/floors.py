@@ -121,11 +121,10 @@ def floor_ms(work: Work, roof: Roofline, quantized: bool) -> float:
     return 1e3 * max(compute_s, work.bytes / (roof.memory_gb_s * 1e9))
 
 
-def floors(manifest: dict, prompt_tokens: int, roof: Roofline, prefill_chunk: int | None) -> dict[str, float]:
-    """phase -> floor ms for the phases a C2F frame profiles: encode_image, prefill, refine; action is the
-    refinement's (interpolation and token decoding are numpy, far below it); total is their sum."""
-    quantized = manifest["quantization"]["recipe"] != "float32"
-    work = phase_work(manifest, prompt_tokens, prefill_chunk)
+def floors(work: dict[str, Work], roof: Roofline, quantized: bool) -> dict[str, float]:
+    """phase -> floor ms for the phases a C2F frame profiles, from phase_work's counts: encode_image, prefill,
+    refine; action is the refinement's (interpolation and token decoding are numpy, far below it); total is their
+    sum. quantized: the bundle's recipe is not float32."""
     out = {k: floor_ms(work[k], roof, quantized) for k in ("encode_image", "prefill", "refine", "decode_step")}
     out["action"] = out["refine"]
     out["total"] = out["encode_image"] + out["prefill"] + out["action"]

@@ -75,8 +75,8 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     throughput = {k: round((w.linear_flops + w.attn_flops) / (stats[k]["p50"] / 1e3) / 1e9, 2)
                   for k, w in work.items() if k in stats}
     if isinstance(roof, Roofline):
-        floor = {k: round(v, 3) for k, v in floors(manifest, prompt_tokens, roof, profile.prefill_chunk).items()
-                 if k in stats}
+        quantized = manifest["quantization"]["recipe"] != "float32"
+        floor = {k: round(v, 3) for k, v in floors(work, roof, quantized).items() if k in stats}
         against = {"roofline": vars(roof), "floors_ms": floor,
                    "vs_floor": {k: round(stats[k]["p50"] / v, 3) for k, v in floor.items()}}
     else:

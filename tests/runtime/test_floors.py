@@ -79,5 +79,5 @@ def test_a_floor_is_the_slower_of_compute_and_memory():
     assert floor_ms(Work(1e12, 1e11, 1e9), roof, quantized=True) == pytest.approx(700.0)
     assert floor_ms(Work(1e12, 1e11, 1e9), roof, quantized=False) == pytest.approx(2200.0)  # all at float32's rate
     assert floor_ms(Work(1e9, 0.0, 1e10), roof, quantized=True) == pytest.approx(1000.0)  # bound by memory
-    f = floors(TINY, 80, roof, 288)
+    f = floors(phase_work(TINY, 80, 288), roof, quantized=True)
     assert f["action"] == f["refine"] and f["total"] == pytest.approx(f["encode_image"] + f["prefill"] + f["refine"])
