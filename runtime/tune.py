@@ -44,6 +44,7 @@ class Trial:
     prefill_chunk: int | None
     p50_ms: float
     p99_ms: float
+    prompt_tokens: int  # the profiled prompt's, which decides whether a chunk splits it
 
     def settings(self) -> str:
         chunk = "one call" if self.prefill_chunk is None else f"{self.prefill_chunk}-token chunks"
@@ -62,8 +63,11 @@ def measure(profile: Profile, bundle: Path, frame: np.ndarray, frames: int, thre
     engine = Engine.load(bundle, threads=threads, vision_backend=vision_backend, prefill_chunk=prefill_chunk)
     totals = [engine.plan(frame, **FRAME_INPUTS, plan=profile.plan, cot=profile.commentary).timings_ms["total"]
               for _ in range(frames + 1)][1:]  # the first plan warms the sessions up
-    return Trial(threads, vision_backend, prefill_chunk, round(statistics.median(totals), 2),
-                 round(float(np.percentile(totals, 99)), 2))
+    prompt_tokens = len(plan_prompt_ids(engine))
+    # a chunk no shorter than the prompt is one call: the same setting, recorded as that
+    chunk = prefill_chunk if prefill_chunk is not None and prefill_chunk < prompt_tokens else None
+    return Trial(threads, vision_backend, chunk, round(statistics.median(totals), 2),
+                 round(float(np.percentile(totals, 99)), 2), prompt_tokens)
 
 
 def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> Tuning:
@@ -74,10 +78,6 @@ def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> 
         backends.append("openvino")
     else:
         left_out.append("the OpenVINO vision backend: openvino is not installed (pip install 'linkvla-edge[openvino]')")
-    prompt_tokens = len(plan_prompt_ids(Engine.load(bundle, threads=1)))
-    chunks = [c for c in CHUNKS if c is None or c < prompt_tokens]
-    if len(chunks) == 1:
-        left_out.append(f"prefill chunks: the {prompt_tokens}-token prompt is shorter than every chunk tried")
     trials: list[Trial] = []
 
     def best_of(candidates: list[dict]) -> Trial:
@@ -91,15 +91,17 @@ def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> 
             found.append(done)
         return min(found, key=lambda t: t.p50_ms)
 
-    given = profile.prefill_chunk  # a chunk no shorter than the prompt is one call: the same setting, named once
-    now = {"threads": profile.threads, "vision_backend": profile.vision_backend,
-           "prefill_chunk": given if given is not None and given < prompt_tokens else None}
-    if now["vision_backend"] not in backends:
-        now["vision_backend"] = "onnxruntime"
-    best = best_of([{**now, "threads": n} for n in range(1, profile.threads + 1)])
-    best = best_of([{**now, "threads": best.threads, "vision_backend": b} for b in backends])
+    backend = profile.vision_backend if profile.vision_backend in backends else "onnxruntime"
+    best = best_of([{"threads": n, "vision_backend": backend, "prefill_chunk": profile.prefill_chunk}
+                    for n in range(1, profile.threads + 1)])
+    # from here on the chunk as the trials recorded it: one call where the profile's does not split the prompt
+    best = best_of([{"threads": best.threads, "vision_backend": b, "prefill_chunk": best.prefill_chunk} for b in backends])
+    prompt_tokens = best.prompt_tokens
+    chunks = [c for c in CHUNKS if c is None or c < prompt_tokens]
+    if len(chunks) == 1:
+        left_out.append(f"prefill chunks: the {prompt_tokens}-token prompt is shorter than every chunk tried")
     best = best_of([{"threads": best.threads, "vision_backend": best.vision_backend, "prefill_chunk": c}
-                    for c in dict.fromkeys([*chunks, now["prefill_chunk"]])])
+                    for c in dict.fromkeys([*chunks, best.prefill_chunk])])
     return Tuning(tuple(trials), best, tuple(left_out))
 
 
