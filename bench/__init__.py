@@ -14,6 +14,7 @@ SUBCOMMANDS = {
     "roofline": "linkvla.bench.roofline",
     "plans": "linkvla.bench.plans",
     "prefill": "linkvla.bench.prefill",
+    "pools": "linkvla.bench.pools",
     "peers": "linkvla.bench.peers",
     "genai": "linkvla.bench.genai",
     "recipes": "linkvla.bench.recipes",

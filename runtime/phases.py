@@ -49,22 +49,35 @@ def decoder_feeds(ids, positions, *, block: bool, action_rows, text_rows, width:
     }
 
 
-def session_options(threads: int) -> ort.SessionOptions:
-    """One pool of `threads` per session, not spinning.
+# How a session's pool waits for work (session_options): (session.intra_op.allow_spinning,
+# session.force_spinning_stop); `linkvla-bench pools` times each
+SPIN = {"during-run": ("1", "1"), "never": ("0", "0")}
 
-    Four sessions share two cores; a pool that spins after its graph finishes takes the core the next
-    phase needs (tiny default, median C2F plan: 15.4 ms spinning, 4.5 ms not). onnxruntime's process-wide
-    pool is faster still (3.5 ms) but, once created, forces every other session in the process onto it,
-    including a user's own models, so it is not what a library should switch on (docs/runtime.md).
+
+def session_options(threads: int, spin: str = "during-run") -> ort.SessionOptions:
+    """One pool of `threads` per session, spinning during a run and stopped when the run returns (spin, one of
+    SPIN: "never" blocks a worker between operators as well).
+
+    Spinning lets a worker take the next operator without being woken, which counts where a run is many short
+    operators (a real-size decode step is about 1,100). A pool that went on spinning after its run would take
+    the cores the next phase's session needs (tiny default, C2F plan, 2026-12-12: 15.4 ms so, 4.5 ms not
+    spinning); session.force_spinning_stop ends the spin as the run returns. `linkvla-bench pools` measures
+    both settings (docs/runtime.md). onnxruntime's process-wide pool is faster still but, once created, forces
+    every other session in the process onto it, including a user's own models, so it is not what a library
+    should switch on.
     """
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
+    if spin not in SPIN:
+        raise ValueError(f"spin must be one of {sorted(SPIN)}, got {spin!r}")
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1  # each graph is a chain: no inter-op parallelism to exploit
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    allow, stop = SPIN[spin]
+    so.add_session_config_entry("session.intra_op.allow_spinning", allow)
+    so.add_session_config_entry("session.force_spinning_stop", stop)
     return so
 
 
@@ -135,9 +148,10 @@ DECODER_MODES = {"unified": (C.DECODER,), "split": (C.PREFILL, C.REFINE, C.DECOD
 
 class Phases:
     def __init__(self, bundle: Bundle, threads: int = 2, decoder: str = "unified", vision: str = "onnxruntime",
-                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK):
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = "during-run"):
         """decoder: a DECODER_MODES key; vision: the backend of the vision graph, one of BACKENDS;
-        prefill_chunk: run a longer prompt as causal chunks of at most this many tokens (None: one call)."""
+        prefill_chunk: run a longer prompt as causal chunks of at most this many tokens (None: one call);
+        spin: how the onnxruntime sessions' pools wait for work, a SPIN key (session_options)."""
         if prefill_chunk is not None and prefill_chunk < MIN_PREFILL_CHUNK:
             raise ValueError(f"prefill_chunk must be >= {MIN_PREFILL_CHUNK} tokens or None, got {prefill_chunk}")
         self.prefill_chunk = prefill_chunk
@@ -155,7 +169,7 @@ class Phases:
         if missing:
             raise BundleError(f"{bundle.path} has no {missing} graph (written by an older linkvla-export); "
                               "re-export the model with this toolkit's linkvla-export")
-        so = session_options(threads)
+        so = session_options(threads, spin)
         self.sessions = {name: ort.InferenceSession(str(bundle.graph_file(name)), so, providers=["CPUExecutionProvider"])
                          for name in graphs}
         table = {name: bundle.graph_io(name) for name in graphs}

@@ -58,6 +58,12 @@ def test_prefill_in_chunks_keeps_the_golden_logits(capsys, tmp_path):
     assert all(row["golden_min_logit_r"] > 0.99 for row in rows.values())  # against PyTorch's logits
 
 
+def test_pools_plan_the_same_tokens_either_way(capsys, tmp_path):
+    r = bench(capsys, tmp_path, "pools", "--runs", "1", "--steps", "2")["results"]
+    assert set(r["rows"]) == {"during-run", "never"} and r["same_tokens"] is True
+    assert r["rows"]["never"]["decode_step_ms_vs_never"] == 1.0 and r["rows"]["during-run"]["c2f_plan_ms"] > 0
+
+
 def test_peers_agree_with_float32_vision(capsys, tmp_path):
     r = bench(capsys, tmp_path, "peers", str(DEFAULT_BUNDLE_DIR), "--runs", "1", "--prompt-tokens", "60")["results"]
     vision = r["vision_2_tiles"]["rows"]

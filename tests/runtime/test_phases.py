@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from linkvla.runtime import Engine, build_prompt
 from linkvla.runtime.bundle import Bundle
-from linkvla.runtime.phases import MIN_PREFILL_CHUNK, Phases, chunk_bounds
+from linkvla.runtime.phases import MIN_PREFILL_CHUNK, Phases, chunk_bounds, session_options
 from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.render import road_frame
 
@@ -26,6 +26,15 @@ def test_chunk_bounds_by_hand(t, chunk, edges):
 def test_a_chunk_shorter_than_the_minimum_is_refused(bundles):
     with pytest.raises(ValueError, match=f">= {MIN_PREFILL_CHUNK} tokens or None"):
         Phases(Bundle.open(bundles["float32"]), prefill_chunk=8)
+
+
+def test_a_spinning_pool_stops_when_its_run_returns():
+    # a pool left spinning after its run takes the cores from the next phase's session (session_options)
+    so = session_options(2)
+    assert so.get_session_config_entry("session.intra_op.allow_spinning") == "1"
+    assert so.get_session_config_entry("session.force_spinning_stop") == "1"
+    with pytest.raises(ValueError, match="spin must be one of"):
+        session_options(2, spin="always")
 
 
 @pytest.fixture(scope="module")
