@@ -38,3 +38,16 @@ def report(bench: str, head: dict, settings: dict, results: dict) -> dict:
     """The report of one run: how to make it again (runtime.report.header, taken as the run started, so its date
     and revision are those of the code that ran; the settings), then its results."""
     return {**head, "bench": bench, "settings": settings, "results": results}
+
+
+def kernel_ms(trace: list[dict], run: int) -> dict[str, float]:
+    """Kernel milliseconds per operator type in the `run`-th model run (in time order) of an onnxruntime
+    session's profile (`SessionOptions.enable_profiling`), the graph as onnxruntime optimised it."""
+    runs = sorted((e for e in trace if e.get("cat") == "Session" and e.get("name") == "model_run"), key=lambda e: e["ts"])
+    lo, hi = runs[run]["ts"], runs[run]["ts"] + runs[run]["dur"]
+    by_op: dict[str, float] = {}
+    for e in trace:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time") and lo <= e["ts"] <= hi:
+            op = e["args"]["op_name"]
+            by_op[op] = by_op.get(op, 0.0) + e["dur"] / 1e3
+    return by_op

@@ -41,7 +41,7 @@ from linkvla.runtime.profile_run import peak_rss_mb
 from linkvla.runtime.report import Table
 from linkvla.runtime.roofline import median_ms
 
-from .common import BenchError, progress
+from .common import BenchError, kernel_ms, progress
 from .genai import native_rows
 
 NAME = "peers"
@@ -210,13 +210,7 @@ def table(report: dict) -> Table:
 
 def _by_op(trace: list[dict], run: int, top: int) -> dict:
     """Kernel milliseconds per operator type in the `run`-th model run of a session's profile -> total and top."""
-    runs = sorted((e for e in trace if e.get("cat") == "Session" and e.get("name") == "model_run"), key=lambda e: e["ts"])
-    lo, hi = runs[run]["ts"], runs[run]["ts"] + runs[run]["dur"]
-    by_op: dict[str, float] = {}
-    for e in trace:
-        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time") and lo <= e["ts"] <= hi:
-            op = e["args"]["op_name"]
-            by_op[op] = by_op.get(op, 0.0) + e["dur"] / 1e3
+    by_op = kernel_ms(trace, run)
     return {"total_ms": round(sum(by_op.values()), 1),
             "top_ms": {k: round(v, 1) for k, v in sorted(by_op.items(), key=lambda kv: -kv[1])[:top]}}
 
