@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "plans": "linkvla.bench.plans",
     "prefill": "linkvla.bench.prefill",
     "pools": "linkvla.bench.pools",
+    "decode": "linkvla.bench.decode",
     "peers": "linkvla.bench.peers",
     "genai": "linkvla.bench.genai",
     "recipes": "linkvla.bench.recipes",

@@ -64,6 +64,23 @@ def test_pools_plan_the_same_tokens_either_way(capsys, tmp_path):
     assert r["rows"]["never"]["decode_step_ms_vs_never"] == 1.0 and r["rows"]["during-run"]["c2f_plan_ms"] > 0
 
 
+def test_decode_holds_each_cache_length_against_its_floor(capsys, tmp_path):
+    r = bench(capsys, tmp_path, "decode", str(DEFAULT_BUNDLE_DIR), "--runs", "1", "--steps", "2", "--cache", "120", "1", "40")
+    r = r["results"]
+    assert list(r["steps"]) == ["1", "40", "120"]  # sorted
+    floors = [s["floor_ms"] for s in r["steps"].values()]
+    assert 0 < floors[0] < floors[1] < floors[2]  # a longer cache is more bytes to read
+    assert all(s["vs_floor"] == round(s["ms"] / s["floor_ms"], 2) for s in r["steps"].values())
+    assert r["fit"]["floor_per_1000_tokens_ms"] > 0 and r["growth"]
+    grown = [g["long_ms"] - g["short_ms"] for g in r["growth"].values()]
+    assert grown == sorted(grown, reverse=True)
+
+
+def test_decode_needs_two_cache_lengths(capsys, tmp_path):
+    assert main(["decode", str(DEFAULT_BUNDLE_DIR), "--cache", "40", "40", "--report", str(tmp_path / "r.json")]) == 2
+    assert "at least two different lengths" in capsys.readouterr().err
+
+
 def test_peers_agree_with_float32_vision(capsys, tmp_path):
     r = bench(capsys, tmp_path, "peers", str(DEFAULT_BUNDLE_DIR), "--runs", "1", "--prompt-tokens", "60")["results"]
     vision = r["vision_2_tiles"]["rows"]

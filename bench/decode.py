@@ -1,0 +1,143 @@
+"""A decode step against the length of the cache it reads: its floor, and what costs per cached token.
+
+    linkvla-bench decode [BUNDLE] [--cache 1 548 1100 2200] [--runs 20]
+
+Default bundle: the cached internvl2-1b int8. For each cache length P, Phases.decode_step on a cache of random
+keys and values (a step's time does not depend on them): --runs steps a round, after one warm-up round, the
+lengths interleaved in every round so that a drifting machine slows them alike. Each length's median is held
+against its floor (runtime/floors.py's decode_step work at this CPU's roofline, measured in this process).
+Then:
+  fit      ms = weights part + P x per-token part, least squares over the lengths, beside the floor's same two
+           parts: the step's weights and the cache's bytes a token, each at the measured bandwidth
+  growth   onnxruntime's own profiler over one step at the shortest and at the longest cache: the operator types
+           whose kernel time grows most between the two, which is where a cached token's cost goes
+Commentary, the AR plan and --explain run one such step a token, on a cache that grows by one each step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+from linkvla.core import contract as C
+from linkvla.runtime import roofline as rl
+from linkvla.runtime.bundle import Bundle
+from linkvla.runtime.floors import floor_ms, phase_work
+from linkvla.runtime.phases import Phases, decoder_feeds, session_options
+from linkvla.runtime.report import Table
+
+from .common import BenchError, kernel_ms, progress
+
+NAME = "decode"
+HELP = "a decode step against its cache's length: floor, fit and the operators that grow with the cache"
+RUNS = 20
+GROWTH_SHOWN = 5
+TOKEN = 5  # any id: the step's work does not depend on it
+
+
+def _random_cache(ph: Phases, p: int, rng: np.random.Generator) -> tuple[list[np.ndarray], list[ort.OrtValue]]:
+    """A cache of p tokens -> (the arrays, which must outlive the OrtValues over them; the OrtValues)."""
+    arrays = [rng.standard_normal((1, ph.kv_heads, p, ph.head_dim)).astype(np.float32) for _ in ph.past_names]
+    return arrays, [ort.OrtValue.ortvalue_from_numpy(a) for a in arrays]
+
+
+def time_steps(ph: Phases, lengths: list[int], rounds: int, steps: int) -> dict[int, float]:
+    """Cache length -> median ms of a decode step on it."""
+    rng = np.random.default_rng(0)
+    caches = {p: _random_cache(ph, p, rng) for p in lengths}
+    times: dict[int, list[float]] = {p: [] for p in lengths}
+    for i in progress(range(rounds + 1), "decode"):
+        for p in lengths:
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                ph.decode_step(TOKEN, p, caches[p][1])  # always on the same cache: every step costs the same
+                if i:
+                    times[p].append((time.perf_counter() - t0) * 1e3)
+    return {p: statistics.median(v) for p, v in times.items()}
+
+
+def growth(bundle: Bundle, threads: int, short: int, long: int) -> dict[str, dict[str, float]]:
+    """Operator type -> kernel ms of one decode step at the short and the long cache (onnxruntime's profiler, the
+    decoder graph as onnxruntime optimised it), largest growth first."""
+    io = {i["name"]: i for i in bundle.graph_io(C.DECODER)["inputs"]}
+    pasts = [n for n in io if n.startswith(C.PAST + "_")]
+    width = io[C.IMAGE_EMBEDS]["shape"][1]
+    rng = np.random.default_rng(0)
+    by = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for p in (short, long):
+            so = session_options(threads)
+            so.enable_profiling = True
+            so.profile_file_prefix = str(Path(tmp) / f"decode{p}")
+            s = ort.InferenceSession(str(bundle.graph_file(C.DECODER)), so, providers=["CPUExecutionProvider"])
+            feeds = {**decoder_feeds(np.array([TOKEN]), np.array([p]), block=False, width=width, action_rows=[], text_rows=[0]),
+                     **{n: rng.standard_normal((1, io[n]["shape"][1], p, io[n]["shape"][3])).astype(np.float32) for n in pasts}}
+            for _ in range(3):  # two warm-ups, then the profiled step
+                s.run(None, feeds)
+            by[p] = kernel_ms(json.loads(Path(s.end_profiling()).read_text()), 2)
+    ms = {op: {"short_ms": round(by[short].get(op, 0.0), 3), "long_ms": round(by[long].get(op, 0.0), 3)}
+          for op in set(by[short]) | set(by[long])}
+    return dict(sorted(ms.items(), key=lambda kv: kv[1]["short_ms"] - kv[1]["long_ms"]))
+
+
+def _sig(x: float) -> float:
+    """x to 4 significant digits: a tiny model's step is hundredths of a millisecond."""
+    return float(f"{x:.4g}")
+
+
+def _fit(lengths: list[int], ms: list[float]) -> tuple[float, float]:
+    """Least squares ms = a + b P -> (a, b)."""
+    b, a = np.polyfit(np.asarray(lengths, float), np.asarray(ms, float), 1)
+    return float(a), float(b)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bundle", nargs="?", type=Path, help="a bundle (default: the cached internvl2-1b int8)")
+    p.add_argument("--cache", type=int, nargs="+", default=[1, 548, 1100, 2200],
+                   help="cache lengths, in tokens (default 1 548 1100 2200: none, the golden prompt, 2x and 4x it)")
+    p.add_argument("--steps", type=int, default=4, help="steps a length a round (default 4)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    lengths = sorted(set(args.cache))
+    if len(lengths) < 2 or lengths[0] < 1:
+        raise BenchError(f"--cache needs at least two different lengths of 1 token or more, got {args.cache}")
+    if args.bundle is None:
+        from linkvla.export.default import ensure_default_bundle
+
+        args.bundle = ensure_default_bundle("int8", "internvl2-1b")
+    bundle = Bundle.open(args.bundle, verify=False)
+    if C.DECODER not in bundle.manifest["graphs"]:
+        raise BenchError(f"{args.bundle} has no {C.DECODER} graph (an older linkvla-export); export it again")
+    ph = Phases(bundle, threads=args.threads)
+    ms = time_steps(ph, lengths, args.runs, args.steps)
+    roof = rl.measure(args.threads)
+    quantized = bundle.manifest["quantization"]["recipe"] != "float32"
+    floors = {p: floor_ms(phase_work(bundle.manifest, p)["decode_step"], roof, quantized) for p in lengths}
+    (a, b), (fa, fb) = _fit(lengths, [ms[p] for p in lengths]), _fit(lengths, [floors[p] for p in lengths])
+    return {"bundle": str(args.bundle), "memory_gb_s": round(roof.memory_gb_s, 1),
+            "steps": {str(p): {"ms": _sig(ms[p]), "floor_ms": _sig(floors[p]), "vs_floor": round(_sig(ms[p]) / _sig(floors[p]), 2)}
+                      for p in lengths},
+            "fit": {"weights_ms": _sig(a), "floor_weights_ms": _sig(fa),
+                    "per_1000_tokens_ms": _sig(1e3 * b), "floor_per_1000_tokens_ms": _sig(1e3 * fb)},
+            "growth": growth(bundle, args.threads, lengths[0], lengths[-1])}
+
+
+def table(results: dict) -> Table:
+    rows = [(f"decode step on a {int(p):,}-token cache", r["ms"], r["floor_ms"], f"{r['vs_floor']:.2f}x")
+            for p, r in results["steps"].items()]
+    f = results["fit"]
+    rows.append(("fit: the weights part (no cache)", f["weights_ms"], f["floor_weights_ms"], f"{f['weights_ms'] / f['floor_weights_ms']:.2f}x"))
+    rows.append(("fit: per 1,000 cached tokens", f["per_1000_tokens_ms"], f["floor_per_1000_tokens_ms"],
+                 f"{f['per_1000_tokens_ms'] / f['floor_per_1000_tokens_ms']:.1f}x"))
+    lengths = list(results["steps"])
+    for op, g in list(results["growth"].items())[:GROWTH_SHOWN]:
+        rows.append((f"grows with the cache: {op}, {int(lengths[0]):,} -> {int(lengths[-1]):,} tokens (profiled)",
+                     g["long_ms"], "", f"{g['long_ms'] - g['short_ms']:+.3f} ms"))
+    return Table(("measure", "ms", "floor, ms", "ms / floor"), tuple(rows))
