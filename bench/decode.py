@@ -11,6 +11,10 @@ Then:
            parts: the step's weights and the cache's bytes a token, each at the measured bandwidth
   growth   onnxruntime's own profiler over one step at the shortest and at the longest cache: the operator types
            whose kernel time grows most between the two, which is where a cached token's cost goes
+  GEMVs    the step's weight products alone: one row through a chain of MatMuls of the decoder's weight shapes
+           (each layer's q, k, v, o, gate, up and down, then the unified head), random weights quantized as the
+           bundle's recipe quantizes them (export/quantize.py), with no other operator between them; what the
+           weights part would be if the graph were its GEMVs and nothing else
 Commentary, the AR plan and --explain run one such step a token, on a cache that grows by one each step.
 """
 
@@ -86,6 +90,56 @@ def growth(bundle: Bundle, threads: int, short: int, long: int) -> dict[str, dic
     return dict(sorted(ms.items(), key=lambda kv: kv[1]["short_ms"] - kv[1]["long_ms"]))
 
 
+def write_gemv_chain(path: Path, manifest: dict) -> None:
+    """The decode step's weight products as one chain of MatMuls on a (1, A) row (module docstring), float32
+    weights from seed 0, saved beside `path` as external data."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    lang = manifest["model"]["language"]
+    a, f, layers = lang["hidden"], lang["intermediate"], lang["layers"]
+    kv = a // lang["heads"] * lang["kv_heads"]
+    rng = np.random.default_rng(0)
+    inits, nodes, outputs = [], [], []
+
+    def matmul(x: str, name: str, k: int, n: int) -> str:
+        inits.append(numpy_helper.from_array(rng.standard_normal((k, n), dtype=np.float32) * 0.02, name))
+        nodes.append(helper.make_node("MatMul", [x, name], [name + ".y"]))
+        return name + ".y"
+
+    x = "x"
+    for i in range(layers):
+        q = matmul(x, f"l{i}.q", a, a)
+        outputs += [matmul(q, f"l{i}.k", a, kv), matmul(q, f"l{i}.v", a, kv)]
+        o = matmul(q, f"l{i}.o", a, a)
+        nodes.append(helper.make_node("Add", [matmul(o, f"l{i}.gate", a, f), matmul(o, f"l{i}.up", a, f)], [f"l{i}.h"]))
+        x = matmul(f"l{i}.h", f"l{i}.down", f, a)
+    outputs.append(matmul(x, "head", a, manifest["layout"]["vocab_size"]))
+    graph = helper.make_graph(nodes, "gemv_chain", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, a])],
+                              [helper.make_tensor_value_info(o, TensorProto.FLOAT, None) for o in outputs], inits)
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]), str(path),
+              save_as_external_data=True, location=path.name + ".data")
+
+
+def gemv_chain_ms(manifest: dict, threads: int, runs: int) -> float | None:
+    """Median ms of the GEMV chain (write_gemv_chain) at the bundle's recipe; None for int4, whose layers the
+    chain would have to quantize to 4 bits and its heads to 8, which it does not."""
+    recipe = manifest["quantization"]["recipe"]
+    if recipe == "int4":
+        return None
+    from linkvla.export.quantize import int8
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "chain.onnx"
+        write_gemv_chain(path, manifest)
+        if recipe == "int8":
+            int8(path, Path(tmp) / "chain.int8.onnx")
+            path = Path(tmp) / "chain.int8.onnx"
+        s = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+        x = np.random.default_rng(1).standard_normal((1, manifest["model"]["language"]["hidden"])).astype(np.float32)
+        return rl.median_ms(lambda: s.run(None, {"x": x}), runs)
+
+
 def _sig(x: float) -> float:
     """x to 4 significant digits: a tiny model's step is hundredths of a millisecond."""
     return float(f"{x:.4g}")
@@ -121,11 +175,13 @@ def run(args: argparse.Namespace) -> dict:
     quantized = bundle.manifest["quantization"]["recipe"] != "float32"
     floors = {p: floor_ms(phase_work(bundle.manifest, p)["decode_step"], roof, quantized) for p in lengths}
     (a, b), (fa, fb) = _fit(lengths, [ms[p] for p in lengths]), _fit(lengths, [floors[p] for p in lengths])
+    chain = gemv_chain_ms(bundle.manifest, args.threads, args.runs)
     return {"bundle": str(args.bundle), "memory_gb_s": round(roof.memory_gb_s, 1),
             "steps": {str(p): {"ms": _sig(ms[p]), "floor_ms": _sig(floors[p]), "vs_floor": round(_sig(ms[p]) / _sig(floors[p]), 2)}
                       for p in lengths},
             "fit": {"weights_ms": _sig(a), "floor_weights_ms": _sig(fa),
                     "per_1000_tokens_ms": _sig(1e3 * b), "floor_per_1000_tokens_ms": _sig(1e3 * fb)},
+            "gemv_chain_ms": None if chain is None else _sig(chain),
             "growth": growth(bundle, args.threads, lengths[0], lengths[-1])}
 
 
@@ -134,6 +190,9 @@ def table(results: dict) -> Table:
             for p, r in results["steps"].items()]
     f = results["fit"]
     rows.append(("fit: the weights part (no cache)", f["weights_ms"], f["floor_weights_ms"], f"{f['weights_ms'] / f['floor_weights_ms']:.2f}x"))
+    if results["gemv_chain_ms"] is not None:
+        rows.append(("the weights part's GEMVs alone, as a bare chain", results["gemv_chain_ms"], f["floor_weights_ms"],
+                     f"{results['gemv_chain_ms'] / f['floor_weights_ms']:.2f}x"))
     rows.append(("fit: per 1,000 cached tokens", f["per_1000_tokens_ms"], f["floor_per_1000_tokens_ms"],
                  f"{f['per_1000_tokens_ms'] / f['floor_per_1000_tokens_ms']:.1f}x"))
     lengths = list(results["steps"])
