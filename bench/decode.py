@@ -1,16 +1,16 @@
 """A decode step against the length of the cache it reads: its floor, and what costs per cached token.
 
-    linkvla-bench decode [BUNDLE] [--cache 1 548 1100 2200] [--runs 20]
+    linkvla-bench decode [BUNDLE] [--cache 1 548 1100 2200] [--runs 20] [--steps 4]
 
 Default bundle: the cached internvl2-1b int8. For each cache length P, Phases.decode_step on a cache of random
-keys and values (a step's time does not depend on them): --runs steps a round, after one warm-up round, the
-lengths interleaved in every round so that a drifting machine slows them alike. Each length's median is held
+keys and values (a step's time does not depend on them): --steps steps a length in each of --runs rounds, after
+one warm-up round, the lengths interleaved in every round so that a drifting machine slows them alike. Each length's median is held
 against its floor (runtime/floors.py's decode_step work at this CPU's roofline, measured in this process).
 Then:
   fit      ms = weights part + P x per-token part, least squares over the lengths, beside the floor's same two
            parts: the step's weights and the cache's bytes a token, each at the measured bandwidth
-  growth   onnxruntime's own profiler over one step at the shortest and at the longest cache: the operator types
-           whose kernel time grows most between the two, which is where a cached token's cost goes
+  growth   onnxruntime's own profiler over five steps at the shortest and at the longest cache: the operator types
+           whose median kernel time grows most between the two, which is where a cached token's cost goes
   GEMVs    the step's weight products alone: one row through a chain of MatMuls of the decoder's weight shapes
            (each layer's q, k, v, o, gate, up and down, then the unified head), random weights quantized as the
            bundle's recipe quantizes them (export/quantize.py), with no other operator between them; what the
@@ -42,6 +42,7 @@ NAME = "decode"
 HELP = "a decode step against its cache's length: floor, fit and the operators that grow with the cache"
 RUNS = 20
 GROWTH_SHOWN = 5
+PROFILED = 5  # profiled steps a cache length: one step's operator times move by a millisecond
 TOKEN = 5  # any id: the step's work does not depend on it
 
 
@@ -67,8 +68,8 @@ def time_steps(ph: Phases, lengths: list[int], rounds: int, steps: int) -> dict[
 
 
 def growth(bundle: Bundle, threads: int, short: int, long: int) -> dict[str, dict[str, float]]:
-    """Operator type -> kernel ms of one decode step at the short and the long cache (onnxruntime's profiler, the
-    decoder graph as onnxruntime optimised it), largest growth first."""
+    """Operator type -> kernel ms of a decode step at the short and the long cache (onnxruntime's profiler, the
+    decoder graph as onnxruntime optimised it; per operator, the median of PROFILED steps), largest growth first."""
     io = {i["name"]: i for i in bundle.graph_io(C.DECODER)["inputs"]}
     pasts = [n for n in io if n.startswith(C.PAST + "_")]
     width = io[C.IMAGE_EMBEDS]["shape"][1]
@@ -82,9 +83,11 @@ def growth(bundle: Bundle, threads: int, short: int, long: int) -> dict[str, dic
             s = ort.InferenceSession(str(bundle.graph_file(C.DECODER)), so, providers=["CPUExecutionProvider"])
             feeds = {**decoder_feeds(np.array([TOKEN]), np.array([p]), block=False, width=width, action_rows=[], text_rows=[0]),
                      **{n: rng.standard_normal((1, io[n]["shape"][1], p, io[n]["shape"][3])).astype(np.float32) for n in pasts}}
-            for _ in range(3):  # two warm-ups, then the profiled step
+            for _ in range(2 + PROFILED):  # two warm-ups, then the profiled steps
                 s.run(None, feeds)
-            by[p] = kernel_ms(json.loads(Path(s.end_profiling()).read_text()), 2)
+            trace = json.loads(Path(s.end_profiling()).read_text())
+            steps = [kernel_ms(trace, 2 + i) for i in range(PROFILED)]
+            by[p] = {op: statistics.median(step.get(op, 0.0) for step in steps) for op in set().union(*steps)}
     ms = {op: {"short_ms": round(by[short].get(op, 0.0), 3), "long_ms": round(by[long].get(op, 0.0), 3)}
           for op in set(by[short]) | set(by[long])}
     return dict(sorted(ms.items(), key=lambda kv: kv[1]["short_ms"] - kv[1]["long_ms"]))
