@@ -29,7 +29,7 @@ from .cache import default_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
-from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
+from .phases import DEFAULT_PREFILL_CHUNK, SPIN, prefill_chunk_setting
 from .preprocess import InputError
 from .profile_spec import Profile, ProfileError
 from .sources import FrameIn, frames
@@ -119,13 +119,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--prefill-chunk", type=_prefill_chunk, default=argparse.SUPPRESS, metavar="TOKENS",
                    help=f"prefill a longer prompt in causal chunks of at most this many tokens, 0 for one call "
                         f"(default: the --profile's, else {DEFAULT_PREFILL_CHUNK}; faster at real size, docs/runtime.md)")
+    p.add_argument("--spin", choices=sorted(SPIN), default=None,
+                   help="how onnxruntime's thread pools wait for work: spin during each run, or never (default: the "
+                        "--profile's, else during-run; docs/runtime.md, Session options)")
     add_service_args(p)
     return p
 
 
-def deployment(args: argparse.Namespace) -> tuple[int, str, int | None]:
-    """(threads, vision backend, prefill chunk): each flag as given, else the --profile's, else the runtime's
-    default. ProfileError for a profile that does not load."""
+def deployment(args: argparse.Namespace) -> tuple[int, str, int | None, str]:
+    """(threads, vision backend, prefill chunk, spin): each flag as given, else the --profile's, else the
+    runtime's default. ProfileError for a profile that does not load."""
     profile = Profile.load(args.profile) if getattr(args, "profile", None) is not None else None
     threads = args.threads if args.threads is not None else profile.threads if profile else 2
     backend = args.vision_backend or (profile.vision_backend if profile else "onnxruntime")
@@ -133,7 +136,8 @@ def deployment(args: argparse.Namespace) -> tuple[int, str, int | None]:
         chunk = args.prefill_chunk
     else:
         chunk = profile.prefill_chunk if profile else DEFAULT_PREFILL_CHUNK
-    return threads, backend, chunk
+    spin = args.spin or (profile.spin if profile else "during-run")
+    return threads, backend, chunk, spin
 
 
 def _rate(text: str) -> float | str:
@@ -198,10 +202,10 @@ def main(argv: list[str] | None = None) -> int:
     target = args.target if args.target or args.command else DEFAULT_TARGET
     service = _service_config(parser, args, target) if args.zenoh else None
     try:
-        threads, vision_backend, prefill_chunk = deployment(args)
+        threads, vision_backend, prefill_chunk, spin = deployment(args)
         # default_bundle() hands back a bundle it has just verified: hash its files only once
         engine = Engine.load(args.bundle or default_bundle(), threads=threads, vision_backend=vision_backend,
-                             prefill_chunk=prefill_chunk, verify=args.bundle is not None)
+                             prefill_chunk=prefill_chunk, spin=spin, verify=args.bundle is not None)
     except (BundleError, ProfileError) as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2

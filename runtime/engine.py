@@ -113,9 +113,9 @@ def _points_array(target) -> np.ndarray:
 
 class Engine:
     def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime",
-                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK):
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = "during-run"):
         self.bundle = bundle
-        self.phases = Phases(bundle, threads=threads, vision=vision_backend, prefill_chunk=prefill_chunk)
+        self.phases = Phases(bundle, threads=threads, vision=vision_backend, prefill_chunk=prefill_chunk, spin=spin)
         self.tokenizer = bundle.tokenizer()
         self.special = SpecialIds.from_tokenizer(self.tokenizer)
         self.image_spec = ImageSpec.from_bundle(bundle.image)
@@ -124,12 +124,14 @@ class Engine:
 
     @classmethod
     def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True,
-             vision_backend: str = "onnxruntime", prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK) -> "Engine":
+             vision_backend: str = "onnxruntime", prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK,
+             spin: str = "during-run") -> "Engine":
         """Open a bundle (verifying version and file hashes) with onnxruntime's CPU provider; the vision graph
         on `vision_backend` ("onnxruntime", or "openvino" with the openvino extra); a prompt longer than
-        `prefill_chunk` tokens prefilled in chunks (None: in one call)."""
+        `prefill_chunk` tokens prefilled in chunks (None: in one call); `spin`: how onnxruntime's thread pools
+        wait for work (phases.SPIN)."""
         return cls(Bundle.open(bundle_dir, verify=verify), threads=threads, vision_backend=vision_backend,
-                   prefill_chunk=prefill_chunk)
+                   prefill_chunk=prefill_chunk, spin=spin)
 
     @property
     def n_image_tokens(self) -> int:

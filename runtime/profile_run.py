@@ -58,7 +58,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     cores = restrict_cores(profile.threads)
     before = roofline()
     engine = Engine.load(bundle_dir, threads=profile.threads, vision_backend=profile.vision_backend,
-                         prefill_chunk=profile.prefill_chunk)
+                         prefill_chunk=profile.prefill_chunk, spin=profile.spin)
     if engine.image_spec.tiles != profile.tiles_per_frame:
         raise ProfileError(f"{profile.name}: wants {profile.tiles_per_frame} tiles, the bundle has {engine.image_spec.tiles}")
     samples: dict[str, list[float]] = {}
@@ -93,7 +93,7 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
             "threads": profile.threads, "cpu": cpu(), "backends": engine.phases.backends,
-            "prefill_chunk": profile.prefill_chunk, "prompt_tokens": prompt_tokens, "frames": frames, "warmup": warmup,
+            "prefill_chunk": profile.prefill_chunk, "spin": profile.spin, "prompt_tokens": prompt_tokens, "frames": frames, "warmup": warmup,
             "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
             "throughput_gops": throughput, **against, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}

@@ -4,7 +4,8 @@
     [deployment]  threads, model ("default" or a preset), quantization, tiles_per_frame, plan, commentary, bundle,
                   vision_backend ("onnxruntime", the default, or "openvino"),
                   prefill_chunk (tokens a prefill call takes at most; 0: the whole prompt in one call; default
-                  the runtime's DEFAULT_PREFILL_CHUNK)
+                  the runtime's DEFAULT_PREFILL_CHUNK), spin (how onnxruntime's pools wait for work, a key of
+                  runtime.phases.SPIN; default "during-run")
     [budget.p50_ms] / [budget.p99_ms]  per phase (PHASES), ms      [budget.memory]  peak_rss_mb, peak_rss_vs_bundle
     [budget.vs_floor]  per phase (FLOOR_PHASES), the most its p50 may be as a multiple of its floor on the CPU it
                   runs on (runtime/floors.py): a budget that carries across CPUs, where milliseconds do not
@@ -21,7 +22,7 @@ from linkvla.core.bundle_format import RECIPES
 
 from .engine import PLANS
 from .openvino_vision import BACKENDS
-from .phases import DEFAULT_PREFILL_CHUNK, prefill_chunk_setting
+from .phases import DEFAULT_PREFILL_CHUNK, SPIN, prefill_chunk_setting
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
@@ -60,6 +61,7 @@ class Profile:
     service_deadline_ms: float | None = None
     vision_backend: str = "onnxruntime"
     prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK
+    spin: str = "during-run"
 
     def __post_init__(self) -> None:
         if self.threads < 1:
@@ -72,6 +74,8 @@ class Profile:
             raise ProfileError(f"{self.name}: deployment.vision_backend must be one of {BACKENDS}, got {self.vision_backend!r}")
         if self.prefill_chunk is not None:
             _chunk(self.name, self.prefill_chunk)
+        if self.spin not in SPIN:
+            raise ProfileError(f"{self.name}: deployment.spin must be one of {sorted(SPIN)}, got {self.spin!r}")
         if self.tiles_per_frame < 1:
             raise ProfileError(f"{self.name}: deployment.tiles_per_frame must be >= 1")
         for table in (self.p50_ms, self.p99_ms):
@@ -119,6 +123,7 @@ class Profile:
                        vs_floor=dict(budget.get("vs_floor", {})),
                        service_deadline_ms=d.get("service", {}).get("deadline_ms"),
                        vision_backend=dep.get("vision_backend", "onnxruntime"),
-                       prefill_chunk=_chunk(d["name"], dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)))
+                       prefill_chunk=_chunk(d["name"], dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)),
+                       spin=dep.get("spin", "during-run"))
         except KeyError as e:
             raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None

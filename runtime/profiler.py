@@ -131,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--vision-backend", choices=BACKENDS, help="override the profile's deployment.vision_backend")
     p.add_argument("--report", type=Path, help="JSON report path (default profile-<name>.json); the PNG goes beside it")
     p.add_argument("--tune", action="store_true",
-                   help="try the profile's threads, vision backends and prefill chunks on this CPU instead, and write "
-                        "the fastest as a profile to -o (runtime/tune.py)")
+                   help="try the profile's threads, vision backends, prefill chunks and pool spinning on this CPU instead, "
+                        "and write the fastest as a profile to -o (runtime/tune.py)")
     p.add_argument("-o", "--output", type=Path, metavar="TUNED_TOML", help="with --tune: where to write the tuned profile")
     p.add_argument("--roofline", type=Path, metavar="REPORT",
                    help="take this CPU's roofline from a `linkvla-bench roofline` report instead of measuring it here "

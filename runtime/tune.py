@@ -1,14 +1,17 @@
 """`linkvla-profile --tune PROFILE -o TUNED.toml`: try a deployment's settings on this CPU and keep the fastest.
 
-Which vision backend, prefill chunk and thread count is fastest depends on the CPU: OpenVINO's vision was 0.4x
-onnxruntime's time on an AMX Xeon and 1.6x it on an AVX2-only EPYC, and chunked prefill saved a quarter of the
-prefill on one and 6 % on the other (docs/performance.md). So the search runs on the user's machine:
+Which vision backend, prefill chunk, thread count and pool setting is fastest depends on the CPU: OpenVINO's
+vision was 0.4x onnxruntime's time on an AMX Xeon and 1.6x it on an AVX2-only EPYC, chunked prefill saved a
+quarter of the prefill on one and 2-12 % on the other (docs/performance.md), and pools spinning during a run
+saved 0-9 % of a decode step on the EPYC (docs/runtime.md). So the search runs on the user's machine:
 
     knob          candidates                                                   tried
     threads       1 .. the profile's threads (never more cores than it gives)  first, the other knobs as given
     vision        onnxruntime, and OpenVINO where it is installed               then, at the best threads
-    prefill       one call, and chunks of 288, 256 and 192 tokens where the     last, at the best of both
+    prefill       one call, and chunks of 288, 256 and 192 tokens where the     then, at the best of both
                   prompt is longer than a chunk
+    spin          onnxruntime's pools spinning during each run, or never        last, at the best of the three
+                  (runtime.phases.SPIN)
 
 one knob at a time, each candidate planning `frames` frames after a warm-up in this process, ranked by p50 of the
 whole frame. The tuned profile is the given one with the winning settings, its budgets unchanged, a [measured]
@@ -27,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .engine import Engine
-from .phases import DEFAULT_PREFILL_CHUNK
+from .phases import DEFAULT_PREFILL_CHUNK, SPIN
 from .profile_run import FRAME_INPUTS, plan_prompt_ids
 from .profile_spec import Profile
 from .report import cpu, revision
@@ -42,13 +45,14 @@ class Trial:
     threads: int
     vision_backend: str
     prefill_chunk: int | None
+    spin: str
     p50_ms: float
     p99_ms: float
     prompt_tokens: int  # the profiled prompt's, which decides whether a chunk splits it
 
     def settings(self) -> str:
         chunk = "one call" if self.prefill_chunk is None else f"{self.prefill_chunk}-token chunks"
-        return f"threads {self.threads}, vision on {self.vision_backend}, prefill in {chunk}"
+        return f"threads {self.threads}, vision on {self.vision_backend}, prefill in {chunk}, spin {self.spin}"
 
 
 @dataclass(frozen=True)
@@ -59,14 +63,14 @@ class Tuning:
 
 
 def measure(profile: Profile, bundle: Path, frame: np.ndarray, frames: int, threads: int, vision_backend: str,
-            prefill_chunk: int | None) -> Trial:
-    engine = Engine.load(bundle, threads=threads, vision_backend=vision_backend, prefill_chunk=prefill_chunk)
+            prefill_chunk: int | None, spin: str) -> Trial:
+    engine = Engine.load(bundle, threads=threads, vision_backend=vision_backend, prefill_chunk=prefill_chunk, spin=spin)
     totals = [engine.plan(frame, **FRAME_INPUTS, plan=profile.plan, cot=profile.commentary).timings_ms["total"]
               for _ in range(frames + 1)][1:]  # the first plan warms the sessions up
     prompt_tokens = len(plan_prompt_ids(engine))
     # a chunk no shorter than the prompt is one call: the same setting, recorded as that
     chunk = prefill_chunk if prefill_chunk is not None and prefill_chunk < prompt_tokens else None
-    return Trial(threads, vision_backend, chunk, round(statistics.median(totals), 2),
+    return Trial(threads, vision_backend, chunk, spin, round(statistics.median(totals), 2),
                  round(float(np.percentile(totals, 99)), 2), prompt_tokens)
 
 
@@ -83,8 +87,8 @@ def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> 
     def best_of(candidates: list[dict]) -> Trial:
         found = []
         for c in candidates:
-            done = next((t for t in trials if (t.threads, t.vision_backend, t.prefill_chunk)
-                         == (c["threads"], c["vision_backend"], c["prefill_chunk"])), None)
+            done = next((t for t in trials if (t.threads, t.vision_backend, t.prefill_chunk, t.spin)
+                         == (c["threads"], c["vision_backend"], c["prefill_chunk"], c["spin"])), None)
             if done is None:
                 done = measure(profile, bundle, frame, frames, **c)
                 trials.append(done)
@@ -92,23 +96,26 @@ def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> 
         return min(found, key=lambda t: t.p50_ms)
 
     backend = profile.vision_backend if profile.vision_backend in backends else "onnxruntime"
-    best = best_of([{"threads": n, "vision_backend": backend, "prefill_chunk": profile.prefill_chunk}
+    best = best_of([{"threads": n, "vision_backend": backend, "prefill_chunk": profile.prefill_chunk, "spin": profile.spin}
                     for n in range(1, profile.threads + 1)])
     # from here on the chunk as the trials recorded it: one call where the profile's does not split the prompt
-    best = best_of([{"threads": best.threads, "vision_backend": b, "prefill_chunk": best.prefill_chunk} for b in backends])
+    best = best_of([{"threads": best.threads, "vision_backend": b, "prefill_chunk": best.prefill_chunk, "spin": best.spin}
+                    for b in backends])
     prompt_tokens = best.prompt_tokens
     chunks = [c for c in CHUNKS if c is None or c < prompt_tokens]
     if len(chunks) == 1:
         left_out.append(f"prefill chunks: the {prompt_tokens}-token prompt is shorter than every chunk tried")
-    best = best_of([{"threads": best.threads, "vision_backend": best.vision_backend, "prefill_chunk": c}
+    best = best_of([{"threads": best.threads, "vision_backend": best.vision_backend, "prefill_chunk": c, "spin": best.spin}
                     for c in dict.fromkeys([*chunks, best.prefill_chunk])])
+    best = best_of([{"threads": best.threads, "vision_backend": best.vision_backend, "prefill_chunk": best.prefill_chunk,
+                     "spin": s} for s in SPIN])
     return Tuning(tuple(trials), best, tuple(left_out))
 
 
 def tuned_profile(profile: Profile, tuning: Tuning) -> Profile:
     b = tuning.best
     return replace(profile, name=f"{profile.name}-tuned", threads=b.threads, vision_backend=b.vision_backend,
-                   prefill_chunk=b.prefill_chunk)
+                   prefill_chunk=b.prefill_chunk, spin=b.spin)
 
 
 def profile_toml(profile: Profile, tuning: Tuning, source: Path) -> str:
@@ -118,13 +125,13 @@ def profile_toml(profile: Profile, tuning: Tuning, source: Path) -> str:
              f"# {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, revision {revision()}: "
              "the settings below are the fastest of these",
              "# (whole-frame ms, one knob at a time; runtime/tune.py):"]
-    lines += [f"#   {t.settings():<64} p50 {t.p50_ms:>10.2f}  p99 {t.p99_ms:>10.2f}" for t in tuning.trials]
+    lines += [f"#   {t.settings():<84} p50 {t.p50_ms:>10.2f}  p99 {t.p99_ms:>10.2f}" for t in tuning.trials]
     lines += [f"# Not tried: {why}" for why in tuning.left_out]
     lines += ["# The budgets are the source profile's.", f'name = "{profile.name}"', "", "[deployment]",
               f"threads = {profile.threads}", f'model = "{profile.model}"', f'quantization = "{profile.quantization}"',
               f"tiles_per_frame = {profile.tiles_per_frame}", f'plan = "{profile.plan}"',
               f"commentary = {str(profile.commentary).lower()}", f'vision_backend = "{profile.vision_backend}"',
-              f"prefill_chunk = {profile.prefill_chunk or 0}"]
+              f"prefill_chunk = {profile.prefill_chunk or 0}", f'spin = "{profile.spin}"']
     if profile.bundle:
         lines.append(f'bundle = "{profile.bundle}"')
     for table, values in (("budget.p50_ms", profile.p50_ms), ("budget.p99_ms", profile.p99_ms),

@@ -35,6 +35,7 @@ def test_every_shipped_profile_validates_and_says_where_its_numbers_come_from(pa
     (lambda t: t.replace("[deployment]", "[deployment]\nprefill_chunk = \"all\""), "prefill_chunk must be an integer"),
     (lambda t: t + "\n[budget.vs_floor]\npreprocess = 2.0\n", "'preprocess', which has no floor"),
     (lambda t: t + "\n[budget.vs_floor]\naction = 0.9\n", "a number >= 1"),
+    (lambda t: t.replace("[deployment]", "[deployment]\nspin = \"always\""), "spin must be one of"),
 ])
 def test_bad_profiles_name_the_field(tmp_path, edit, message):
     bad = tmp_path / "bad.toml"

@@ -27,6 +27,12 @@ def test_each_knob_is_tried_one_at_a_time_and_the_fastest_kept(tuning):
     # threads first, the rest as the profile has them; its 288-token chunk is one call for the 80-token prompt,
     # and is tried as that, once
     assert {(1, "onnxruntime", None), (2, "onnxruntime", None)} <= tried and all(c is None for _, _, c in tried)
+    # the pools' spinning last, both ways, at the best of the rest; the profile's own setting until then
+    best = tuning.best
+    spins = [t.spin for t in tuning.trials if (t.threads, t.vision_backend, t.prefill_chunk)
+             == (best.threads, best.vision_backend, best.prefill_chunk)]
+    assert sorted(spins) == ["during-run", "never"]
+    assert {t.spin for t in tuning.trials[:-1]} == {"during-run"}  # tiny-2core.toml leaves spin at its default
     stage = [t for t in tuning.trials if t.threads == tuning.best.threads]
     if importlib.util.find_spec("openvino") is not None:
         assert (tuning.best.threads, "openvino", None) in tried
@@ -43,8 +49,8 @@ def test_the_written_profile_loads_with_the_winners_settings_and_the_sources_bud
     out.write_text(tune.profile_toml(tune.tuned_profile(source, tuning), tuning, TINY))
     tuned = Profile.load(out)
     best = tuning.best
-    assert (tuned.threads, tuned.vision_backend, tuned.prefill_chunk) == (best.threads, best.vision_backend,
-                                                                          best.prefill_chunk)
+    assert (tuned.threads, tuned.vision_backend, tuned.prefill_chunk, tuned.spin) == (
+        best.threads, best.vision_backend, best.prefill_chunk, best.spin)
     assert (tuned.p50_ms, tuned.p99_ms, tuned.peak_rss_vs_bundle, tuned.vs_floor) == (
         source.p50_ms, source.p99_ms, source.peak_rss_vs_bundle, source.vs_floor)
     assert tuned.name == "tiny-2core-tuned" and tuned.deadline_ms == source.deadline_ms
@@ -69,10 +75,12 @@ def test_linkvla_run_takes_its_settings_from_the_profile_unless_a_flag_says_othe
     tuned = tune.tuned_profile(source, tuning)
     out.write_text(tune.profile_toml(tuned, tuning, TINY))
     parse = _parser().parse_args
-    assert deployment(parse(["--profile", str(out)])) == (tuned.threads, tuned.vision_backend, tuned.prefill_chunk)
+    assert deployment(parse(["--profile", str(out)])) == (tuned.threads, tuned.vision_backend, tuned.prefill_chunk,
+                                                          tuned.spin)
+    other = "never" if tuned.spin == "during-run" else "during-run"
     assert deployment(parse(["--profile", str(out), "--threads", "3", "--vision-backend", "onnxruntime",
-                             "--prefill-chunk", "0"])) == (3, "onnxruntime", None)
-    assert deployment(parse([])) == (2, "onnxruntime", 288)  # no profile: the runtime's defaults
+                             "--prefill-chunk", "0", "--spin", other])) == (3, "onnxruntime", None, other)
+    assert deployment(parse([])) == (2, "onnxruntime", 288, "during-run")  # no profile: the runtime's defaults
 
 
 def test_the_cli_writes_the_tuned_profile_and_linkvla_run_plans_with_it(tmp_path, capsys):
