@@ -29,7 +29,7 @@ from .cache import default_bundle
 from .engine import DEFAULT_TARGET, PLANS, Engine
 from .openvino_vision import BACKENDS
 from .overlay import draw
-from .phases import DEFAULT_PREFILL_CHUNK, SPIN, prefill_chunk_setting
+from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
 from .preprocess import InputError
 from .profile_spec import Profile, ProfileError
 from .sources import FrameIn, frames
@@ -136,7 +136,7 @@ def deployment(args: argparse.Namespace) -> tuple[int, str, int | None, str]:
         chunk = args.prefill_chunk
     else:
         chunk = profile.prefill_chunk if profile else DEFAULT_PREFILL_CHUNK
-    spin = args.spin or (profile.spin if profile else "during-run")
+    spin = args.spin or (profile.spin if profile else DEFAULT_SPIN)
     return threads, backend, chunk, spin
 
 

@@ -18,7 +18,7 @@ from linkvla.core.prompt import PromptError, SpecialIds, build_prompt
 from linkvla.core.schedule import SIMLINGO_SCHEDULE, PlanSchedule, PlanTokens
 
 from .bundle import Bundle
-from .phases import DEFAULT_PREFILL_CHUNK, Phases, Timer
+from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, Phases, Timer
 from .preprocess import ImageSpec, InputError, preprocess
 
 PLANS = ("c2f", "ar")
@@ -113,7 +113,7 @@ def _points_array(target) -> np.ndarray:
 
 class Engine:
     def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime",
-                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = "during-run"):
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = DEFAULT_SPIN):
         self.bundle = bundle
         self.phases = Phases(bundle, threads=threads, vision=vision_backend, prefill_chunk=prefill_chunk, spin=spin)
         self.tokenizer = bundle.tokenizer()
@@ -125,7 +125,7 @@ class Engine:
     @classmethod
     def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True,
              vision_backend: str = "onnxruntime", prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK,
-             spin: str = "during-run") -> "Engine":
+             spin: str = DEFAULT_SPIN) -> "Engine":
         """Open a bundle (verifying version and file hashes) with onnxruntime's CPU provider; the vision graph
         on `vision_backend` ("onnxruntime", or "openvino" with the openvino extra); a prompt longer than
         `prefill_chunk` tokens prefilled in chunks (None: in one call); `spin`: how onnxruntime's thread pools

@@ -52,9 +52,10 @@ def decoder_feeds(ids, positions, *, block: bool, action_rows, text_rows, width:
 # How a session's pool waits for work (session_options): (session.intra_op.allow_spinning,
 # session.force_spinning_stop); `linkvla-bench pools` times each
 SPIN = {"during-run": ("1", "1"), "never": ("0", "0")}
+DEFAULT_SPIN = "during-run"
 
 
-def session_options(threads: int, spin: str = "during-run") -> ort.SessionOptions:
+def session_options(threads: int, spin: str = DEFAULT_SPIN) -> ort.SessionOptions:
     """One pool of `threads` per session, spinning during a run and stopped when the run returns (spin, one of
     SPIN: "never" blocks a worker between operators as well).
 
@@ -148,7 +149,7 @@ DECODER_MODES = {"unified": (C.DECODER,), "split": (C.PREFILL, C.REFINE, C.DECOD
 
 class Phases:
     def __init__(self, bundle: Bundle, threads: int = 2, decoder: str = "unified", vision: str = "onnxruntime",
-                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = "during-run"):
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = DEFAULT_SPIN):
         """decoder: a DECODER_MODES key; vision: the backend of the vision graph, one of BACKENDS;
         prefill_chunk: run a longer prompt as causal chunks of at most this many tokens (None: one call);
         spin: how the onnxruntime sessions' pools wait for work, a SPIN key (session_options)."""

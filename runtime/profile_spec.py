@@ -22,7 +22,7 @@ from linkvla.core.bundle_format import RECIPES
 
 from .engine import PLANS
 from .openvino_vision import BACKENDS
-from .phases import DEFAULT_PREFILL_CHUNK, SPIN, prefill_chunk_setting
+from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
@@ -61,7 +61,7 @@ class Profile:
     service_deadline_ms: float | None = None
     vision_backend: str = "onnxruntime"
     prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK
-    spin: str = "during-run"
+    spin: str = DEFAULT_SPIN
 
     def __post_init__(self) -> None:
         if self.threads < 1:
@@ -124,6 +124,6 @@ class Profile:
                        service_deadline_ms=d.get("service", {}).get("deadline_ms"),
                        vision_backend=dep.get("vision_backend", "onnxruntime"),
                        prefill_chunk=_chunk(d["name"], dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)),
-                       spin=dep.get("spin", "during-run"))
+                       spin=dep.get("spin", DEFAULT_SPIN))
         except KeyError as e:
             raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None
