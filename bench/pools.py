@@ -2,12 +2,12 @@
 
     linkvla-bench pools [BUNDLE] [--steps 16] [--runs 6]
 
-Default bundle: the embedded default (tiny). One Phases per setting of runtime.phases.SPIN, all on the same
-bundle in one process. Each round runs, for every setting in turn, one C2F plan of the bundle's first golden
-case (vision, prefill, refinement), then a prefill of its prompt and --steps decode steps on that cache, so a
-drifting machine slows the settings alike. Rows: medians over --runs rounds after one warm-up round (a decode step: the median
-of a round's steps, then over rounds), and each against "never". The settings must plan the same tokens: the
-pool's waiting changes when an operator starts, not what it computes.
+Default bundle: the embedded default (tiny). One Phases per setting of runtime.phases.SPIN, all on the same bundle
+in one process. Each round runs, for every setting in turn, one C2F plan of the bundle's first golden case
+(vision, prefill, refinement), then a prefill of its prompt and --steps decode steps on that cache, so a drifting
+machine slows the settings alike. Rows: medians over --runs rounds after one warm-up round (a decode step: the
+median of a round's steps, then over rounds), and each against "never". The settings must plan the same tokens:
+the pool's waiting changes when an operator starts, not what it computes.
 """
 
 from __future__ import annotations
