@@ -4,8 +4,10 @@
 
 Default bundle: the cached internvl2-1b int8. For each cache length P, Phases.decode_step on a cache of random
 keys and values (a step's time does not depend on them): --steps steps a length in each of --runs rounds, after
-one warm-up round, the lengths interleaved in every round so that a drifting machine slows them alike. Each length's median is held
-against its floor (runtime/floors.py's decode_step work at this CPU's roofline, measured in this process).
+one warm-up round, the lengths (and the GEMV chain below) interleaved in every round so that a drifting machine
+slows them alike. Each length's median is held against its floor: runtime/floors.py's decode_step work at this
+CPU's roofline, measured in this process before and after the rounds, their mean (floors.bracket; the report keeps
+their spread).
 Then:
   fit      ms = weights part + P x per-token part, least squares over the lengths, beside the floor's same two
            parts: the step's weights and the cache's bytes a token, each at the measured bandwidth
@@ -25,6 +27,7 @@ import json
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +35,7 @@ import onnxruntime as ort
 from linkvla.core import contract as C
 from linkvla.runtime import roofline as rl
 from linkvla.runtime.bundle import Bundle
-from linkvla.runtime.floors import floor_ms, phase_work
+from linkvla.runtime.floors import bracket, floor_ms, phase_work
 from linkvla.runtime.phases import Phases, decoder_feeds, session_options
 from linkvla.runtime.report import Table
 
@@ -52,19 +55,25 @@ def _random_cache(ph: Phases, p: int, rng: np.random.Generator) -> tuple[list[np
     return arrays, [ort.OrtValue.ortvalue_from_numpy(a) for a in arrays]
 
 
-def time_steps(ph: Phases, lengths: list[int], rounds: int, steps: int) -> dict[int, float]:
-    """Cache length -> median ms of a decode step on it."""
+def time_steps(ph: Phases, lengths: list[int], rounds: int, steps: int,
+               chain: Callable[[], object] | None = None) -> tuple[dict[int, float], float | None]:
+    """(cache length -> median ms of a decode step on it, median ms of `chain`, timed in the same rounds)."""
     rng = np.random.default_rng(0)
     caches = {p: _random_cache(ph, p, rng) for p in lengths}
-    times: dict[int, list[float]] = {p: [] for p in lengths}
+    runs: dict[int | str, Callable[[], object]] = {
+        p: (lambda p=p: ph.decode_step(TOKEN, p, caches[p][1])) for p in lengths}  # always the same cache
+    if chain is not None:
+        runs["chain"] = chain
+    times: dict[int | str, list[float]] = {k: [] for k in runs}
     for i in progress(range(rounds + 1), "decode"):
-        for p in lengths:
+        for k, fn in runs.items():
             for _ in range(steps):
                 t0 = time.perf_counter()
-                ph.decode_step(TOKEN, p, caches[p][1])  # always on the same cache: every step costs the same
+                fn()
                 if i:
-                    times[p].append((time.perf_counter() - t0) * 1e3)
-    return {p: statistics.median(v) for p, v in times.items()}
+                    times[k].append((time.perf_counter() - t0) * 1e3)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return {p: med[p] for p in lengths}, med.get("chain")
 
 
 def growth(bundle: Bundle, threads: int, short: int, long: int) -> dict[str, dict[str, float]]:
@@ -124,23 +133,22 @@ def write_gemv_chain(path: Path, manifest: dict) -> None:
               save_as_external_data=True, location=path.name + ".data")
 
 
-def gemv_chain_ms(manifest: dict, threads: int, runs: int) -> float | None:
-    """Median ms of the GEMV chain (write_gemv_chain) at the bundle's recipe; None for int4, whose layers the
-    chain would have to quantize to 4 bits and its heads to 8, which it does not."""
+def gemv_chain(manifest: dict, threads: int, work: Path) -> Callable[[], object] | None:
+    """One run of the GEMV chain (write_gemv_chain) at the bundle's recipe, its files under `work`; None for int4,
+    whose layers the chain would have to quantize to 4 bits and its heads to 8, which it does not."""
     recipe = manifest["quantization"]["recipe"]
     if recipe == "int4":
         return None
     from linkvla.export.quantize import int8
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "chain.onnx"
-        write_gemv_chain(path, manifest)
-        if recipe == "int8":
-            int8(path, Path(tmp) / "chain.int8.onnx")
-            path = Path(tmp) / "chain.int8.onnx"
-        s = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
-        x = np.random.default_rng(1).standard_normal((1, manifest["model"]["language"]["hidden"])).astype(np.float32)
-        return rl.median_ms(lambda: s.run(None, {"x": x}), runs)
+    path = work / "chain.onnx"
+    write_gemv_chain(path, manifest)
+    if recipe == "int8":
+        int8(path, work / "chain.int8.onnx")
+        path = work / "chain.int8.onnx"
+    s = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(1).standard_normal((1, manifest["model"]["language"]["hidden"])).astype(np.float32)
+    return lambda: s.run(None, {"x": x})
 
 
 def _sig(x: float) -> float:
@@ -172,14 +180,15 @@ def run(args: argparse.Namespace) -> dict:
     bundle = Bundle.open(args.bundle, verify=False)
     if C.DECODER not in bundle.manifest["graphs"]:
         raise BenchError(f"{args.bundle} has no {C.DECODER} graph (an older linkvla-export); export it again")
+    before = rl.measure(args.threads)
     ph = Phases(bundle, threads=args.threads)
-    ms = time_steps(ph, lengths, args.runs, args.steps)
-    roof = rl.measure(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        ms, chain = time_steps(ph, lengths, args.runs, args.steps, gemv_chain(bundle.manifest, args.threads, Path(tmp)))
+    roof, spread = bracket(before, rl.measure(args.threads))
     quantized = bundle.manifest["quantization"]["recipe"] != "float32"
     floors = {p: floor_ms(phase_work(bundle.manifest, p)["decode_step"], roof, quantized) for p in lengths}
     (a, b), (fa, fb) = _fit(lengths, [ms[p] for p in lengths]), _fit(lengths, [floors[p] for p in lengths])
-    chain = gemv_chain_ms(bundle.manifest, args.threads, args.runs)
-    return {"bundle": str(args.bundle), "memory_gb_s": round(roof.memory_gb_s, 1),
+    return {"bundle": str(args.bundle), "memory_gb_s": round(roof.memory_gb_s, 1), "roofline_spread": round(spread, 3),
             "steps": {str(p): {"ms": _sig(ms[p]), "floor_ms": _sig(floors[p]), "vs_floor": round(_sig(ms[p]) / _sig(floors[p]), 2)}
                       for p in lengths},
             "fit": {"weights_ms": _sig(a), "floor_weights_ms": _sig(fa),
@@ -202,4 +211,5 @@ def table(results: dict) -> Table:
     for op, g in list(results["growth"].items())[:GROWTH_SHOWN]:
         rows.append((f"grows with the cache: {op}, {int(lengths[0]):,} -> {int(lengths[-1]):,} tokens (profiled)",
                      g["long_ms"], "", f"{g['long_ms'] - g['short_ms']:+.3f} ms"))
+    rows.append(("the roofline's probes before and after the rounds, apart", f"{results['roofline_spread']:.0%}", "", ""))
     return Table(("measure", "ms", "floor, ms", "ms / floor"), tuple(rows))
