@@ -67,6 +67,7 @@ def time_steps(ph: Phases, lengths: list[int], rounds: int, steps: int,
     times: dict[int | str, list[float]] = {k: [] for k in runs}
     for i in progress(range(rounds + 1), "decode"):
         for k, fn in runs.items():
+            fn()  # untimed: a session's first run after another's measured up to 20x slower (tiny chain)
             for _ in range(steps):
                 t0 = time.perf_counter()
                 fn()
