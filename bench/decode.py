@@ -185,11 +185,13 @@ def run(args: argparse.Namespace) -> dict:
     ph = Phases(bundle, threads=args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         ms, chain = time_steps(ph, lengths, args.runs, args.steps, gemv_chain(bundle.manifest, args.threads, Path(tmp)))
-    roof, spread = bracket(before, rl.measure(args.threads))
+    after = rl.measure(args.threads)
+    roof, spread = bracket(before, after)
     quantized = bundle.manifest["quantization"]["recipe"] != "float32"
     floors = {p: floor_ms(phase_work(bundle.manifest, p)["decode_step"], roof, quantized) for p in lengths}
     (a, b), (fa, fb) = _fit(lengths, [ms[p] for p in lengths]), _fit(lengths, [floors[p] for p in lengths])
     return {"bundle": str(args.bundle), "memory_gb_s": round(roof.memory_gb_s, 1), "roofline_spread": round(spread, 3),
+            "roofline_probes": [{k: v for k, v in vars(r).items() if v is not None} for r in (before, after)],
             "steps": {str(p): {"ms": _sig(ms[p]), "floor_ms": _sig(floors[p]), "vs_floor": round(_sig(ms[p]) / _sig(floors[p]), 2)}
                       for p in lengths},
             "fit": {"weights_ms": _sig(a), "floor_weights_ms": _sig(fa),
