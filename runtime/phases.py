@@ -61,8 +61,8 @@ def session_options(threads: int, spin: str = DEFAULT_SPIN) -> ort.SessionOption
 
     Spinning lets a worker take the next operator without being woken, which counts where a run is many short
     operators (a real-size decode step is about 1,100). A pool that went on spinning after its run would take
-    the cores the next phase's session needs (tiny default, C2F plan, 2026-12-12: 15.4 ms so, 4.5 ms not
-    spinning); session.force_spinning_stop ends the spin as the run returns. `linkvla-bench pools` measures
+    the cores the next phase's session needs (tiny default, C2F plan, 2026-12-12: 15.4 ms with pools left
+    spinning, 4.5 ms with none spinning); session.force_spinning_stop ends the spin as the run returns. `linkvla-bench pools` measures
     both settings (docs/runtime.md). onnxruntime's process-wide pool is faster still but, once created, forces
     every other session in the process onto it, including a user's own models, so it is not what a library
     should switch on.
