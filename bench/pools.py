@@ -23,6 +23,7 @@ from linkvla.export.bundle import load_golden
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import SPIN, Phases
 from linkvla.runtime.report import Table
+from linkvla.runtime.roofline import median_ms
 
 from .common import progress
 
@@ -30,15 +31,6 @@ NAME = "pools"
 HELP = "onnxruntime's pools spinning during each run against never spinning: the C2F plan and a decode step"
 RUNS = 6
 BASELINE = "never"
-
-
-def _decode_ms(ph: Phases, cache, position: int, steps: int) -> float:
-    times = []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        ph.decode_step(5, position, cache)  # always on the prompt's cache: every step costs the same
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
 
 
 def compare(bundle: Bundle, rounds: int, steps: int, threads: int) -> dict:
@@ -55,7 +47,8 @@ def compare(bundle: Bundle, rounds: int, steps: int, threads: int) -> dict:
             plan_ms = (time.perf_counter() - t0) * 1e3
             tokens[spin] = plan.tokens
             _, _, cache = ph.prefill(ids, image, image_positions, 0, ph.empty_cache())
-            step_ms = _decode_ms(ph, cache, len(ids), steps)
+            # always on the prompt's cache: every step costs the same
+            step_ms = median_ms(lambda ph=ph, cache=cache: ph.decode_step(5, len(ids), cache), steps, warmup=0)
             if i:
                 samples[spin]["c2f_plan_ms"].append(plan_ms)
                 samples[spin]["decode_step_ms"].append(step_ms)
