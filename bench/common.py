@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -38,6 +39,18 @@ def report(bench: str, head: dict, settings: dict, results: dict) -> dict:
     """The report of one run: how to make it again (runtime.report.header, taken as the run started, so its date
     and revision are those of the code that ran; the settings), then its results."""
     return {**head, "bench": bench, "settings": settings, "results": results}
+
+
+def profiled_session(graph: Path, threads: int, prefix: Path):
+    """An onnxruntime CPU session of `graph` with the runtime's options (runtime.phases.session_options) and its
+    profiler on, writing under `prefix`; read each run back with kernel_ms."""
+    import onnxruntime as ort
+    from linkvla.runtime.phases import session_options
+
+    so = session_options(threads)
+    so.enable_profiling = True
+    so.profile_file_prefix = str(prefix)
+    return ort.InferenceSession(str(graph), so, providers=["CPUExecutionProvider"])
 
 
 def kernel_ms(trace: list[dict], run: int) -> dict[str, float]:

@@ -39,7 +39,7 @@ from linkvla.runtime.floors import bracket, floor_ms, phase_work
 from linkvla.runtime.phases import Phases, decoder_feeds, session_options
 from linkvla.runtime.report import Table
 
-from .common import BenchError, kernel_ms, progress
+from .common import BenchError, kernel_ms, profiled_session, progress
 
 NAME = "decode"
 HELP = "a decode step against its cache's length: floor, fit and the operators that grow with the cache"
@@ -87,10 +87,7 @@ def growth(bundle: Bundle, threads: int, short: int, long: int) -> dict[str, dic
     by = {}
     with tempfile.TemporaryDirectory() as tmp:
         for p in (short, long):
-            so = session_options(threads)
-            so.enable_profiling = True
-            so.profile_file_prefix = str(Path(tmp) / f"decode{p}")
-            s = ort.InferenceSession(str(bundle.graph_file(C.DECODER)), so, providers=["CPUExecutionProvider"])
+            s = profiled_session(bundle.graph_file(C.DECODER), threads, Path(tmp) / f"decode{p}")
             feeds = {**decoder_feeds(np.array([TOKEN]), np.array([p]), block=False, width=width, action_rows=[], text_rows=[0]),
                      **{n: rng.standard_normal((1, io[n]["shape"][1], p, io[n]["shape"][3])).astype(np.float32) for n in pasts}}
             for _ in range(2 + PROFILED):  # two warm-ups, then the profiled steps

@@ -41,7 +41,7 @@ from linkvla.runtime.profile_run import peak_rss_mb
 from linkvla.runtime.report import Table
 from linkvla.runtime.roofline import median_ms
 
-from .common import BenchError, kernel_ms, progress
+from .common import BenchError, kernel_ms, profiled_session, progress
 from .genai import native_rows
 
 NAME = "peers"
@@ -227,10 +227,7 @@ def op_profile(bundle: Bundle, threads: int, prompt_tokens: int, top: int = 8) -
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for graph in (C.VISION, C.DECODER):
-            so = session_options(threads)
-            so.enable_profiling = True
-            so.profile_file_prefix = str(Path(tmp) / graph)
-            s = ort.InferenceSession(str(bundle.graph_file(graph)), so, providers=["CPUExecutionProvider"])
+            s = profiled_session(bundle.graph_file(graph), threads, Path(tmp) / graph)
             if graph == C.VISION:
                 feeds = {C.PIXEL_VALUES: rng.standard_normal((2, 3, side, side)).astype(np.float32)}
                 n_image = len(s.run(None, feeds)[0])
