@@ -1,4 +1,4 @@
-"""linkvla-bench: every benchmark of the toolkit, one subcommand each (bench/cli.py).
+"""linkvla-bench: every benchmark of the toolkit, one subcommand each (apps/bench.py).
 
 Each subcommand module has NAME, HELP, RUNS (its default --runs), add_arguments(parser), run(args) -> results
 and table(results) -> bench.common.Table. Their reports (bench.common.report) are the numbers the docs quote:

@@ -2,7 +2,7 @@
 
 A benchmark's numbers mean little without the machine, the code and the library versions they came from, and
 these machines drift within an hour: so a benchmark times with medians after a warm-up (runtime.roofline's
-median_ms, the profiler's too), interleaves what it compares, and writes a report that says how to make it again (runtime/report.py's header, plus the versions of
+median_ms, the profiler's too), interleaves what it compares, and writes a report that says how to make it again (profiling/report.py's header, plus the versions of
 the packages that set the speed). Its rows (runtime.report.Table) are what `linkvla-bench` prints and what
 docs/tables.py renders into the docs from the committed report, one markdown table for both.
 """

@@ -5,7 +5,7 @@
 Default bundle: the cached internvl2-1b int8. For each cache length P, Phases.decode_step on a cache of random
 keys and values (a step's time does not depend on them): --steps steps a length in each of --runs rounds, after
 one warm-up round, the lengths (and the GEMV chain below) interleaved in every round so that a drifting machine
-slows them alike. Each length's median is held against its floor: runtime/floors.py's decode_step work at this
+slows them alike. Each length's median is held against its floor: profiling/floors.py's decode_step work at this
 CPU's roofline, measured in this process before and after the rounds, their mean (floors.bracket; the report keeps
 their spread).
 Then:
@@ -33,11 +33,11 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 from linkvla.core import contract as C
-from linkvla.runtime import roofline as rl
+from linkvla.profiling import roofline as rl
+from linkvla.profiling.floors import bracket, floor_ms, phase_work
+from linkvla.profiling.report import Table
 from linkvla.runtime.bundle import Bundle
-from linkvla.runtime.floors import bracket, floor_ms, phase_work
 from linkvla.runtime.phases import Phases, decoder_feeds, session_options
-from linkvla.runtime.report import Table
 
 from .common import BenchError, kernel_ms, profiled_session, progress
 
@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> dict:
     if len(lengths) < 2 or lengths[0] < 1:
         raise BenchError(f"--cache needs at least two different lengths of 1 token or more, got {args.cache}")
     if args.bundle is None:
-        from linkvla.export.default import ensure_default_bundle
+        from linkvla.export.cache_export import ensure_default_bundle
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     bundle = Bundle.open(args.bundle, verify=False)

@@ -22,8 +22,8 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
-from linkvla.runtime.report import Table
-from linkvla.runtime.roofline import median_ms
+from linkvla.profiling.report import Table
+from linkvla.profiling.roofline import median_ms
 
 from .common import BenchError, progress
 
@@ -132,7 +132,7 @@ def native_rows(python: str, models: list[Path], prompt_tokens: int, threads: in
 
 def run(args: argparse.Namespace) -> dict:
     if args.bundle is None:
-        from linkvla.export.default import ensure_default_bundle
+        from linkvla.export.cache_export import ensure_default_bundle
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     rows = {"ours": ours(args.bundle, args.threads, args.runs)}

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 from linkvla.core import contract as C
+from linkvla.profiling.roofline import median_ms
 from linkvla.runtime.openvino_vision import compile_cpu
 from linkvla.runtime.phases import decoder_feeds
-from linkvla.runtime.roofline import median_ms
 
 
 @dataclass(frozen=True)

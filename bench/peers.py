@@ -34,12 +34,12 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 from linkvla.core import contract as C
+from linkvla.profiling.profile_run import peak_rss_mb
+from linkvla.profiling.report import Table
+from linkvla.profiling.roofline import median_ms
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.openvino_vision import OpenVinoVision, compile_cpu
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases, session_options
-from linkvla.runtime.profile_run import peak_rss_mb
-from linkvla.runtime.report import Table
-from linkvla.runtime.roofline import median_ms
 
 from .common import BenchError, kernel_ms, profiled_session, progress
 from .genai import native_rows
@@ -54,7 +54,7 @@ def source_model(bundle: Bundle):
     """The PyTorch model the bundle was exported from: the peers run on the same weights."""
     from linkvla.export.checkpoint import import_internvl, load_checkpoint
     from linkvla.export.config import preset
-    from linkvla.export.default_checkpoint import default_model, default_source
+    from linkvla.export.default_model import default_model, default_source
     from linkvla.export.model import LinkVLA, init_weights
 
     source = bundle.manifest["source"]
@@ -263,7 +263,7 @@ def frame_in_fresh_process(bundle_dir: Path, backend: str, runs: int, threads: i
     """Engine.plan in a child process, so that each backend's peak RSS is its own."""
     code = f"""
 import json, os, statistics
-from linkvla.runtime.profile_run import peak_rss_mb
+from linkvla.profiling.profile_run import peak_rss_mb
 os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:{threads}])
 from linkvla.runtime import Engine
 from linkvla.sim.render import road_frame
@@ -296,7 +296,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     if args.bundle is None:
-        from linkvla.export.default import ensure_default_bundle
+        from linkvla.export.cache_export import ensure_default_bundle
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     bundle = Bundle.open(args.bundle, verify=False)

@@ -15,8 +15,8 @@ import argparse
 import statistics
 
 import numpy as np
-from linkvla.runtime.report import Table
-from linkvla.runtime.roofline import median_ms
+from linkvla.profiling.report import Table
+from linkvla.profiling.roofline import median_ms
 
 from .common import progress
 
@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _source_model(model: str):
     if model == "default":
-        from linkvla.export.default_checkpoint import default_model
+        from linkvla.export.default_model import default_model
 
         return default_model()[0]
     from linkvla.export import LinkVLA, init_weights, preset
@@ -56,7 +56,7 @@ def torch_phases(model, pixels: np.ndarray, prompt, runs: int) -> dict:
 def run(args: argparse.Namespace) -> dict:
     import torch
     from linkvla.core.prompt import build_prompt
-    from linkvla.export.default import ensure_default_bundle
+    from linkvla.export.cache_export import ensure_default_bundle
     from linkvla.runtime import Engine
     from linkvla.runtime.preprocess import preprocess
     from linkvla.sim.render import road_frame

@@ -18,12 +18,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
+from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
 from linkvla.export.bundle import load_golden
+from linkvla.profiling.report import Table
+from linkvla.profiling.roofline import median_ms
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import SPIN, Phases
-from linkvla.runtime.report import Table
-from linkvla.runtime.roofline import median_ms
 
 from .common import progress
 

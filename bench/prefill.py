@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 from linkvla.export.bundle import load_golden
+from linkvla.profiling.report import Table
 from linkvla.runtime import Engine
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, Phases
-from linkvla.runtime.report import Table
 from linkvla.sim.render import road_frame
 
 from .common import progress
@@ -82,7 +82,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     if args.bundle is None:
-        from linkvla.export.default import ensure_default_bundle
+        from linkvla.export.cache_export import ensure_default_bundle
 
         args.bundle = ensure_default_bundle("int8", "internvl2-1b")
     bundle = Bundle.open(args.bundle, verify=False)

@@ -17,7 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from linkvla.runtime.report import Table
+from linkvla.profiling.report import Table
 
 from .common import BenchError, progress
 
@@ -37,7 +37,7 @@ def profile_once(profile: Path, bundle: Path, frames: int) -> dict:
     """linkvla-profile's report of `bundle`; budgets may fail, the report is what is wanted."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "r.json"
-        done = subprocess.run([sys.executable, "-m", "linkvla.runtime.profiler", str(profile), "--bundle", str(bundle),
+        done = subprocess.run([sys.executable, "-m", "linkvla.apps.profile", str(profile), "--bundle", str(bundle),
                                "--frames", str(frames), "--warmup", "2", "--report", str(out)],
                               capture_output=True, text=True, check=False)
         if not out.is_file():
@@ -47,7 +47,7 @@ def profile_once(profile: Path, bundle: Path, frames: int) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     from linkvla.core.bundle_format import RECIPES
-    from linkvla.export.default import ensure_default_bundle
+    from linkvla.export.cache_export import ensure_default_bundle
     from linkvla.runtime.bundle import Bundle
 
     profile = PROFILES / PROFILE_OF[args.model]

@@ -1,13 +1,13 @@
 """What this CPU allows: onnxruntime's float32 and dynamic-int8 GEMM rates, OpenVINO's float and static-int8 rates
 where openvino is installed, and the memory bandwidth.
 
-A phase's floor is its work at these rates (FLOPs at the GEMM rate, bytes at the bandwidth: runtime/floors.py),
+A phase's floor is its work at these rates (FLOPs at the GEMM rate, bytes at the bandwidth: profiling/floors.py),
 so a timing reads as a multiple of what the hardware can do at all, which carries across CPUs where milliseconds
-do not. linkvla-profile measures the same roofline before it times a profile (runtime/roofline.py); this report is
+do not. linkvla-profile measures the same roofline before it times a profile (profiling/roofline.py); this report is
 what a vehicle without the onnx package gives it instead (`linkvla-profile --roofline REPORT`). The GEMM is one
 MatMul of M x K by K x N (default 512 x 2048 x 2048, the shape class of the decoder's prompt GEMMs); int8 is
 onnxruntime's dynamic quantization of it, as the bundles' decoder runs, and OpenVINO's the static QDQ form of the
-vision graph, which is what that backend runs (runtime/roofline.py). The bandwidth is a numpy copy.
+vision graph, which is what that backend runs (profiling/roofline.py). The bandwidth is a numpy copy.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import importlib.util
 
-from linkvla.runtime import roofline as rl
-from linkvla.runtime.report import Table
+from linkvla.profiling import roofline as rl
+from linkvla.profiling.report import Table
 
 NAME = "roofline"
 HELP = "GEMM rates (float32, int8) and memory bandwidth of this CPU"

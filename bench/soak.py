@@ -27,7 +27,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from linkvla.runtime.report import Table
+from linkvla.profiling.report import Table
 
 from .common import progress_bar
 
@@ -64,7 +64,7 @@ def soak(bundle: str | None, rate: float, minutes: float, sample_s: float, visio
     from linkvla.sim.render import road_frame
 
     port = _free_port()
-    cmd = [sys.executable, "-m", "linkvla.runtime.cli", *([bundle] if bundle else []), "--zenoh", "--vehicle-id", "soak",
+    cmd = [sys.executable, "-m", "linkvla.apps.run", *([bundle] if bundle else []), "--zenoh", "--vehicle-id", "soak",
            "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--can", f"virtual:soak-{os.getpid()}",
            "--vision-backend", vision_backend, "--threads", str(threads), "--deadline-ms", str(max(1000.0, 3000.0 / rate))]
     with tempfile.TemporaryDirectory() as tmp:

@@ -29,7 +29,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from linkvla.runtime.report import Table
+from linkvla.profiling.report import Table
 
 from .common import progress
 
@@ -42,7 +42,7 @@ STEP = """
 import json, statistics, sys, tempfile, time
 from pathlib import Path
 import torch
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.train.allocator import keep_freed_memory
 from linkvla.train.loop import TrainConfig, Trainer, train
 

@@ -1,6 +1,6 @@
 """CAN frames in: each checked (E2E CRC, rolling counter) and decoded with the DBC, reassembled into trajectories.
 
-What a vehicle's side does with the service's frames; linkvla-can-dump (bridge/candump.py) prints what it
+What a vehicle's side does with the service's frames; linkvla-can-dump (apps/can_dump.py) prints what it
 finds, and the vehicle's link (bridge/vehicle_link.py) drives with it.
 """
 

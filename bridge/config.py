@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from linkvla.core.can_layout import DEADLINE_MS, HEARTBEAT_MS
+from linkvla.profiling.profile_spec import Profile
 from linkvla.runtime.engine import DEFAULT_TARGET, PLANS
-from linkvla.runtime.profile_spec import Profile
 
-from .transport import CanOptions, ZenohOptions, add_can_args, add_zenoh_args, can_options, zenoh_options
+from .link_options import CanOptions, ZenohOptions, add_can_args, add_zenoh_args, can_options, zenoh_options
 
 
 @dataclass(frozen=True)

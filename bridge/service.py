@@ -29,13 +29,13 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 
+from linkvla.bridge import payloads
 from linkvla.core.can_layout import INVALID_PLAN, VALID
 from linkvla.core.prompt import PromptError
 from linkvla.core.schedule import SPEED_INTERVAL_S
 from linkvla.runtime.engine import Engine
 from linkvla.runtime.preprocess import InputError
 
-from . import payloads
 from .canbus import CanSender, PlanFrameInput
 from .config import NO_INPUTS_YET, InitialState, ServiceConfig
 
@@ -140,7 +140,7 @@ class PlanService:
     def _start_ros2(self) -> None:
         """The node, its publishers and its subscriptions (bridge/ros2.py); inputs from ROS go through the same
         checks, and frames into the same mailbox, as the plain keys'."""
-        from . import ros2
+        from linkvla.bridge import ros2
 
         o = self.ros2_options
         node = self.ros = ros2.Ros2Node(self.session, domain=o.domain, namespace=o.namespace,

@@ -32,16 +32,16 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
+from linkvla.bridge import payloads
 from linkvla.core.can_layout import INVALID_DEADLINE, INVALID_PLAN, STATE_NAMES, VALID
 from linkvla.core.schedule import N_PATH, N_SPEED
 from linkvla.runtime.engine import Engine
 
-from . import payloads
 from .can_check import Checker
 from .canbus import CanSender
 from .config import InitialState
+from .link_options import ZenohOptions
 from .service import Keys, PlanService
-from .transport import ZenohOptions
 
 PLAN_STATUS = (STATE_NAMES[VALID], STATE_NAMES[INVALID_PLAN])  # what a planned frame sends
 _CHANNELS = itertools.count()  # virtual-bus channel names, one per loopback() in this process

@@ -8,9 +8,9 @@
     camera.py        SimLingo's front camera, its projection, the tile normalisation
     bundle_format.py a bundle's format, files and quantization recipes
     can_layout.py    CAN message ids, plan states, the CAN FD packing
-    embedded.py      the shipped default model and tiny tokenizer (core/assets/)
+    shipped.py       where the files the package ships are: the default model, its bundle, the tiny tokenizer
 
-The layering above it (docs/model.md draws it; tests/test_layering.py enforces it): runtime and sim
-import core; bridge imports runtime; export (torch) imports core, runtime and sim; train imports export;
-the command-line entry points sit on top and are the only modules that wire packages together.
+The floors above it (docs/model.md draws them; tests/test_layering.py enforces them): runtime and sim import
+core; export (torch) and profiling import runtime; bridge and train sit above those, bench above them, and the
+programs of apps/ on top are the only modules that wire packages together for a command.
 """

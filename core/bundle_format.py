@@ -30,7 +30,7 @@ RECIPES = ("float32", "int8", "int4")  # docs/export.md, "Quantization", says wh
 # default 32: on the trained default (same weights) block 32 left the C2F mean 1.2 points below float32 and
 # block 16 0.5; at real size block 16 costs 5 % more disk and 11 % more resident memory, at no measurable
 # speed (docs/model-card.md, the int4 table; docs/notebook/2026-12-17-performance-log.md, "Real size, 2026-12-17: int4 at block 16"). Cached int4 bundles
-# are named by it (runtime/cache.py).
+# are named by it (runtime/bundle_cache.py).
 INT4_BLOCK = 16
 
 

@@ -88,7 +88,7 @@ def _bench_table(report: dict) -> str:
 
 
 def _profile_table(report: dict) -> str:
-    from linkvla.runtime.profile_run import table
+    from linkvla.profiling.profile_run import table
 
     return table(report).markdown()
 

@@ -241,7 +241,7 @@ def check_source(bundle: Bundle, report: CheckReport) -> None:
         return
     from .bundle import golden_outputs, load_golden
     from .checkpoint import import_internvl, load_checkpoint
-    from .default_checkpoint import default_model, default_source
+    from .default_model import default_model, default_source
 
     source = bundle.manifest["source"]
     lora = source.get("lora", {}).get("path")

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 from linkvla.core.codebook import ActionCodebook
 from linkvla.core.contract import GraphDims
-from linkvla.core.embedded import TINY_TEXT_VOCAB
 from linkvla.core.schedule import N_PATH, N_SPEED, PlanSchedule
+from linkvla.core.shipped import TINY_TEXT_VOCAB
 from linkvla.core.vocab import TokenLayout
 
 

@@ -22,8 +22,8 @@ import torch
 from linkvla.core.prompt import Prompt
 from linkvla.core.schedule import AR_CHUNK, PlanTokens
 
-from .language import KVCache
 from .model import LinkVLA
+from .qwen2_decoder import KVCache
 
 
 @torch.no_grad()

@@ -25,8 +25,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .language import causal_mask
 from .model import LinkVLA
+from .qwen2_decoder import causal_mask
 
 
 def _cache(model: LinkVLA, flat: tuple[torch.Tensor, ...]):

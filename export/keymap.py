@@ -1,6 +1,6 @@
 """InternVL2 checkpoint key names -> this toolkit's parameter names, as literal data.
 
-Left: our module paths (export/vision.py, export/language.py, export/model.py). Right: the original
+Left: our module paths (export/vision.py, export/qwen2_decoder.py, export/model.py). Right: the original
 InternVL layout (docs/facts.md, "InternVL2-1B"). `{i}` is the layer index. No weight needs transposing: both sides
 store nn.Linear weights as (out, in).
 """

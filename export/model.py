@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from .config import LinkVLAConfig
-from .language import Attention, Decoder, KVCache, block_mask, causal_mask
+from .qwen2_decoder import Attention, Decoder, KVCache, block_mask, causal_mask
 from .vision import ImageEmbedder, VisionAttention
 
 

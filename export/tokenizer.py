@@ -14,8 +14,8 @@ import argparse
 import itertools
 from pathlib import Path
 
-from linkvla.core.embedded import TINY_TEXT_VOCAB, TINY_TOKENIZER
 from linkvla.core.prompt import SPECIAL_TOKENS, PromptTemplate
+from linkvla.core.shipped import TINY_TEXT_VOCAB, TINY_TOKENIZER
 from linkvla.sim.language import corpus as world_corpus
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 

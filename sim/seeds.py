@@ -6,9 +6,7 @@ own block above it, so the evaluation set, the bundles' golden cases and the dem
                                                              graph (training data: no held-out scene is seen)
     WORLD_TRAIN_SEED ..                                      world seeds (sim.world.sample_world) of the
                                                              routes that give training views of the world
-                                                             (sim/world_views.py, linkvla-train --world-views);
-                                                             linkvla-drive's routes are world seeds from
-                                                             2,000,000 on (sim/drive_cli.py)
+                                                             (sim/world_views.py, linkvla-train --world-views)
     RECOVERY_TRAIN_SEED .. + n - 1                           training scenes seen from off the lane centre
                                                              (sim/recovery.py, linkvla-train --recovery)
     HAZARD_TRAIN_SEED .. HELD_OUT_SEED - 1                   scanned for training scenes without instruction
@@ -18,6 +16,9 @@ own block above it, so the evaluation set, the bundles' golden cases and the dem
                                                              these that hold a hazard constant speed fails
     HELD_OUT_SEED + GOLDEN_OFFSET + i                        golden cases of every exported bundle
     HELD_OUT_SEED + DEMO_OFFSET + i                          linkvla-demo
+    route_seeds(S, n)                                        linkvla-drive --seed S --routes n: world seeds
+                                                             ROUTE_SEED + S * ROUTE_BLOCK + i, apart from every
+                                                             scene seed above
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ HAZARD_TRAIN_SEED = 500_000
 REACTION_OFFSET = 50_000  # the second half of the "none" block, scanned for scenes a hazard makes a test
 GOLDEN_OFFSET = 900_000
 DEMO_OFFSET = 950_000
+ROUTE_SEED = 2_000_000  # the closed-loop routes' world seeds start here
+ROUTE_BLOCK = 10_000  # routes per linkvla-drive --seed
 
 
 def eval_seed(mode: str, i: int) -> int:
@@ -105,3 +108,10 @@ def golden_scenes(modes: tuple[str, ...]) -> list[Scene]:
 
 def demo_scenes(modes: tuple[str, ...]) -> list[Scene]:
     return [sample_scene(HELD_OUT_SEED + DEMO_OFFSET + i, m) for i, m in enumerate(modes)]
+
+
+def route_seeds(seed: int, routes: int) -> list[int]:
+    """The world seeds of `linkvla-drive --seed seed --routes routes`, in the order they are driven."""
+    if not 0 <= routes <= ROUTE_BLOCK:
+        raise ValueError(f"a route set holds 0 .. {ROUTE_BLOCK} routes, got {routes}")
+    return [ROUTE_SEED + seed * ROUTE_BLOCK + i for i in range(routes)]

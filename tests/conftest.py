@@ -1,14 +1,18 @@
-"""Shared fixtures: small models built from fixed seeds; nothing is downloaded."""
+"""Shared fixtures: small models built from fixed seeds, and scripted closed-loop worlds (a straight two-lane road,
+or one arc of constant curvature, and nothing on it unless a test puts it there); nothing is downloaded."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from linkvla.sim.route import build
+from linkvla.sim.scene import Looks
+from linkvla.sim.world import World
 
 
 @pytest.fixture(scope="session")
 def tiny_tokenizer():
-    from linkvla.core.embedded import TINY_TOKENIZER
+    from linkvla.core.shipped import TINY_TOKENIZER
     from linkvla.runtime import load_tokenizer
 
     return load_tokenizer(TINY_TOKENIZER)
@@ -33,7 +37,7 @@ def bundles(tmp_path_factory, graph_cache):
     """Bundles of the embedded default model, float32, int8 and int4, built once per test session."""
     from linkvla.export.bundle import write_bundle
     from linkvla.export.check import check_golden_into_manifest
-    from linkvla.export.default_checkpoint import default_model, default_source
+    from linkvla.export.default_model import default_model, default_source
 
     model, tok = default_model()
     out = {}
@@ -48,3 +52,23 @@ def bundles(tmp_path_factory, graph_cache):
 @pytest.fixture()
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def straight_world():
+    def make(length: float = 150.0, cruise: float = 8.0, **things) -> World:
+        looks = Looks(sky=(230, 200, 160), grass=(60, 120, 70), asphalt=90, marking=(235, 235, 235), noise=0.0)
+        kw = {"cars": [], "props": [], "stops": [], "orders": [], **things}
+        return World(seed=0, route=build([(length, 0.0, 0.0)], n_lanes=2, length=length), looks=looks, cruise=cruise,
+                     start_lane=0, **kw)
+    return make
+
+
+@pytest.fixture
+def arc_world():
+    def make(kappa: float, start_lane: int = 1, length: float = 200.0, cruise: float = 8.0, **things) -> World:
+        looks = Looks(sky=(230, 200, 160), grass=(60, 120, 70), asphalt=90, marking=(235, 235, 235), noise=0.0)
+        kw = {"cars": [], "props": [], "stops": [], "orders": [], **things}
+        return World(seed=0, route=build([(length, kappa, kappa)], n_lanes=2, length=length), looks=looks,
+                     cruise=cruise, start_lane=start_lane, **kw)
+    return make

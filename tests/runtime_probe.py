@@ -16,7 +16,7 @@ def probe(bundle: str | None = None) -> dict:
     import tokenizers
     from linkvla.core.prompt import build_prompt
     from linkvla.runtime import Engine
-    from linkvla.runtime.cache import default_bundle
+    from linkvla.runtime.bundle_cache import default_bundle
     from linkvla.sim.language import instruction
     from linkvla.sim.render import render
     from linkvla.sim.seeds import demo_scenes

@@ -93,11 +93,11 @@ def test_a_tools_report_renders_as_the_tool_printed_it(kind, tmp_path, monkeypat
     out = tmp_path / "reports" / kind / "run.json"
     out.parent.mkdir(parents=True)
     if kind == "bench":
-        from linkvla.bench.cli import main
+        from linkvla.apps.bench import main
 
         argv = ["roofline", "--runs", "1", "--gemm", "32", "64", "64", "--copy-mb", "4", "--threads", "1"]
     else:
-        from linkvla.runtime.profiler import main
+        from linkvla.apps.profile import main
 
         argv = [str(ROOT / "profiles" / "tiny-2core.toml"), "--frames", "2", "--warmup", "1"]
     cores = os.sched_getaffinity(0)

@@ -1,16 +1,20 @@
 """The layering: which package may import which, read off the source with `ast` (lazy imports included).
 
-    core                      imports nothing of linkvla
-    runtime, sim              core
-    bridge                    core, runtime
-    export (torch)            core, runtime, sim
-    train (torch)             core, runtime, sim, export
-    bench                     any package: the benchmarks measure them all (torch imported only where one runs)
-    entry points              anything: the modules of [project.scripts] are the only ones that wire packages
+    floor 0   core                      imports nothing of linkvla
+    floor 1   runtime, sim              core (the world plans through any engine it is handed)
+    floor 2   export (torch)            core, runtime, sim
+              profiling                 core, runtime
+    floor 3   bridge                    core, runtime, profiling (a deployment profile's deadline)
+              train (torch)             core, runtime, sim, export, profiling
+    floor 4   bench                     every library package: the benchmarks and the closed loop measure them all
+    floor 5   apps                      anything: the [project.scripts] entry points, the only modules that wire
+                                        packages for a command
 
-No library module imports an entry point, no package imports one above it, the packages form no cycle and
-neither do the modules (imports for type checking only left out there: they never run), and torch stays out of everything the vehicle runs. docs/model.md, runtime.md and bridge.md draw the
-measured graph; the last test checks that their pictures are that graph.
+Every module is checked, the entry points included: each import goes down a floor or stays in its package, no
+module imports an entry point, and neither the packages nor the modules form a cycle (imports for type checking
+only left out there: they never run). Torch stays out of everything the vehicle runs: every module of the
+torch-free packages, and the entry points of the commands a runtime-only install has, with all they import.
+docs/model.md draws the measured graph; the last test checks that its picture is that graph.
 """
 
 from __future__ import annotations
@@ -28,19 +32,33 @@ ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 PACKAGE_DIRS = {name.split(".")[1]: ROOT / d for name, d in PYPROJECT["tool"]["setuptools"]["package-dir"].items()
                 if name != "linkvla"}
-ENTRY_POINTS = {target.split(":")[0] for target in PYPROJECT["project"]["scripts"].values()}
+SCRIPTS = {name: target.split(":")[0] for name, target in PYPROJECT["project"]["scripts"].items()}
+ENTRY_POINTS = set(SCRIPTS.values())
 ALLOWED = {
     "core": set(),
     "runtime": {"core"},
     "sim": {"core"},
-    "bridge": {"core", "runtime"},
     "export": {"core", "runtime", "sim"},
-    "train": {"core", "runtime", "sim", "export"},
-    "bench": {"core", "runtime", "sim", "bridge", "export", "train"},
+    "profiling": {"core", "runtime"},
+    "bridge": {"core", "runtime", "profiling"},
+    "train": {"core", "runtime", "sim", "export", "profiling"},
+    "bench": {"core", "runtime", "sim", "export", "profiling", "bridge", "train"},
+    "apps": {"core", "runtime", "sim", "export", "profiling", "bridge", "train", "bench"},
 }
-TORCH_FREE = ("core", "runtime", "sim", "bridge")
-ENTRY = "entry"  # the entry points' node in the pictures
-PICTURES = ("docs/model.md", "docs/runtime.md", "docs/bridge.md")
+TORCH_FREE = ("core", "runtime", "sim", "profiling", "bridge")
+# the commands of a runtime-only install (pip install linkvla-edge, with the drive and bridge extras at most)
+TORCH_FREE_SCRIPTS = ("linkvla-run", "linkvla-demo", "linkvla-profile", "linkvla-eval", "linkvla-drive",
+                      "linkvla-can-dump")
+PICTURES = ("docs/model.md",)
+
+
+def floors(allowed: dict[str, set[str]] = ALLOWED) -> dict[str, int]:
+    """Each package's floor: one above the highest it may import, core at 0."""
+    order = graphlib.TopologicalSorter(allowed).static_order()
+    out: dict[str, int] = {}
+    for package in order:
+        out[package] = 1 + max((out[d] for d in allowed[package]), default=-1)
+    return out
 
 
 def module_name(package: str, path: Path) -> str:
@@ -93,23 +111,21 @@ def violations(graph: dict[str, set[str]], entry_points: set[str] = ENTRY_POINTS
     """Every import that breaks the layering, as a sentence."""
     out = []
     for module, deps in sorted(graph.items()):
-        if module in entry_points:
-            continue
         here = package_of(module)
         for dep in sorted(deps):
             there = package_of(dep)
-            if any(dep == e or dep.startswith(e + ".") for e in entry_points):
+            if dep != module and any(dep == e or dep.startswith(e + ".") for e in entry_points):
                 out.append(f"{module} imports the entry point {dep}: entry points wire packages, nothing imports them")
             elif there is not None and there != here and there not in allowed[here]:
                 out.append(f"{module} imports {dep}: {here} may import only {sorted(allowed[here]) or 'nothing of linkvla'}")
     return out
 
 
-def package_edges(graph: dict[str, set[str]], entry_points: set[str] = ENTRY_POINTS) -> set[tuple[str, str]]:
-    """(importer, imported) between packages; the entry points count as one node, ENTRY."""
+def package_edges(graph: dict[str, set[str]]) -> set[tuple[str, str]]:
+    """(importer, imported) between packages."""
     edges = set()
     for module, deps in graph.items():
-        here = ENTRY if module in entry_points else package_of(module)
+        here = package_of(module)
         for dep in deps:
             there = package_of(dep)
             if there is not None and there != here:
@@ -164,17 +180,26 @@ def test_every_package_imports_only_the_layers_below_it():
 
 
 def test_the_packages_form_no_cycle():
-    library = {m: d for m, d in source_graph().items() if m not in ENTRY_POINTS}
-    assert cycles(package_edges(library)) == []
+    assert cycles(package_edges(source_graph())) == []
     assert cycles({(a, b) for a, deps in ALLOWED.items() for b in deps}) == []
+
+
+def test_every_import_goes_down_a_floor():
+    level = floors()
+    up = [(a, b) for a, b in package_edges(source_graph()) if level[b] >= level[a]]
+    assert up == [], f"imports that do not go down a floor: {up}"
+    assert level["core"] == 0 and max(level.values()) == level["apps"]
+
+
+def test_the_entry_points_are_the_apps_and_the_apps_are_the_entry_points():
+    apps = {m for m in source_graph() if package_of(m) == "apps" and m != "linkvla.apps"}
+    assert ENTRY_POINTS <= apps, f"entry points outside apps/: {sorted(ENTRY_POINTS - apps)}"
+    assert apps <= ENTRY_POINTS, f"modules in apps/ that no script runs: {sorted(apps - ENTRY_POINTS)}"
 
 
 def test_the_modules_form_no_cycle():
     # lazy imports count: one inside a function is a cycle the reader has to untangle all the same
-    graph = {}
-    for package, folder in PACKAGE_DIRS.items():
-        for path in sorted(folder.rglob("*.py")):
-            graph[module_name(package, path)] = runtime_imports_of(path, module_name(package, path))
+    graph = runtime_graph()
     assert module_cycle(graph) is None, f"import cycle: {' -> '.join(module_cycle(graph))}"
 
 
@@ -188,11 +213,57 @@ def test_core_and_the_root_package_import_nothing_else_of_linkvla():
     assert not {m for m in imports_of(root, "linkvla") if m.startswith("linkvla")}
 
 
-@pytest.mark.parametrize("package", TORCH_FREE)
-def test_what_the_vehicle_runs_never_imports_torch(package):
-    for path in sorted(PACKAGE_DIRS[package].rglob("*.py")):
-        torchy = {m for m in imports_of(path, module_name(package, path)) if m == "torch" or m.startswith("torch.")}
-        assert not torchy, f"{path.relative_to(ROOT)} imports {sorted(torchy)}"
+def _module_of(name: str, graph: dict[str, set[str]]) -> str | None:
+    """The module an imported name lives in: the name itself, or the module above `from module import name`."""
+    if name in graph:
+        return name
+    parent = name.rsplit(".", 1)[0]
+    return parent if parent in graph else None
+
+
+def runtime_graph() -> dict[str, set[str]]:
+    """module -> every name it imports when it runs (lazy imports included, type-checking ones left out)."""
+    graph = {}
+    for package, folder in PACKAGE_DIRS.items():
+        for path in sorted(folder.rglob("*.py")):
+            graph[module_name(package, path)] = runtime_imports_of(path, module_name(package, path))
+    return graph
+
+
+def torch_reached_from(module: str, graph: dict[str, set[str]]) -> list[str]:
+    """The chain of imports by which `module` reaches torch, or [] when it never does."""
+    seen, stack = {module}, [[module]]
+    while stack:
+        chain = stack.pop()
+        for name in sorted(graph[chain[-1]]):
+            if name == "torch" or name.startswith("torch."):
+                return chain + [name]
+            dep = _module_of(name, graph)
+            if dep is not None and dep not in seen:
+                seen.add(dep)
+                stack.append(chain + [dep])
+    return []
+
+
+def torch_free_modules() -> list[str]:
+    graph = source_graph()
+    library = [m for m in graph if package_of(m) in TORCH_FREE]
+    return sorted(library) + [SCRIPTS[s] for s in TORCH_FREE_SCRIPTS]
+
+
+@pytest.mark.parametrize("module", torch_free_modules())
+def test_what_the_vehicle_runs_never_imports_torch(module):
+    chain = torch_reached_from(module, runtime_graph())
+    assert not chain, f"{module} imports torch: {' -> '.join(chain)}"
+
+
+def test_the_torch_check_follows_imports_into_other_modules():
+    graph = {"linkvla.apps.run": {"linkvla.runtime.engine.Engine"}, "linkvla.runtime.engine": {"linkvla.export.model"},
+             "linkvla.export.model": {"torch.nn"}}
+    assert torch_reached_from("linkvla.apps.run", graph) == ["linkvla.apps.run", "linkvla.runtime.engine",
+                                                             "linkvla.export.model", "torch.nn"]
+    graph["linkvla.runtime.engine"] = set()
+    assert torch_reached_from("linkvla.apps.run", graph) == []
 
 
 # ---- one source per shared fact ----------------------------------------------------------------------------
@@ -231,13 +302,18 @@ def test_each_shared_fact_is_defined_once(name):
 # ---- the checker itself catches what it must ---------------------------------------------------------------
 def test_the_checker_catches_an_upward_import_an_entry_point_import_and_a_cycle():
     graph = {"linkvla.core.codebook": {"linkvla.runtime.engine"},
-             "linkvla.runtime.engine": {"linkvla.runtime.cli"},
-             "linkvla.runtime.cli": {"linkvla.bridge.service"},
+             "linkvla.runtime.engine": {"linkvla.apps.run"},
+             "linkvla.apps.run": {"linkvla.bridge.service"},
+             "linkvla.apps.drive": {"linkvla.apps.run.deployment"},
              "linkvla.sim.scene": {"linkvla.core.codebook"}}
-    found = violations(graph, entry_points={"linkvla.runtime.cli"})
-    assert found == ["linkvla.core.codebook imports linkvla.runtime.engine: core may import only nothing of linkvla",
-                     "linkvla.runtime.engine imports the entry point linkvla.runtime.cli: entry points wire packages, "
+    found = violations(graph, entry_points={"linkvla.apps.run", "linkvla.apps.drive"})
+    assert found == ["linkvla.apps.drive imports the entry point linkvla.apps.run.deployment: entry points wire "
+                     "packages, nothing imports them",
+                     "linkvla.core.codebook imports linkvla.runtime.engine: core may import only nothing of linkvla",
+                     "linkvla.runtime.engine imports the entry point linkvla.apps.run: entry points wire packages, "
                      "nothing imports them"]
+    assert floors({"core": set(), "runtime": {"core"}, "apps": {"runtime", "core"}}) == {"core": 0, "runtime": 1,
+                                                                                         "apps": 2}
     assert cycles({("runtime", "bridge"), ("bridge", "runtime"), ("bridge", "core")}) == [
         ["bridge", "runtime", "bridge"], ["runtime", "bridge", "runtime"]]
 

@@ -9,7 +9,7 @@ A run directory holds
 Each step draws its scenes and sequences from a generator seeded by (seed, step), so a resumed run takes
 the same batches as an uninterrupted one.
 
-Data-parallel under torchrun (`torchrun --nproc-per-node N -m linkvla.train.cli ...`; docs/training.md):
+Data-parallel under torchrun (`torchrun --nproc-per-node N -m linkvla.apps.train ...`; docs/training.md):
 every rank draws the same whole batch and trains on its 1/N share of the rows, in DistributedDataParallel
 over gloo (the loop runs on CPUs). Each loss term is the share's sum over the whole batch's count of positions,
 so the averaged gradient is the whole batch's, and N ranks give the weights one process gives with the
@@ -33,7 +33,7 @@ from linkvla.core.prompt import load_tokenizer
 from linkvla.export.checkpoint import save_checkpoint
 from linkvla.export.config import LinkVLAConfig, preset
 from linkvla.export.model import LinkVLA, init_weights
-from linkvla.runtime.report import cpu, revision
+from linkvla.profiling.report import cpu, revision
 from linkvla.sim.recovery import P_CRAWL
 from linkvla.sim.scene import V_MAX
 from linkvla.sim.seeds import (

@@ -26,7 +26,7 @@ from linkvla.bridge import payloads as pl  # noqa: E402
 from linkvla.bridge.canbus import HEADER, POINT, STATUS, CanSender  # noqa: E402
 from linkvla.bridge.service import Keys, PlanService  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
-from linkvla.runtime.cache import default_bundle  # noqa: E402
+from linkvla.runtime.bundle_cache import default_bundle  # noqa: E402
 from linkvla.sim.render import road_frame  # noqa: E402
 
 OUT = Path(__file__).with_name("can-timing.png")

@@ -10,11 +10,11 @@ import sys
 from pathlib import Path
 
 from linkvla.runtime import Engine
-from linkvla.runtime.cache import default_bundle
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.sim.drive import drive
-from linkvla.sim.drive_cli import ROUTE_SEED
 from linkvla.sim.latency import Latency
 from linkvla.sim.planners import ModelPlanner
+from linkvla.sim.seeds import ROUTE_SEED
 from linkvla.sim.video import write_video
 from linkvla.sim.world import sample_world
 

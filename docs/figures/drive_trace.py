@@ -13,7 +13,7 @@ from pathlib import Path
 
 import cv2
 from linkvla.runtime import Engine
-from linkvla.runtime.cache import default_bundle
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.sim.controller import Controller
 from linkvla.sim.drive import drive
 from linkvla.sim.latency import Latency

@@ -14,8 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from linkvla.profiling.report import header
 from linkvla.runtime import Engine
-from linkvla.runtime.report import header
 from linkvla.sim.drive import drive
 from linkvla.sim.language import family_of
 from linkvla.sim.latency import Latency

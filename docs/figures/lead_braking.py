@@ -19,18 +19,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+from linkvla.profiling.report import header
 from linkvla.runtime import Engine
-from linkvla.runtime.cache import default_bundle
-from linkvla.runtime.report import header
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.sim.drive import drive
-from linkvla.sim.drive_cli import ROUTE_SEED
 from linkvla.sim.latency import Latency
 from linkvla.sim.metrics import speeds
 from linkvla.sim.render import draw
+from linkvla.sim.seeds import route_seeds
 from linkvla.sim.world import sample_world
 from linkvla.sim.world_views import NoisyExpert
 
-FIRST_SEED = ROUTE_SEED + 9 * 10_000  # linkvla-drive --seed 9
+FIRST_SEED = route_seeds(9, 1)[0]  # linkvla-drive --seed 9
 P_VIEW = 0.15  # more views per route than training keeps: only a few frames have a car close ahead
 
 

@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
-from linkvla.runtime.cache import default_bundle  # noqa: E402
+from linkvla.runtime.bundle_cache import default_bundle  # noqa: E402
 from linkvla.sim.render import road_frame  # noqa: E402
 
 OUT = Path(__file__).with_name("plan-timeline.png")

@@ -20,9 +20,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from linkvla.profiling.report import cpu
 from linkvla.runtime import Engine
-from linkvla.runtime.cache import default_bundle
-from linkvla.runtime.report import cpu
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.sim.controller import Controller
 from linkvla.sim.render import draw, render
 from linkvla.sim.seeds import held_out

@@ -16,9 +16,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from linkvla.profiling.report import header
 from linkvla.runtime import Engine
-from linkvla.runtime.cache import default_bundle
-from linkvla.runtime.report import header
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.sim.language import instruction
 from linkvla.sim.metrics import success
 from linkvla.sim.render import render

@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from linkvla.core.prompt import load_tokenizer  # noqa: E402
 from linkvla.export.config import preset  # noqa: E402
-from linkvla.export.default_checkpoint import default_model  # noqa: E402
+from linkvla.export.default_model import default_model  # noqa: E402
 from linkvla.runtime.preprocess import preprocess  # noqa: E402
 from linkvla.sim.render import LABELS, render  # noqa: E402
 from linkvla.sim.scene import redream, sample_scene  # noqa: E402

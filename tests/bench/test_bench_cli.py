@@ -8,9 +8,9 @@ import json
 import shutil
 
 import pytest
+from linkvla.apps.bench import build_parser, main
 from linkvla.bench import SUBCOMMANDS, subcommand, table
-from linkvla.bench.cli import build_parser, main
-from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
+from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
 
 
 def bench(capsys, tmp_path, *argv: str) -> dict:
@@ -99,7 +99,7 @@ def test_genai_times_ours_without_peers(capsys, tmp_path):
 
 
 def test_recipes_profiles_each_recipe(capsys, tmp_path, monkeypatch, bundles):
-    from linkvla.runtime.cache import default_bundle_dir
+    from linkvla.runtime.bundle_cache import default_bundle_dir
 
     monkeypatch.setenv("LINKVLA_CACHE", str(tmp_path / "cache"))
     for recipe in ("float32", "int4"):  # the session's bundles of the default stand in for the cache's

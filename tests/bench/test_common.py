@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from linkvla.bench.common import report
-from linkvla.runtime.report import header
+from linkvla.profiling.report import header
 
 
 def test_the_report_says_how_to_make_it_again():

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import onnx
 from linkvla.bench.decode import write_gemv_chain
-from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
+from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
 
 
 def test_the_gemv_chain_has_the_decoders_weight_shapes(tmp_path):

@@ -15,8 +15,8 @@ from pathlib import Path
 import cv2
 import pytest
 from linkvla.bridge import payloads as pl
+from linkvla.bridge.link_options import ZenohOptions
 from linkvla.bridge.service import Keys, PlanService
-from linkvla.bridge.transport import ZenohOptions
 from linkvla.runtime import Engine
 from linkvla.sim.render import road_frame
 

@@ -6,9 +6,9 @@ import time
 import can
 import numpy as np
 import pytest
+from linkvla.apps.can_dump import main as dump_main
 from linkvla.bridge import canbus
 from linkvla.bridge.can_check import Checker
-from linkvla.bridge.candump import main as dump_main
 from linkvla.core import can_layout as layout
 
 POINTS = [(1.0 + i * 1.01, -0.333 * i) for i in range(20)] + [(0.25 * i, 0.07 * i) for i in range(1, 11)]

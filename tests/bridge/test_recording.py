@@ -11,8 +11,8 @@ import can
 import cv2
 import numpy as np
 import pytest
+from linkvla.apps.run import main as run_main
 from linkvla.bridge.recording import TOPICS, Recorder, RecordingError, read_recording, typestore
-from linkvla.runtime.cli import main as run_main
 from linkvla.sim.render import render, road_frame
 from linkvla.sim.seeds import golden_scenes
 
@@ -153,7 +153,7 @@ def test_recording_into_an_existing_directory_or_replaying_a_non_bag_says_so(bun
 def test_the_service_records_frames_plans_and_can_frames(bundles, tmp_path, loopback, capsys):
     free_port, peer_config = loopback
     port, bag = free_port(), tmp_path / "service-drive"
-    proc = subprocess.Popen([sys.executable, "-m", "linkvla.runtime.cli", str(bundles["int8"]), "--zenoh",
+    proc = subprocess.Popen([sys.executable, "-m", "linkvla.apps.run", str(bundles["int8"]), "--zenoh",
                              "--vehicle-id", "r1", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
                              "--can-log", str(tmp_path / "can.log"), "--record", str(bag), "--instruction", "go faster"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)

@@ -185,11 +185,11 @@ def _bag(path) -> dict:
 
 def test_the_service_is_a_ros2_node_that_plans_on_ros_frames_and_records_what_arrived(bundles, tmp_path, loopback,
                                                                                         capsys):
-    from linkvla.runtime.cli import main as run_main
+    from linkvla.apps.run import main as run_main
 
     free_port, peer_config = loopback
     port, bag = free_port(), tmp_path / "drive"
-    proc = subprocess.Popen([sys.executable, "-m", "linkvla.runtime.cli", str(bundles["int8"]), "--zenoh", "--ros2",
+    proc = subprocess.Popen([sys.executable, "-m", "linkvla.apps.run", str(bundles["int8"]), "--zenoh", "--ros2",
                              "--vehicle-id", "ros", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
                              "--record", str(bag)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
@@ -299,7 +299,7 @@ def test_the_service_is_a_ros2_node_that_plans_on_ros_frames_and_records_what_ar
 
 
 def test_bad_ros_options_are_refused(capsys):
-    from linkvla.runtime.cli import main as run_main
+    from linkvla.apps.run import main as run_main
 
     with pytest.raises(SystemExit):
         run_main(["--zenoh", "--ros2", "--ros-namespace", "car0"])

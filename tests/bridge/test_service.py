@@ -224,7 +224,7 @@ def test_can_frames_on_a_second_bus_handle_decode_to_the_plan(engine, loopback):
 def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_signal, loopback):
     free_port, peer_config = loopback
     port, log = free_port(), tmp_path / "can.log"
-    proc = subprocess.Popen([sys.executable, "-m", "linkvla.runtime.cli", str(bundles["int8"]), "--zenoh",
+    proc = subprocess.Popen([sys.executable, "-m", "linkvla.apps.run", str(bundles["int8"]), "--zenoh",
                              "--vehicle-id", "t1", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
                              "--can-log", str(log), "--deadline-ms", "300"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
@@ -251,7 +251,7 @@ def test_the_service_as_a_subprocess_over_zenoh_and_can(bundles, tmp_path, stop_
     assert proc.returncode == 0, err[-2000:]
     final = json.loads(out.strip().splitlines()[-1])["stopped"]
     assert final["plans_out"] == 1 and final["deadline_misses"] >= 1
-    dump = subprocess.run([sys.executable, "-m", "linkvla.bridge.candump", "--log", str(log)], capture_output=True, text=True)
+    dump = subprocess.run([sys.executable, "-m", "linkvla.apps.can_dump", "--log", str(log)], capture_output=True, text=True)
     trajs = [json.loads(line) for line in dump.stdout.splitlines()]
     assert dump.returncode == 0, dump.stderr
     valid = [t for t in trajs if "points" in t and t["points"]]
@@ -325,7 +325,7 @@ def test_the_service_refuses_to_start_on_initial_inputs_that_cannot_plan_or_an_u
 
     assert serve(engine, ServiceConfig(initial=InitialState(target=(1e9, 0.0)))) == 2
     assert "outside the action grid" in capsys.readouterr().err
-    from linkvla.bridge.transport import CanOptions
+    from linkvla.bridge.link_options import CanOptions
 
     assert serve(engine, ServiceConfig(can=CanOptions(log=str(tmp_path / "no-such-dir" / "plans.log")))) == 2
     assert "cannot open the CAN log" in capsys.readouterr().err

@@ -4,13 +4,13 @@ import argparse
 from pathlib import Path
 
 import pytest
+from linkvla.apps.run import main as run_main
 from linkvla.bridge import service as service_module
 from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args, service_config
-from linkvla.bridge.transport import CanOptions, ZenohOptions
+from linkvla.bridge.link_options import CanOptions, ZenohOptions
 from linkvla.core.can_layout import DEADLINE_MS
-from linkvla.runtime.cli import main as run_main
+from linkvla.profiling.profile_spec import Profile, ProfileError
 from linkvla.runtime.engine import DEFAULT_TARGET
-from linkvla.runtime.profile_spec import Profile, ProfileError
 
 
 def _parse(argv):

@@ -7,12 +7,12 @@ import pytest
 import torch
 from linkvla.core.codebook import ActionCodebook, coarse_trajectory
 from linkvla.core.contract import COARSE_TOKENS, DECODER, INPUT_IDS, POSITION_IDS, PREFILL, REFINE
-from linkvla.core.embedded import TINY_TOKENIZER
 from linkvla.core.prompt import Prompt, PromptTemplate
 from linkvla.core.schedule import AR, AR_CHUNK, BLOCK, PAD, PREFIX, PlanSchedule, segment_mask
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.export import generate_ar, generate_c2f
 from linkvla.export.bundle import golden_inputs, load_golden
-from linkvla.export.language import block_mask, causal_mask
+from linkvla.export.qwen2_decoder import block_mask, causal_mask
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import Phases
 from linkvla.train.sequences import SequenceOptions, Vocabulary, generation_sequence, sequence_mask

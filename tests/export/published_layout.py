@@ -18,7 +18,7 @@ import shutil
 from pathlib import Path
 
 import torch
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.checkpoint import to_internvl_state
 from linkvla.export.config import LinkVLAConfig

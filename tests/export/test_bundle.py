@@ -8,10 +8,10 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from linkvla.apps.export import main as export_main
 from linkvla.core.bundle_format import INT4_BLOCK
 from linkvla.export.check import FLOAT_TOLERANCE, QUANT_BOUNDS, UNTRAINED_ACTION_BOUNDS, quant_bounds
-from linkvla.export.cli import main as export_main
-from linkvla.export.default_checkpoint import default_model
+from linkvla.export.default_model import default_model
 from linkvla.export.generate import generate_ar, generate_c2f
 from linkvla.export.graphs import GRAPH_MODULES
 from linkvla.runtime import build_prompt

@@ -5,7 +5,7 @@ import json
 
 import pytest
 import torch
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.checkpoint import (
     CheckpointError,

@@ -35,7 +35,7 @@ def test_tiny_preset_matches_its_tokenizer(tiny_tokenizer):
 
 
 def test_tiny_tokenizer_file_is_what_the_builder_makes():
-    from linkvla.core.embedded import TINY_TOKENIZER
+    from linkvla.core.shipped import TINY_TOKENIZER
     from linkvla.export.tokenizer import build_tiny_tokenizer
 
     rebuilt = build_tiny_tokenizer()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 from linkvla.export import generate_ar, generate_c2f
-from linkvla.export.language import block_mask, causal_mask
+from linkvla.export.qwen2_decoder import block_mask, causal_mask
 from linkvla.runtime import build_prompt, coarse_trajectory
 
 

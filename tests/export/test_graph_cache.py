@@ -9,7 +9,7 @@ import json
 import torch
 from linkvla.core.contract import GRAPH_NAMES
 from linkvla.export.bundle import write_bundle
-from linkvla.export.default_checkpoint import default_model, default_source
+from linkvla.export.default_model import default_model, default_source
 from linkvla.export.graph_cache import GraphCache, model_key
 
 

@@ -5,9 +5,9 @@ import json
 
 import pytest
 import torch
+from linkvla.apps.export import main as export_main
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.checkpoint import import_internvl, to_internvl_state
-from linkvla.export.cli import main as export_main
 from linkvla.export.keymap import internvl_key_map
 from linkvla.export.lora import AdapterError, merge_lora, read_adapter
 from published_layout import write_internvl_dir

@@ -7,12 +7,12 @@ import shutil
 
 import numpy as np
 import pytest
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.apps.export import main as export_main
 from linkvla.core.prompt import build_prompt, load_tokenizer
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.export import LinkVLA, init_weights
 from linkvla.export.check import UNTRAINED_ACTION_BOUNDS
 from linkvla.export.checkpoint import import_internvl, inspect_checkpoint
-from linkvla.export.cli import main as export_main
 from linkvla.export.qwen2_tokenizer import tokenizer_from_slow_files
 from linkvla.runtime import Engine
 from published_layout import TOKENIZER_FILES, layout_config, write_published_layout

@@ -48,7 +48,7 @@ def test_calibration_frames_are_training_scenes_of_every_family_and_recorded(bun
 
 
 def test_calibration_tiles_are_preprocessed_frames():
-    from linkvla.export.default_checkpoint import default_model
+    from linkvla.export.default_model import default_model
 
     cfg = default_model()[0].cfg
     tiles = calibration_tiles(cfg, frames=2)
@@ -75,7 +75,7 @@ def _scales(bundle_dir) -> dict[str, np.ndarray]:
 
 def test_export_calibrates_on_the_users_frames(bundles, graph_cache, tmp_path, capsys):
     import cv2
-    from linkvla.export.cli import main as export_main
+    from linkvla.apps.export import main as export_main
     from linkvla.sim.render import render
     from linkvla.sim.scene import sample_scene
 
@@ -104,7 +104,7 @@ def test_export_calibrates_on_the_users_frames(bundles, graph_cache, tmp_path, c
     ("missing", "not a directory"),
 ])
 def test_export_refuses_calibration_frames_it_cannot_use(tmp_path, capsys, case, message):
-    from linkvla.export.cli import main as export_main
+    from linkvla.apps.export import main as export_main
 
     frames = tmp_path / "frames"
     if case != "missing":

@@ -141,10 +141,10 @@ def test_a_malformed_tiktoken_line_names_file_and_line(tmp_path):
 
 def test_the_real_size_preset_prompt_has_qwen2_lengths(tmp_path):
     import numpy as np
-    from linkvla.core.embedded import TINY_TOKENIZER
     from linkvla.core.prompt import build_prompt, load_tokenizer
+    from linkvla.core.shipped import TINY_TOKENIZER
+    from linkvla.export.cache_export import preset_tokenizer
     from linkvla.export.config import preset
-    from linkvla.export.default import preset_tokenizer
 
     assert preset_tokenizer(preset("tiny"), tmp_path) == TINY_TOKENIZER
     cfg = preset("internvl2-1b")

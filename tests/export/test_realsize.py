@@ -21,8 +21,8 @@ from linkvla.core.camera import SIMLINGO_CAMERA
 from linkvla.core.prompt import build_prompt
 from linkvla.export import LinkVLA, init_weights, preset
 from linkvla.export.bundle import write_bundle
+from linkvla.export.cache_export import preset_tokenizer
 from linkvla.export.check import check_golden_into_manifest
-from linkvla.export.default import preset_tokenizer
 from linkvla.runtime.bundle import Bundle
 from linkvla.sim.render import render
 from linkvla.sim.seeds import golden_scenes

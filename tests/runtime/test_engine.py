@@ -12,7 +12,7 @@ import pytest
 import torch
 from linkvla.core.bundle_format import BUNDLE_VERSION
 from linkvla.core.prompt import Prompt
-from linkvla.export.default_checkpoint import default_model
+from linkvla.export.default_model import default_model
 from linkvla.export.generate import generate_ar, generate_c2f, generate_commentary
 from linkvla.runtime import BundleError, Engine, InputError, PromptError, build_prompt, controls
 from linkvla.runtime.engine import plausibility

@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from linkvla.export.default_checkpoint import default_model
+from linkvla.apps.run import main as run_main
+from linkvla.export.default_model import default_model
 from linkvla.export.generate import generate_commentary
 from linkvla.runtime import Engine, InputError, build_prompt
-from linkvla.runtime.cli import main as run_main
 from linkvla.runtime.preprocess import preprocess
 from linkvla.sim.language import family_of
 from linkvla.sim.render import render

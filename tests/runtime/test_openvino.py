@@ -4,9 +4,9 @@ Skipped, with the reason, where the openvino package is not installed (the dev e
 
 import numpy as np
 import pytest
+from linkvla.apps.export import main as export_main
 from linkvla.core.contract import VISION
 from linkvla.export.check import QUANT_BOUNDS, waypoint_deviation
-from linkvla.export.cli import main as export_main
 from linkvla.runtime import Engine
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.openvino_vision import OpenVinoVision
@@ -56,8 +56,8 @@ def test_a_profile_with_vision_on_openvino_floors_it_at_openvinos_rates(bundles,
     import json
     from pathlib import Path
 
-    from linkvla.runtime.profiler import main
-    from linkvla.runtime.report import cpu
+    from linkvla.apps.profile import main
+    from linkvla.profiling.report import cpu
 
     roof = tmp_path / "roofline.json"
     roof.write_text(json.dumps({"bench": "roofline", "cpu": cpu(), "results": {

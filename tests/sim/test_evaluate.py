@@ -5,7 +5,8 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
-from linkvla.sim.evaluate import explain_accuracy, main, table
+from linkvla.apps.eval import main
+from linkvla.sim.evaluate import explain_accuracy, table
 from linkvla.sim.scene import DREAM_MODES, MODES
 from linkvla.sim.seeds import HELD_OUT_SEED, REACTIONS, held_out
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 from linkvla.core.codebook import ActionCodebook
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.export.config import preset
 from linkvla.export.model import LinkVLA, init_weights
 from linkvla.train.action_init import GEOMETRIC_ROW_NORM, geometric_rows, init_action_embeddings

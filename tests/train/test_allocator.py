@@ -10,7 +10,7 @@ import pytest
 STEPS = """
 import json, resource, sys
 import torch
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.train.allocator import keep_freed_memory
 from linkvla.train.loop import TrainConfig, Trainer
 

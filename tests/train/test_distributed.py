@@ -17,7 +17,7 @@ ATOL = 1e-4
 def _train(out, *extra, ranks=1):
     launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(ranks)] \
         if ranks > 1 else [sys.executable]
-    done = subprocess.run([*launcher, "-m", "linkvla.train.cli", "-o", str(out), *RUN, *extra],
+    done = subprocess.run([*launcher, "-m", "linkvla.apps.train", "-o", str(out), *RUN, *extra],
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
     return done
@@ -60,7 +60,7 @@ def test_a_stopped_two_rank_run_resumes_to_the_same_weights(one_process, tmp_pat
 
 def test_a_batch_that_does_not_split_over_the_ranks_is_refused(tmp_path):
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
-                           "-m", "linkvla.train.cli", "-o", str(tmp_path / "odd"), "--steps", "1", "--scenes", "4",
+                           "-m", "linkvla.apps.train", "-o", str(tmp_path / "odd"), "--steps", "1", "--scenes", "4",
                            "--hazards", "0", "--world-views", "0", "--batch", "3", "--no-progress"], capture_output=True, text=True, timeout=120)
     assert done.returncode != 0 and "--batch 3 must split evenly over the 2 ranks" in done.stderr
 

@@ -5,9 +5,9 @@ import json
 
 import pytest
 import torch
-from linkvla.core.embedded import TINY_TOKENIZER
+from linkvla.apps.train import main
+from linkvla.core.shipped import TINY_TOKENIZER
 from linkvla.export.checkpoint import load_checkpoint
-from linkvla.train.cli import main
 from linkvla.train.loop import TrainConfig, Trainer, learning_rate, train
 from linkvla.train.objectives import LossConfig
 from linkvla.train.sequences import SequenceOptions
@@ -137,7 +137,7 @@ def test_the_committed_default_is_the_default_recipe():
     """Its recipe, as linkvla.json records it, is what `linkvla-train -o runs/default` trains, as the model card
     says: a changed default in TrainConfig (or a default trained with flags) would make the card's command
     train something else."""
-    from linkvla.core.embedded import DEFAULT_MODEL_DIR
+    from linkvla.core.shipped import DEFAULT_MODEL_DIR
 
     recipe = json.loads((DEFAULT_MODEL_DIR / "linkvla.json").read_text())["training"]["config"]
     assert TrainConfig.from_dict(recipe).recipe() == TrainConfig().recipe()

@@ -28,11 +28,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from linkvla.runtime.engine import Engine
+from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, SPIN
 
-from .engine import Engine
-from .phases import DEFAULT_PREFILL_CHUNK, SPIN
 from .profile_run import FRAME_INPUTS, plan_prompt_ids
-from .profile_spec import Profile
+from .profile_spec import Measured, Profile
 from .report import cpu, revision
 
 CHUNKS = (None, DEFAULT_PREFILL_CHUNK, 256, 192)  # None: the whole prompt in one call
@@ -113,36 +113,20 @@ def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> 
 
 
 def tuned_profile(profile: Profile, tuning: Tuning) -> Profile:
+    """The profile with the winner's settings and what it measured; its budgets unchanged."""
     b = tuning.best
     return replace(profile, name=f"{profile.name}-tuned", threads=b.threads, vision_backend=b.vision_backend,
-                   prefill_chunk=b.prefill_chunk, spin=b.spin)
+                   prefill_chunk=b.prefill_chunk, spin=b.spin, measured=Measured(b.p50_ms, b.p99_ms))
 
 
 def profile_toml(profile: Profile, tuning: Tuning, source: Path) -> str:
     """The tuned profile as TOML, with what was measured in its comments."""
     c = cpu()
-    lines = [f"# Tuned by `linkvla-profile --tune {source}` on {c['model']} ({', '.join(c['flags']) or 'none of the ISA flags'}),",
-             f"# {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, revision {revision()}: "
-             "the settings below are the fastest of these",
-             "# (whole-frame ms, one knob at a time; runtime/tune.py):"]
-    lines += [f"#   {t.settings():<84} p50 {t.p50_ms:>10.2f}  p99 {t.p99_ms:>10.2f}" for t in tuning.trials]
-    lines += [f"# Not tried: {why}" for why in tuning.left_out]
-    lines += ["# The budgets are the source profile's.", f'name = "{profile.name}"', "", "[deployment]",
-              f"threads = {profile.threads}", f'model = "{profile.model}"', f'quantization = "{profile.quantization}"',
-              f"tiles_per_frame = {profile.tiles_per_frame}", f'plan = "{profile.plan}"',
-              f"commentary = {str(profile.commentary).lower()}", f'vision_backend = "{profile.vision_backend}"',
-              f"prefill_chunk = {profile.prefill_chunk or 0}", f'spin = "{profile.spin}"']
-    if profile.bundle:
-        lines.append(f'bundle = "{profile.bundle}"')
-    for table, values in (("budget.p50_ms", profile.p50_ms), ("budget.p99_ms", profile.p99_ms),
-                          ("budget.vs_floor", profile.vs_floor)):
-        if values:
-            lines += ["", f"[{table}]", *(f"{k} = {float(v)!r}" for k, v in values.items())]
-    memory = {"peak_rss_mb": profile.peak_rss_mb, "peak_rss_vs_bundle": profile.peak_rss_vs_bundle}
-    if any(v is not None for v in memory.values()):
-        lines += ["", "[budget.memory]", *(f"{k} = {float(v)!r}" for k, v in memory.items() if v is not None)]
-    if profile.service_deadline_ms is not None:
-        lines += ["", "[service]", f"deadline_ms = {float(profile.service_deadline_ms)!r}"]
-    lines += ["", "# what the tuned settings measured, for linkvla-drive --latency", "[measured]",
-              f"total_p50_ms = {tuning.best.p50_ms!r}", f"total_p99_ms = {tuning.best.p99_ms!r}", ""]
-    return "\n".join(lines)
+    comments = [f"Tuned by `linkvla-profile --tune {source}` on {c['model']} ({', '.join(c['flags']) or 'none of the ISA flags'}),",
+                f"{datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, revision {revision()}: "
+                "the settings below are the fastest of these",
+                "(whole-frame ms, one knob at a time; profiling/tune.py):"]
+    comments += [f"  {t.settings():<84} p50 {t.p50_ms:>10.2f}  p99 {t.p99_ms:>10.2f}" for t in tuning.trials]
+    comments += [f"Not tried: {why}" for why in tuning.left_out]
+    comments += ["The budgets are the source profile's; [measured] is the fastest's, which linkvla-drive --latency reads."]
+    return profile.to_toml(comments)

@@ -3,7 +3,7 @@ the package (core/assets/default-bundle); every other one is exported once into 
 $LINKVLA_CACHE), one folder per model and recipe.
 
 Torch-free: it only names and checks folders. Filling one (exporting the embedded default or a preset) needs
-the export extra and lives in linkvla.export.default.ensure_default_bundle.
+the export extra and lives in linkvla.export.cache_export.ensure_default_bundle.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 
 from linkvla.core.bundle_format import BUNDLE_VERSION, INT4_BLOCK
-from linkvla.core.embedded import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE, MissingAssetError, default_weights_id
+from linkvla.core.shipped import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE, MissingAssetError, default_weights_id
 
 import linkvla
 

@@ -16,9 +16,8 @@ import sys
 import time
 
 import can
-
-from .can_check import Checker
-from .canbus import parse_bus
+from linkvla.bridge.can_check import Checker
+from linkvla.bridge.canbus import parse_bus
 
 
 def _messages(args):

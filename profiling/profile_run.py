@@ -1,5 +1,5 @@
 """Running a profile: pin the cores, plan the frames, take percentiles, peak memory, achieved throughput, and each
-phase against its floor on this CPU (runtime/floors.py)."""
+phase against its floor on this CPU (profiling/floors.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 from linkvla.core.prompt import build_prompt
+from linkvla.runtime.engine import Engine
 
-from .engine import Engine
 from .floors import Roofline, bracket, floors, phase_work
 from .profile_spec import PHASES, Profile, ProfileError
 from .report import Table, cpu

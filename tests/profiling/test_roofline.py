@@ -8,7 +8,7 @@ import importlib.util
 import numpy as np
 import onnxruntime as ort
 import pytest
-from linkvla.runtime import roofline
+from linkvla.profiling import roofline
 
 
 def test_median_ms_is_the_median_after_the_warm_up(monkeypatch):

@@ -5,7 +5,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from linkvla.runtime.cli import main as run_main
+from linkvla.apps.run import main as run_main
 from linkvla.sim.render import road_frame
 
 
@@ -91,7 +91,7 @@ def test_errors_exit_non_zero_with_a_message(bundles, tmp_path, capsys):
 
 
 def test_without_a_bundle_it_plans_on_the_shipped_default_and_exports_nothing(tmp_path, capsys, monkeypatch):
-    from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
+    from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
 
     monkeypatch.setenv("LINKVLA_CACHE", str(tmp_path / "cache"))
     img = tmp_path / "f.png"
@@ -100,7 +100,7 @@ def test_without_a_bundle_it_plans_on_the_shipped_default_and_exports_nothing(tm
     out = capsys.readouterr()
     assert "exporting" not in out.err and json.loads(out.out)["tokens"]
     assert not (tmp_path / "cache").exists()  # nothing was exported, nothing cached
-    from linkvla.runtime.cache import default_bundle
+    from linkvla.runtime.bundle_cache import default_bundle
 
     assert default_bundle() == DEFAULT_BUNDLE_DIR
 
@@ -115,8 +115,8 @@ def test_a_shipped_default_that_fails_its_check_is_refused_with_what_to_do(tmp_p
     """A damaged install, or a default retrained without exporting its bundle again: exit 2, not a traceback."""
     import shutil
 
-    from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
-    from linkvla.runtime import cache
+    from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
+    from linkvla.runtime import bundle_cache as cache
 
     shipped = tmp_path / "default-bundle"
     shutil.copytree(DEFAULT_BUNDLE_DIR, shipped)

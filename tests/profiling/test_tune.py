@@ -9,9 +9,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
-from linkvla.runtime import tune
-from linkvla.runtime.profile_spec import Profile
+from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
+from linkvla.profiling import tune
+from linkvla.profiling.profile_spec import Profile
 from linkvla.sim.render import road_frame
 
 TINY = Path(__file__).resolve().parents[2] / "profiles" / "tiny-2core.toml"
@@ -68,7 +68,7 @@ def test_without_openvino_it_tunes_what_is_there_and_says_so(monkeypatch):
 
 
 def test_linkvla_run_takes_its_settings_from_the_profile_unless_a_flag_says_otherwise(tuning, tmp_path):
-    from linkvla.runtime.cli import _parser, deployment
+    from linkvla.apps.run import _parser, deployment
 
     out = tmp_path / "tuned.toml"
     source = Profile.load(TINY)
@@ -86,7 +86,8 @@ def test_linkvla_run_takes_its_settings_from_the_profile_unless_a_flag_says_othe
 def test_the_cli_writes_the_tuned_profile_and_linkvla_run_plans_with_it(tmp_path, capsys):
     import json
 
-    from linkvla.runtime import cli, profiler
+    from linkvla.apps import profile as profiler
+    from linkvla.apps import run as cli
 
     out = tmp_path / "tuned.toml"
     assert profiler.main([str(TINY), "--tune", "--frames", "1", "-o", str(out)]) == 0
@@ -103,7 +104,7 @@ def test_the_cli_writes_the_tuned_profile_and_linkvla_run_plans_with_it(tmp_path
 
 
 def test_tune_without_an_output_path_says_what_to_give(capsys):
-    from linkvla.runtime import profiler
+    from linkvla.apps import profile as profiler
 
     assert profiler.main([str(TINY), "--tune"]) == 2
     assert "-o TUNED_TOML" in capsys.readouterr().err

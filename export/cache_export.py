@@ -1,8 +1,8 @@
-"""The cached bundles of the embedded default model (export/default_checkpoint.py), or of a preset, that commands
+"""The cached bundles of the embedded default model (export/default_model.py), or of a preset, that commands
 use without a bundle.
 
 The default is the tiny preset trained by `linkvla-train` on the synthetic world (docs/model-card.md),
-shipped in the toolkit's checkpoint format under core/assets/default/ (linkvla.core.embedded): a few MB
+shipped in the toolkit's checkpoint format under core/assets/default/ (linkvla.core.shipped): a few MB
 of weights, the config and the tokenizer. It follows instructions in that world; it is not a driving model.
 """
 
@@ -16,13 +16,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from linkvla.core.embedded import TINY_TEXT_VOCAB, TINY_TOKENIZER
-from linkvla.runtime.cache import bundle_problem, cached_bundle, default_bundle_dir, shipped_bundle
+from linkvla.core.shipped import TINY_TEXT_VOCAB, TINY_TOKENIZER
+from linkvla.runtime.bundle_cache import bundle_problem, cached_bundle, default_bundle_dir, shipped_bundle
 
 from .bundle import write_bundle
 from .check import check_golden_into_manifest
 from .config import LinkVLAConfig, preset
-from .default_checkpoint import default_model, default_source
+from .default_model import default_model, default_source
 from .model import LinkVLA, init_weights
 from .qwen2_tokenizer import qwen2_vocabulary, tokenizer_from_slow_files
 

@@ -1,5 +1,5 @@
 """What this CPU allows, measured in this process on its threads: onnxruntime's float32 and dynamic-int8 GEMM
-rates, OpenVINO's float and static-int8 rates where asked, and the memory bandwidth (runtime/floors.py turns them
+rates, OpenVINO's float and static-int8 rates where asked, and the memory bandwidth (profiling/floors.py turns them
 into each phase's floor).
 
 The GEMM is one MatMul of M x K by K x N (default 512 x 2048 x 2048, the shape class of the decoder's prompt
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+from linkvla.runtime.phases import session_options
 
 from .floors import Roofline
-from .phases import session_options
 
 GEMM = (512, 2048, 2048)
 
@@ -114,7 +114,7 @@ def openvino_gemm_tops(threads: int, m: int, k: int, n: int, runs: int,
         import openvino  # noqa: F401
     except ModuleNotFoundError:
         raise RooflineError("OpenVINO's GEMM rates need the openvino package (pip install 'linkvla-edge[openvino]')") from None
-    from .openvino_vision import compile_cpu
+    from linkvla.runtime.openvino_vision import compile_cpu
 
     x, w = probe_operands(m, k, n)
     out = {}

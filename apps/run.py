@@ -23,16 +23,15 @@ import cv2
 import numpy as np
 from linkvla.bridge.config import InitialState, ServiceConfig, add_service_args, service_config
 from linkvla.core.prompt import PromptError
-
-from .bundle import BundleError
-from .cache import default_bundle
-from .engine import DEFAULT_TARGET, PLANS, Engine
-from .openvino_vision import BACKENDS
-from .overlay import draw
-from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
-from .preprocess import InputError
-from .profile_spec import Profile, ProfileError
-from .sources import FrameIn, frames
+from linkvla.profiling.profile_spec import Profile, ProfileError
+from linkvla.runtime.bundle import BundleError
+from linkvla.runtime.bundle_cache import default_bundle
+from linkvla.runtime.engine import DEFAULT_TARGET, PLANS, Engine
+from linkvla.runtime.openvino_vision import BACKENDS
+from linkvla.runtime.overlay import draw
+from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
+from linkvla.runtime.preprocess import InputError
+from linkvla.runtime.sources import FrameIn, frames
 
 FILE_ONLY = ("explain", "json", "overlay")  # flags that write files per frame; the service (--zenoh) refuses them
 

@@ -17,9 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from linkvla.export.quantize import RECIPES
 from linkvla.runtime.bundle import BundleError
-
-from .quantize import RECIPES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -51,9 +50,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def _load(checkpoint: Path | None, lora: Path | None, workdir: Path):
     """(model, tokenizer file, source record); a tokenizer built from slow-tokenizer files is saved in workdir."""
-    from .bundle import ExportError
-    from .checkpoint import import_internvl, inspect_checkpoint, load_checkpoint
-    from .default_checkpoint import default_model, default_source
+    from linkvla.export.bundle import ExportError
+    from linkvla.export.checkpoint import import_internvl, inspect_checkpoint, load_checkpoint
+    from linkvla.export.default_model import default_model, default_source
 
     if checkpoint is None:
         if lora is not None:
@@ -79,9 +78,8 @@ CALIBRATION_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 def _calibration_frames(folder: Path | None) -> list | None:
     """The frames in `folder`, sorted by name, decoded as the runtime decodes an image file."""
+    from linkvla.export.bundle import ExportError
     from linkvla.runtime.preprocess import InputError, load_image
-
-    from .bundle import ExportError
 
     if folder is None:
         return None
@@ -99,7 +97,7 @@ def _calibration_frames(folder: Path | None) -> list | None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.check:
-        from .check import check_bundle
+        from linkvla.export.check import check_bundle
 
         try:
             report = check_bundle(args.check, threads=args.threads)
@@ -113,9 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         print("linkvla-export: give -o BUNDLE_DIR (or --check BUNDLE)", file=sys.stderr)
         return 2
     import torch
-
-    from .bundle import ExportError, write_bundle
-    from .checkpoint import CheckpointError
+    from linkvla.export.bundle import ExportError, write_bundle
+    from linkvla.export.checkpoint import CheckpointError
 
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
@@ -133,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     size = sum(f.stat().st_size for f in args.output.iterdir())
     print(f"wrote {args.output} ({args.quantize}, {size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s")
-    from .check import check_golden_into_manifest
+    from linkvla.export.check import check_golden_into_manifest
 
     try:
         print("  " + check_golden_into_manifest(args.output, threads=args.threads))

@@ -4,7 +4,7 @@
     linkvla-train -o runs/default --resume         # continue an interrupted run, with its own settings
     linkvla-train -o runs/quick --steps 50 --scenes 64 --hazards 4
     linkvla-export runs/default/checkpoint --quantize -o bundle
-    torchrun --nproc-per-node 2 -m linkvla.train.cli -o runs/ddp --threads 1   # data-parallel, same weights
+    torchrun --nproc-per-node 2 -m linkvla.apps.train -o runs/ddp --threads 1   # data-parallel, same weights
 """
 
 from __future__ import annotations
@@ -14,11 +14,10 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from linkvla.core.embedded import TINY_TOKENIZER
-
-from .action_init import ACTION_INITS
-from .loop import KERNELS, TrainConfig, saved_config, train
-from .sequences import REDREAM_MODES, REDREAM_ROADS
+from linkvla.core.shipped import TINY_TOKENIZER
+from linkvla.train.action_init import ACTION_INITS
+from linkvla.train.loop import KERNELS, TrainConfig, saved_config, train
+from linkvla.train.sequences import REDREAM_MODES, REDREAM_ROADS
 
 
 def _parser(d: TrainConfig) -> argparse.ArgumentParser:

@@ -8,10 +8,10 @@ import shutil
 import subprocess
 import sys
 
-from linkvla.export.default import GRAPH_CACHE
-from linkvla.runtime.cache import bundle_problem, default_bundle_dir
+from linkvla.export.cache_export import GRAPH_CACHE
+from linkvla.runtime.bundle_cache import bundle_problem, default_bundle_dir
 
-ASK = ("from linkvla.export.default import ensure_default_bundle; "
+ASK = ("from linkvla.export.cache_export import ensure_default_bundle; "
        "print(ensure_default_bundle('float32'))")
 
 
@@ -41,10 +41,10 @@ def test_the_shipped_default_bundle_is_the_export_of_the_embedded_default():
     """Its files match its manifest, its graphs meet the contract and their golden bounds, and PyTorch on the
     embedded default's weights reproduces its golden outputs: a default retrained without `make
     default-bundle` fails here."""
-    from linkvla.core.embedded import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE
+    from linkvla.core.shipped import DEFAULT_BUNDLE_DIR, DEFAULT_BUNDLE_RECIPE
+    from linkvla.export.cache_export import ensure_default_bundle
     from linkvla.export.check import check_bundle
-    from linkvla.export.default import ensure_default_bundle
-    from linkvla.export.default_checkpoint import default_source
+    from linkvla.export.default_model import default_source
     from linkvla.runtime.bundle import Bundle
 
     manifest = Bundle.open(DEFAULT_BUNDLE_DIR).manifest

@@ -5,13 +5,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from linkvla.apps.drive import main, parse_latency
+from linkvla.bench.closed_loop import Run, drive_routes, service_planner
 from linkvla.core.can_layout import POINT_SCALE_M
 from linkvla.runtime import Engine
-from linkvla.runtime.cache import default_bundle
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.sim.drive import FALLBACK_BRAKE, drive
-from linkvla.sim.drive_cli import ROUTE_SEED, Run, _service_planner, drive_routes, main, parse_latency
 from linkvla.sim.latency import Fault, Latency
 from linkvla.sim.planners import ModelPlanner
+from linkvla.sim.seeds import ROUTE_SEED
 from linkvla.sim.vehicle import BRAKE_DECEL
 
 pytest.importorskip("zenoh")
@@ -82,7 +84,7 @@ def engine():
 
 def _through_service(engine, world, faults=()):
     with loopback(engine) as (link, service, bus):
-        trace = drive(world, _service_planner(engine, link, bus, "c2f", "service", faults), Latency("fixed", ms=100),
+        trace = drive(world, service_planner(engine, link, bus, "c2f", "service", faults), Latency("fixed", ms=100),
                       faults=faults)
         return trace, service.status(), link.counters
 

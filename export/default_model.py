@@ -1,6 +1,6 @@
 """The embedded default model as a source: its PyTorch weights, and the name a bundle exported from it records.
 
-Apart from export/default.py, which exports and caches bundles of it and checks them (export/check.py), so that
+Apart from export/cache_export.py, which exports and caches bundles of it and checks them (export/check.py), so that
 the check can re-run the source model without importing the module that calls the check.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from linkvla.core.embedded import DEFAULT_MODEL_DIR, default_weights_id
+from linkvla.core.shipped import DEFAULT_MODEL_DIR, default_weights_id
 
 from .checkpoint import load_checkpoint
 from .model import LinkVLA

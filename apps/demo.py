@@ -14,15 +14,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from linkvla.runtime.bundle_cache import default_bundle
+from linkvla.runtime.engine import Engine
+from linkvla.runtime.overlay import draw
 from linkvla.sim.language import instruction
 from linkvla.sim.metrics import success
 from linkvla.sim.render import render
 from linkvla.sim.scene import Trajectory
 from linkvla.sim.seeds import demo_scenes
-
-from .cache import default_bundle
-from .engine import Engine
-from .overlay import draw
 
 DEMO_MODES = ("lane_change", "stop", "objects")
 

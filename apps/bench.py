@@ -20,9 +20,9 @@ from pathlib import Path
 
 from linkvla.bench import SUBCOMMANDS, subcommand
 from linkvla.bench.common import BenchError, report
-from linkvla.runtime.profile_run import restrict_cores
-from linkvla.runtime.profile_spec import ProfileError
-from linkvla.runtime.report import header
+from linkvla.profiling.profile_run import restrict_cores
+from linkvla.profiling.profile_spec import ProfileError
+from linkvla.profiling.report import header
 
 # what each extra brings, for the error when a subcommand's package is missing
 EXTRAS = "pip install -e '.[dev]' (torch first, README), or the extras the subcommand's --help names"

@@ -4,9 +4,9 @@
     linkvla-profile profiles/internvl2-1b-2core.toml --frames 20 --report out/real.json
 
 Restricts the process to `threads` cores (CPU affinity) and onnxruntime to `threads` intra-op threads,
-measures this CPU's roofline on those cores (runtime/roofline.py), warms up, plans the frames, measures the
+measures this CPU's roofline on those cores (profiling/roofline.py), warms up, plans the frames, measures the
 roofline again, and reports p50 / p90 / p99 per phase and end to end, each phase's floor (at the mean of the two
-rooflines) and its p50 as a multiple of it (runtime/floors.py), peak RSS, and the throughput the compute-heavy
+rooflines) and its p50 as a multiple of it (profiling/floors.py), peak RSS, and the throughput the compute-heavy
 phases achieve.
 Writes a JSON report and, where matplotlib is installed, a PNG chart (per-phase breakdown and latency
 histogram) beside it. The pieces: profile_spec.py (the TOML schema), profile_run.py (the runner),
@@ -17,44 +17,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
 
+from linkvla.profiling.profile_budget import check
+from linkvla.profiling.profile_run import restrict_cores, run, table
+from linkvla.profiling.profile_spec import Profile, ProfileError
+from linkvla.profiling.profiler import measured_roofline, profile_bundle, roofline_from_report, write_chart
+from linkvla.profiling.report import ISA_FLAGS, header
+from linkvla.profiling.tune import profile_toml, tune, tuned_profile
+from linkvla.runtime.bundle import BundleError
+from linkvla.runtime.openvino_vision import BACKENDS
 from linkvla.sim.render import road_frame
 
-from .bundle import BundleError
-from .cache import cached_bundle, default_bundle_dir, shipped_bundle
-from .floors import Roofline
-from .openvino_vision import BACKENDS
-from .profile_budget import check
-from .profile_run import restrict_cores, run, table
-from .profile_spec import Profile, ProfileError
-from .report import ISA_FLAGS, header
-from .tune import profile_toml, tune, tuned_profile
-
 PROFILE_FRAME_CURVATURE = 0.002  # the road every profile plans on: a gentle right bend
-SPREAD_WARNING = 0.1  # a roofline that moves more than this during a run is said to (runtime/floors.py, bracket)
-
-
-def profile_bundle(profile: Profile) -> Path:
-    """The profile's model as shipped or from the cache, exported first if needed in a child process: an
-    export peaks at several GB at real size, which must not count as this process's peak memory."""
-    if (path := shipped_bundle(profile.quantization, profile.model)) is not None:
-        return path
-    if (path := cached_bundle(profile.quantization, profile.model)) is not None:
-        return path
-    code = ("from linkvla.export.default import ensure_default_bundle; "
-            f"ensure_default_bundle({profile.quantization!r}, {profile.model!r})")
-    if subprocess.run([sys.executable, "-c", code]).returncode != 0:
-        raise BundleError(f"exporting the {profile.model} model for {profile.name} failed (see above)")
-    return default_bundle_dir(profile.quantization, profile.model)
+SPREAD_WARNING = 0.1  # a roofline that moves more than this during a run is said to (profiling/floors.py, bracket)
 
 
 def tune_profile(args: argparse.Namespace, profile: Profile, bundle: Path) -> int:
-    """--tune: the search of runtime/tune.py on the profile's cores, its trials printed, the winner written."""
+    """--tune: the search of profiling/tune.py on the profile's cores, its trials printed, the winner written."""
     restrict_cores(profile.threads)
     tuning = tune(profile, bundle, road_frame(PROFILE_FRAME_CURVATURE), frames=args.frames or 5)
     args.output.parent.mkdir(parents=True, exist_ok=True)
@@ -65,60 +47,6 @@ def tune_profile(args: argparse.Namespace, profile: Profile, bundle: Path) -> in
         print(f"linkvla-profile: not tried: {why}", file=sys.stderr)
     print(f"tuned profile: {args.output} (linkvla-run --profile {args.output} runs with it)")
     return 0
-
-
-def measured_roofline(threads: int, openvino: bool = False) -> Roofline | str:
-    """This CPU's roofline, or why it cannot be measured here (said on stderr; the report then has no floors).
-    Measured in a child process pinned to this process's cores, on the same threads: its probe arrays (half a
-    GB) must not count in the profile's peak memory. openvino: OpenVINO's GEMM rates too (the profile runs its
-    vision graph there)."""
-    code = ("import json, os, sys; from linkvla.runtime.roofline import RooflineError, measure\n"
-            f"os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))})\n"
-            f"try:\n    print(json.dumps(vars(measure({threads}, openvino={openvino}))))\n"
-            "except RooflineError as e:\n    print(json.dumps({'error': str(e)}))\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    if done.returncode != 0:
-        reason = f"the roofline probe failed: {done.stderr.strip()[-500:]}"
-    else:
-        out = json.loads(done.stdout.strip().splitlines()[-1])
-        if "error" not in out:
-            return Roofline(**out)
-        reason = out["error"]
-    print(f"linkvla-profile: no floors: {reason}", file=sys.stderr)
-    return reason
-
-
-def roofline_from_report(path: Path, here: dict, openvino: bool = False) -> Roofline:
-    """The roofline a `linkvla-bench roofline` report holds, if it was measured on this CPU (openvino: with
-    OpenVINO's rates, which a profile with its vision graph on OpenVINO is held to)."""
-    try:
-        r = json.loads(path.read_text())
-        res = r["results"]
-        roof = Roofline(float32_tops=res["gemm_float32_tops"], int8_tops=res["gemm_int8_tops"],
-                        memory_gb_s=res["memory_gb_s"], openvino_float_tops=res.get("gemm_openvino_float_tops"),
-                        openvino_int8_tops=res.get("gemm_openvino_int8_tops"))
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ProfileError(f"--roofline {path}: not a `linkvla-bench roofline` report ({type(e).__name__}: {e})") from None
-    if r.get("bench") != "roofline":
-        raise ProfileError(f"--roofline {path}: a {r.get('bench')!r} report; give one that `linkvla-bench roofline` wrote")
-    if r.get("cpu") != here:
-        raise ProfileError(f"--roofline {path} was measured on {r.get('cpu')}, this CPU is {here}: a floor from another "
-                           "CPU says nothing here; run `linkvla-bench roofline` on this one")
-    if openvino and roof.openvino_int8_tops is None:
-        raise ProfileError(f"--roofline {path} has no OpenVINO rates, and this profile runs its vision graph on OpenVINO: "
-                           "run `linkvla-bench roofline` again with openvino installed")
-    return roof
-
-
-def write_chart(report: dict, path: Path) -> Path | None:
-    """The PNG beside the report, or None (said on stderr) where matplotlib is not installed."""
-    try:
-        from .profile_chart import chart
-    except ImportError as e:
-        print(f"linkvla-profile: no chart ({e}); pip install matplotlib for it", file=sys.stderr)
-        return None
-    chart(report, path)
-    return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--report", type=Path, help="JSON report path (default profile-<name>.json); the PNG goes beside it")
     p.add_argument("--tune", action="store_true",
                    help="try the profile's threads, vision backends, prefill chunks and pool spinning on this CPU instead, "
-                        "and write the fastest as a profile to -o (runtime/tune.py)")
+                        "and write the fastest as a profile to -o (profiling/tune.py)")
     p.add_argument("-o", "--output", type=Path, metavar="TUNED_TOML", help="with --tune: where to write the tuned profile")
     p.add_argument("--roofline", type=Path, metavar="REPORT",
                    help="take this CPU's roofline from a `linkvla-bench roofline` report instead of measuring it here "

@@ -12,7 +12,7 @@ The work is counted from the dimensions, in three kinds, because the kinds run a
     attn     FLOPs of QK^T and softmax(.)V, which every recipe leaves in float32
     bytes    what the phase must read at least once: its weights at the recipe's bytes a weight, and the KV cache
 The floor is max(linear / int8-or-float32 rate + attn / float32 rate, bytes / bandwidth), rates from the
-roofline (runtime/roofline.py) measured on the same cores and threads, each of the engine that runs the phase's
+roofline (profiling/roofline.py) measured on the same cores and threads, each of the engine that runs the phase's
 graph: the vision graph on OpenVINO is held to OpenVINO's GEMM rates, everything else to onnxruntime's. Norms,
 softmax itself, rotary and the elementwise rest are not counted: a floor is a bound the phase cannot beat, not a
 prediction.
@@ -35,8 +35,7 @@ from dataclasses import dataclass
 from linkvla.core.bundle_format import INT4_BLOCK
 from linkvla.core.schedule import N_PATH, N_SPEED
 from linkvla.core.vocab import N_GOAL_TOKENS
-
-from .phases import DEFAULT_PREFILL_CHUNK, chunk_bounds
+from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, chunk_bounds
 
 N_REFINE = N_PATH + N_SPEED  # the refinement block's rows
 CACHE_BYTES = 4  # the KV cache is float32 in every recipe (core/contract.py)
@@ -56,7 +55,7 @@ class Work:
 
 @dataclass(frozen=True)
 class Roofline:
-    """This CPU's rates, as runtime/roofline.py measures them: onnxruntime's GEMMs, and OpenVINO's where the
+    """This CPU's rates, as profiling/roofline.py measures them: onnxruntime's GEMMs, and OpenVINO's where the
     vision graph runs there (its float rate at the precision that backend computes in: bf16 where the CPU has it
     natively, else float32)."""
 

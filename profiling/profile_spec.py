@@ -8,27 +8,31 @@
                   runtime.phases.SPIN; default "during-run")
     [budget.p50_ms] / [budget.p99_ms]  per phase (PHASES), ms      [budget.memory]  peak_rss_mb, peak_rss_vs_bundle
     [budget.vs_floor]  per phase (FLOOR_PHASES), the most its p50 may be as a multiple of its floor on the CPU it
-                  runs on (runtime/floors.py): a budget that carries across CPUs, where milliseconds do not
+                  runs on (profiling/floors.py): a budget that carries across CPUs, where milliseconds do not
     [service]  deadline_ms (optional): how long `linkvla-run --zenoh --profile` lets a plan stay fresh on CAN
+    [measured]  total_p50_ms, total_p99_ms (optional): what the whole frame took where the deployment was
+                measured (`linkvla-profile --tune` writes it; `linkvla-drive --latency PROFILE.toml` reads it)
+
+Profile.load reads a file and Profile.to_toml writes one: the one place that knows the layout.
 """
 
 from __future__ import annotations
 
+import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from linkvla.core.bundle_format import RECIPES
-
-from .engine import PLANS
-from .openvino_vision import BACKENDS
-from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
+from linkvla.runtime.engine import PLANS
+from linkvla.runtime.openvino_vision import BACKENDS
+from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
 
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
           "decode", "decode_tokens", "action", "total")
 
 
-FLOOR_PHASES = ("encode_image", "prefill", "refine", "action", "total")  # the phases runtime/floors.py bounds
+FLOOR_PHASES = ("encode_image", "prefill", "refine", "action", "total")  # the phases profiling/floors.py bounds
 
 
 class ProfileError(ValueError):
@@ -41,6 +45,27 @@ def _chunk(name: str, value) -> int | None:
         return prefill_chunk_setting(value)
     except ValueError as e:
         raise ProfileError(f"{name}: deployment.prefill_chunk must be {e}") from None
+
+
+@dataclass(frozen=True)
+class Measured:
+    """[measured]: the whole frame's p50 and p99 where this deployment ran, in ms."""
+
+    total_p50_ms: float
+    total_p99_ms: float
+
+    def __post_init__(self) -> None:
+        if not 0 < self.total_p50_ms <= self.total_p99_ms:
+            raise ProfileError(f"[measured] needs 0 < total_p50_ms <= total_p99_ms, got {self.total_p50_ms!r} and "
+                               f"{self.total_p99_ms!r}")
+
+    @classmethod
+    def from_table(cls, table: dict) -> "Measured":
+        try:
+            return cls(float(table["total_p50_ms"]), float(table["total_p99_ms"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ProfileError(f"a profile needs a [measured] table with total_p50_ms and total_p99_ms "
+                               f"({type(e).__name__}: {e})") from None
 
 
 @dataclass(frozen=True)
@@ -62,6 +87,7 @@ class Profile:
     vision_backend: str = "onnxruntime"
     prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK
     spin: str = DEFAULT_SPIN
+    measured: Measured | None = None
 
     def __post_init__(self) -> None:
         if self.threads < 1:
@@ -105,13 +131,17 @@ class Profile:
         raise ProfileError(f"{self.name}: sets neither [service] deadline_ms nor a p99 total budget, so it implies no "
                            "service deadline; add one of them or pass --deadline-ms")
 
-    @classmethod
-    def load(cls, path: str | Path) -> "Profile":
+    @staticmethod
+    def _read(path: str | Path) -> dict:
         path = Path(path)
         try:
-            d = tomllib.loads(path.read_text())
+            return tomllib.loads(path.read_text())
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise ProfileError(f"cannot read profile {path}: {e}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Profile":
+        d = cls._read(path)
         try:
             dep, budget = d["deployment"], d.get("budget", {})
             memory = budget.get("memory", {})
@@ -124,6 +154,48 @@ class Profile:
                        service_deadline_ms=d.get("service", {}).get("deadline_ms"),
                        vision_backend=dep.get("vision_backend", "onnxruntime"),
                        prefill_chunk=_chunk(d["name"], dep.get("prefill_chunk", DEFAULT_PREFILL_CHUNK)),
-                       spin=dep.get("spin", DEFAULT_SPIN))
+                       spin=dep.get("spin", DEFAULT_SPIN),
+                       measured=Measured.from_table(d["measured"]) if "measured" in d else None)
         except KeyError as e:
             raise ProfileError(f"profile {path} lacks {e}; see profiles/tiny-2core.toml for the layout") from None
+
+    @classmethod
+    def load_measured(cls, path: str | Path) -> Measured:
+        """The [measured] table alone: a file that records where a deployment ran need not say what it deploys."""
+        d = cls._read(path)
+        if "measured" not in d:
+            raise ProfileError(f"{path}: a profile needs a [measured] table with total_p50_ms and total_p99_ms")
+        return Measured.from_table(d["measured"])
+
+    def to_toml(self, comments: list[str] = ()) -> str:
+        """The profile as Profile.load reads it back, each comment line first as `# line`."""
+        lines = [f"# {c}" for c in comments]
+        lines += [f"name = {_value(self.name)}", "", "[deployment]",
+                  *_pairs({"threads": self.threads, "model": self.model, "quantization": self.quantization,
+                           "tiles_per_frame": self.tiles_per_frame, "plan": self.plan, "commentary": self.commentary,
+                           "vision_backend": self.vision_backend, "prefill_chunk": self.prefill_chunk or 0,
+                           "spin": self.spin, "bundle": self.bundle})]
+        memory = {"peak_rss_mb": self.peak_rss_mb, "peak_rss_vs_bundle": self.peak_rss_vs_bundle}
+        tables = {"budget.p50_ms": self.p50_ms, "budget.p99_ms": self.p99_ms, "budget.vs_floor": self.vs_floor,
+                  "budget.memory": memory, "service": {"deadline_ms": self.service_deadline_ms},
+                  "measured": vars(self.measured) if self.measured is not None else {}}
+        for table, values in tables.items():
+            if any(v is not None for v in values.values()):
+                lines += ["", f"[{table}]", *_pairs(values)]
+        return "\n".join(lines) + "\n"
+
+
+def _value(v) -> str:
+    """A TOML value: the profile's strings, integers, floats and booleans (a JSON string is a TOML basic string)."""
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, int):
+        return str(v)
+    return repr(float(v))
+
+
+def _pairs(values: dict) -> list[str]:
+    """`key = value` lines, None left out (TOML has no null)."""
+    return [f"{k} = {_value(v)}" for k, v in values.items() if v is not None]

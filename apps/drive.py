@@ -21,25 +21,22 @@ DBC (bridge/vehicle_link.py). A can fault takes that bus down: the service's sen
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 import time
-import tomllib
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from linkvla.bench.closed_loop import Run, drive_parallel, drive_routes
 from linkvla.core.can_layout import POINT_SCALE_M
+from linkvla.profiling.profile_run import restrict_cores
+from linkvla.profiling.profile_spec import Profile, ProfileError
+from linkvla.profiling.report import header
 from linkvla.runtime.bundle import BundleError
-from linkvla.runtime.cache import default_bundle
+from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.runtime.engine import PLANS, Engine
 from linkvla.runtime.openvino_vision import BACKENDS
-from linkvla.runtime.profile_run import restrict_cores
-from linkvla.runtime.report import header
-
-from .latency import Fault, Latency
-
-ROUTE_SEED = 2_000_000  # route i of --seed S is world seed ROUTE_SEED + S * 10_000 + i: apart from every scene seed
+from linkvla.sim.latency import Fault, Latency
+from linkvla.sim.seeds import route_seeds
 
 
 class UsageError(ValueError):
@@ -61,16 +58,18 @@ def parse_latency(text: str) -> Latency:
     if not path.is_file():
         raise UsageError(f"--latency {text}: expected 'measured', milliseconds, a profile .toml or a "
                          "linkvla-profile .json report")
+    if path.suffix == ".toml":
+        try:
+            m = Profile.load_measured(path)
+        except ProfileError as e:
+            raise UsageError(f"--latency {text}: {e}") from None
+        return Latency("profile", p50_ms=m.total_p50_ms, p99_ms=m.total_p99_ms, source=path.stem)
     try:
-        if path.suffix == ".toml":
-            m = tomllib.loads(path.read_text())["measured"]
-            return Latency("profile", p50_ms=float(m["total_p50_ms"]), p99_ms=float(m["total_p99_ms"]),
-                           source=path.stem)
         total = json.loads(path.read_text())["phases_ms"]["total"]
         return Latency("profile", p50_ms=float(total["p50"]), p99_ms=float(total["p99"]), source=path.stem)
-    except (KeyError, TypeError, ValueError, tomllib.TOMLDecodeError) as e:
-        raise UsageError(f"--latency {text}: a profile needs a [measured] table with total_p50_ms and total_p99_ms, "
-                         f"a report its phases_ms.total p50 and p99 ({type(e).__name__}: {e})") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise UsageError(f"--latency {text}: a linkvla-profile report needs its phases_ms.total p50 and p99 "
+                         f"({type(e).__name__}: {e})") from None
 
 
 def parse_fault(text: str) -> Fault:
@@ -82,34 +81,6 @@ def parse_fault(text: str) -> Fault:
     if kind not in ("camera", "stall", "can") or fault.seconds <= 0 or fault.start < 0:
         raise UsageError(f"--fault {text}: KIND is camera, stall or can, START >= 0 and SECONDS > 0")
     return fault
-
-
-class _ServiceEngine:
-    """The engine a ModelPlanner calls, answered by the service through a VehicleLink; inputs the runtime would
-    refuse raise PromptError here too, so an off-grid target is an invalid plan either way (the service itself
-    keeps its previous input instead and the vehicle would never learn of it)."""
-
-    def __init__(self, engine: Engine, link, plan: str) -> None:
-        self.engine, self.link, self.kind, self.seq = engine, link, plan, 0
-
-    def plan(self, image, *, speed: float, target, instruction: str | None, plan: str):
-        if plan != self.kind:
-            raise ValueError(f"the service plans {self.kind}, not {plan}")
-        self.engine.check_inputs(speed=speed, target=target, instruction=instruction)
-        self.seq += 1
-        return self.link.plan(image, seq=self.seq, stamp_ns=0, speed=speed, target=target, instruction=instruction)
-
-
-def _service_planner(engine: Engine, link, bus, plan: str, name: str, faults: tuple[Fault, ...]):
-    """A ModelPlanner whose frames go through the service; a can fault takes the service's bus down in its window."""
-    from .planners import ModelPlanner
-
-    class ServicePlanner(ModelPlanner):
-        def __call__(self, obs):
-            bus.down = any(f.kind == "can" and f.start <= obs.t < f.start + f.seconds for f in faults)
-            return super().__call__(obs)
-
-    return ServicePlanner(_ServiceEngine(engine, link, plan), plan, name)
 
 
 def table(summaries: dict[str, dict]) -> str:
@@ -125,111 +96,6 @@ def table(summaries: dict[str, dict]) -> str:
                     f"{inf['timeout']:.2f} | {100 * s['off_road_share']:.1f} | {s['planner_ms_p50']:.1f} | "
                     f"{s['latency_ms_p50']:.0f} |")
     return "\n".join(rows)
-
-
-@dataclass(frozen=True)
-class Run:
-    """How every route of a run is driven: all a worker process needs to set itself up (it loads its own engine)."""
-
-    bundle: str
-    plan: str
-    threads: int  # onnxruntime threads of each engine
-    vision_backend: str
-    latency: Latency
-    faults: tuple[Fault, ...]
-    camera_hz: float
-    shift: bool
-    max_age: float
-    baselines: bool
-    videos: int
-    video_dir: str
-    through_service: bool
-    can_resolution: bool
-
-
-@dataclass
-class Driven:
-    """What drive_routes returns: per planner the routes in the order of its seeds, the videos of the model's
-    lowest routes (DS, seed, path), and under --through-service the vehicle's and the service's counters."""
-
-    results: dict[str, list]
-    videos: list[tuple[float, int, str]] = field(default_factory=list)
-    through: list[dict] = field(default_factory=list)
-
-
-def model_name(engine: Engine, run: Run) -> str:
-    name = f"{Path(run.bundle).name} {run.plan} ({engine.bundle.manifest['quantization']['recipe']})"
-    return name + (f" at {POINT_SCALE_M:g} m" if run.can_resolution else "") + (" via service" if run.through_service else "")
-
-
-def drive_routes(run: Run, seeds: list[int], progress=None, engine: Engine | None = None) -> Driven:
-    """Every planner on every seed in this process; progress(planner, DS) after each route."""
-    from .drive import drive  # the drive extra, which main() has found installed
-    from .planners import ExpertPlanner, LaneKeepPlanner, ModelPlanner
-    from .scoring import score
-    from .video import write_video
-    from .world import sample_world
-
-    engine = engine or Engine.load(run.bundle, threads=run.threads, vision_backend=run.vision_backend)
-    model = model_name(engine, run)
-    out = Driven(results={})
-    worst: list[tuple[float, int, object, object]] = []  # (DS, seed, world, trace) of the model's lowest routes
-    with contextlib.ExitStack() as stack:
-        planners = {model: lambda: ModelPlanner(engine, run.plan, model,
-                                                resolution=POINT_SCALE_M if run.can_resolution else None)}
-        if run.through_service:
-            from linkvla.bridge.vehicle_link import loopback
-
-            link, service, bus = stack.enter_context(loopback(engine, plan=run.plan))
-            planners = {model: lambda: _service_planner(engine, link, bus, run.plan, model, run.faults)}
-        if run.baselines:
-            planners.update({"expert": ExpertPlanner, "lane keeping": LaneKeepPlanner})
-        out.results = {name: [] for name in planners}
-        for seed in seeds:
-            for name, make in planners.items():
-                world, t1 = sample_world(seed), time.perf_counter()
-                record = run.videos > 0 and name == model
-                trace = drive(world, make(), run.latency, camera_hz=run.camera_hz, shift=run.shift,
-                              max_age=run.max_age, faults=run.faults, record=record, seed=seed)
-                r = score(world, trace, name, time.perf_counter() - t1)
-                out.results[name].append(r)
-                if record:
-                    worst = sorted(worst + [(r.driving_score, seed, world, trace)], key=lambda w: w[:2])[:run.videos]
-                if progress is not None:
-                    progress((name, r.driving_score))
-        if run.through_service:
-            out.through.append({"vehicle": {**asdict(link.counters), "can_errors": len(link.counters.can_errors),
-                                            "first_can_errors": link.counters.can_errors[:5]},
-                                "service": service.status()})
-    out.videos = [(ds, seed, str(write_video(Path(run.video_dir) / f"route-{seed}.mp4", world, trace)))
-                  for ds, seed, world, trace in worst]
-    return out
-
-
-def _drive_parallel(run: Run, seeds: list[int], jobs: int, progress) -> Driven:
-    """drive_routes on `jobs` worker processes, each with every jobs-th seed; their routes merged back into seed
-    order, and of their videos the `run.videos` lowest kept (the others deleted)."""
-    import multiprocessing
-    import queue
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = multiprocessing.get_context("spawn")  # not fork: this process already runs onnxruntime's threads
-    with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-        updates = manager.Queue()
-        futures = [pool.submit(drive_routes, run, seeds[i::jobs], updates.put) for i in range(jobs)]
-        while not all(f.done() for f in futures) or not updates.empty():
-            try:
-                progress(updates.get(timeout=0.5))
-            except queue.Empty:
-                continue
-        parts = [f.result() for f in futures]  # a worker's exception is raised here
-    order = {seed: i for i, seed in enumerate(seeds)}
-    results = {name: sorted((r for p in parts for r in p.results[name]), key=lambda r: order[r.seed])
-               for name in parts[0].results}
-    videos = sorted((v for p in parts for v in p.videos), key=lambda v: v[:2])
-    for _, _, path in videos[run.videos:]:
-        Path(path).unlink()
-    return Driven(results=results, videos=videos[:run.videos], through=[t for p in parts for t in p.through])
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -264,9 +130,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:  # the drive extra: scipy (controller, comfort) and tqdm; the vehicle runtime installs neither
+        from linkvla.sim.scoring import summary
         from tqdm import tqdm
-
-        from .scoring import summary
     except ModuleNotFoundError as e:
         print(f"linkvla-drive: {e.name} is missing: install the drive extra, pip install 'linkvla-edge[drive]'",
               file=sys.stderr)
@@ -300,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
               vision_backend=args.vision_backend, latency=latency, faults=faults, camera_hz=args.camera_hz,
               shift=not args.no_shift, max_age=args.max_age, baselines=not args.no_baselines, videos=args.videos,
               video_dir=str(args.video_dir), through_service=args.through_service, can_resolution=args.can_resolution)
-    seeds = [ROUTE_SEED + args.seed * 10_000 + i for i in range(args.routes)]
+    seeds = route_seeds(args.seed, args.routes)
     t0 = time.perf_counter()
     n_planners = 1 + 2 * run.baselines
     with tqdm(total=len(seeds) * n_planners, desc="linkvla-drive", unit="route", file=sys.stderr) as bar:
@@ -311,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.jobs == 1:
             driven = drive_routes(run, seeds, progress, engine=engine)
         else:
-            driven = _drive_parallel(run, seeds, args.jobs, progress)
+            driven = drive_parallel(run, seeds, args.jobs, progress)
     results = driven.results
     summaries = {name: summary(rs) for name, rs in results.items()}
     print(f"linkvla-drive: {args.routes} routes (seed {args.seed}), {args.plan}, latency {latency.label()}, camera "

@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from linkvla.core.embedded import DEFAULT_BUNDLE_DIR
-from linkvla.runtime.floors import Roofline, Work, floor_ms, floors, phase_work, weight_bytes
+from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
+from linkvla.profiling.floors import Roofline, Work, floor_ms, floors, phase_work, weight_bytes
 
 TINY = json.loads((DEFAULT_BUNDLE_DIR / "bundle.json").read_text())  # the tiny preset, int8
 
@@ -98,7 +98,7 @@ def test_the_vision_graph_on_openvino_is_held_to_openvinos_rates():
 
 
 def test_two_probes_bracket_a_run_by_their_mean_and_their_largest_relative_difference():
-    from linkvla.runtime.floors import bracket
+    from linkvla.profiling.floors import bracket
 
     before = Roofline(float32_tops=0.2, int8_tops=0.4, memory_gb_s=20.0)
     after = Roofline(float32_tops=0.2, int8_tops=0.5, memory_gb_s=22.0)

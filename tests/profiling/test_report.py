@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime
 import pytest
-from linkvla.runtime.report import Table, cpu, header, revision
+from linkvla.profiling.report import Table, cpu, header, revision
 
 ROOT = Path(__file__).resolve().parents[2]
 

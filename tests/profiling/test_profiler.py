@@ -6,9 +6,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from linkvla.runtime.profile_budget import check
-from linkvla.runtime.profile_spec import Profile, ProfileError
-from linkvla.runtime.report import cpu
+from linkvla.profiling.profile_budget import check
+from linkvla.profiling.profile_spec import Profile, ProfileError
+from linkvla.profiling.report import cpu
 
 PROFILES = sorted((Path(__file__).resolve().parents[2] / "profiles").glob("*.toml"))
 
@@ -82,7 +82,7 @@ def test_tiny_profile_runs_and_reports(bundles, tmp_path):
     budget is a benchmark result (docs/performance.md), not a test outcome: the test checks that the verdict
     and the exit code agree with the report."""
     report = tmp_path / "tiny.json"
-    out = subprocess.run([sys.executable, "-m", "linkvla.runtime.profiler", str(PROFILES[-1].parent / "tiny-2core.toml"),
+    out = subprocess.run([sys.executable, "-m", "linkvla.apps.profile", str(PROFILES[-1].parent / "tiny-2core.toml"),
                           "--bundle", str(bundles["int8"]), "--frames", "50", "--report", str(report)],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
     r = json.loads(report.read_text())
@@ -101,8 +101,8 @@ def test_tiny_profile_runs_and_reports(bundles, tmp_path):
     assert all(r["vs_floor"][k] == round(r["phases_ms"][k]["p50"] / f, 3) >= 1 for k, f in r["floors_ms"].items())
     assert r["command"][:2] == ["linkvla-profile", str(PROFILES[-1].parent / "tiny-2core.toml")] and r["versions"]
     # the prompt it planned with, counted: the image tokens, then the text of FRAME_INPUTS in the bundle's tokens
+    from linkvla.profiling.profile_run import FRAME_INPUTS
     from linkvla.runtime import Engine
-    from linkvla.runtime.profile_run import FRAME_INPUTS
 
     engine = Engine.load(bundles["int8"], threads=1)
     text = engine.tokenizer.encode(f"Instruction: {FRAME_INPUTS['instruction']}.", add_special_tokens=False).ids
@@ -122,23 +122,23 @@ def test_the_cpu_is_named_with_the_instruction_sets_that_decide_the_kernels(tmp_
 def test_an_impossible_budget_fails_naming_the_phase(bundles, tmp_path):
     strict = tmp_path / "strict.toml"
     strict.write_text((PROFILES[-1].parent / "tiny-2core.toml").read_text().replace("prefill = 5.0", "prefill = 0.0001"))
-    out = subprocess.run([sys.executable, "-m", "linkvla.runtime.profiler", str(strict), "--bundle", str(bundles["int8"]),
+    out = subprocess.run([sys.executable, "-m", "linkvla.apps.profile", str(strict), "--bundle", str(bundles["int8"]),
                           "--frames", "5", "--report", str(tmp_path / "s.json")],
                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert out.returncode == 1 and "over budget: prefill p50" in out.stderr
 
 
 def test_without_matplotlib_the_chart_is_left_out_saying_so(monkeypatch, tmp_path, capsys):
-    from linkvla.runtime.profiler import write_chart
+    from linkvla.profiling.profiler import write_chart
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # a runtime-only install: the import fails
-    monkeypatch.delitem(sys.modules, "linkvla.runtime.profile_chart", raising=False)
+    monkeypatch.delitem(sys.modules, "linkvla.profiling.profile_chart", raising=False)
     assert write_chart({"phases_ms": {}}, tmp_path / "r.png") is None
     assert "no chart" in capsys.readouterr().err and not (tmp_path / "r.png").exists()
 
 
 def test_a_roofline_report_stands_in_for_the_probe_only_on_its_own_cpu(bundles, tmp_path):
-    from linkvla.runtime.profiler import main
+    from linkvla.apps.profile import main
 
     roof = tmp_path / "roofline.json"
     here = cpu()
@@ -163,7 +163,7 @@ def test_a_roofline_report_stands_in_for_the_probe_only_on_its_own_cpu(bundles, 
 
 
 def test_without_onnx_the_profile_reports_no_floors_and_says_why(monkeypatch, capsys):
-    from linkvla.runtime import profiler
+    from linkvla.profiling import profiler
 
     real_run = subprocess.run
 
