@@ -48,6 +48,7 @@ from linkvla.sim.world_views import world_training_views
 from .action_init import ACTION_INITS, init_action_embeddings
 from .allocator import keep_freed_memory
 from .data import HazardSearch, ScenePool, build_pool
+from .flags import flag
 from .grounding import GroundingHead
 from .motion import LastLayerInput, MotionHead
 from .objectives import LossConfig, SoftLabel, hidden_states, losses, position_counts
@@ -100,61 +101,69 @@ KERNELS = ("fused", "reference")
 @dataclass(frozen=True)
 class TrainConfig:
     preset: str = "tiny"
-    scenes: int = 12000  # training scenes (seeds 0 .. scenes-1)
-    # Besides them, this many scenes without instruction per scene-reaction hazard (stop line, slow lead car)
-    # that constant speed would fail (sim.seeds.hazard_training_scenes): drawn by chance they are under 2 %
-    # of the pool, too few for the model to learn that the picture, not the words, decides to brake. 2,000 since
-    # the world views came: with 1,000 the candidates hit 15-17 cars in 50 closed-loop routes, with 2,000 four
+    scenes: int = field(default=12000, metadata=flag("training scenes, seeds 0..N-1 (default {default})"))
+    # Drawn by chance the hazard scenes (sim.seeds.hazard_training_scenes) are under 2 % of the pool, too few for
+    # the model to learn that the picture, not the words, decides to brake. 2,000 since the world views came: with
+    # 1,000 the candidates hit 15-17 cars in 50 closed-loop routes, with 2,000 four
     # (docs/notebook/2026-12-22-closed-loop-recipes.md)
-    hazards: int = 2000
-    # And this many scenes seen from off the lane centre, some at a crawl, labelled with the way back
-    # (sim/recovery.py, seeds from RECOVERY_TRAIN_SEED): closed loop drifts and slows the car into views the
-    # centred scenes never show (docs/drive.md). 0 in the default's recipe.
-    recovery: int = 0
-    recovery_crawl: float = P_CRAWL  # the share of them driven at 0 .. 1 m/s
-    # > 0: the speed on a free road (m/s): below it, the scenes' careful driver, lane changes and drives towards an
-    # object speed up towards it, and the scenes start from standstill (sim.scene.free_road). 0: they keep the speed
-    # they have, as in the default's recipe. The hazard scenes are the same either way: they are the ones where braking decides.
-    free_speed: float = 0.0
-    # And this many frames of the closed-loop world's own routes, driven by the expert with noise in what the car
-    # executes and labelled with the expert's clean plan (sim/world_views.py, world seeds from WORLD_TRAIN_SEED on):
-    # the roads, traffic, drift and lost speed the loop shows and the scenes do not. Without them the default
-    # drove at DS 55 where the expert drives at 98 (docs/drive.md).
-    world_views: int = 4000
-    # The probability that such a view on a clear road also comes again, told to slow, labelled with that speed law
-    # (sim/world_views.py, "Speed dreams"); these twins come on top of world_views. Without them the views cost the
-    # open loop's speed families 5 points (the same notebook page).
-    world_dreams: float = 1.0
-    # The probability that a camera frame under an order that leaves the speed to the road (change lanes, drive
-    # towards an object) is also kept at a crawl, labelled with the drive-off (sim/world_views.py, "Drive-off
-    # views"); these too come on top of world_views. Without them a fault that brought the car to a stand under
-    # such an order left it standing for good; at 0.25 the extra frames under objects orders drove the car onto
-    # the object (docs/notebook/2026-12-22-closed-loop-recipes.md, "Drive-off views").
-    world_drive_offs: float = 0.05
+    hazards: int = field(default=2000, metadata=flag(
+        "extra scenes without instruction per stop-line / lead-car hazard (default {default})"))
+    # Labelled with the way back (seeds from RECOVERY_TRAIN_SEED): closed loop drifts and slows the car into views
+    # the centred scenes never show (docs/drive.md). 0 in the default's recipe.
+    recovery: int = field(default=0, metadata=flag(
+        "scenes seen from off the lane centre, some at a crawl (sim/recovery.py; default {default})"))
+    # > 0: the scenes start from standstill. The hazard scenes are the same either way: they are the ones where
+    # braking decides. 0, as in the default's recipe.
+    free_speed: float = field(default=0.0, metadata=flag(
+        "m/s the scenes' careful driver, lane changes and drives towards an object speed up to on a free road, the "
+        "scenes then from standstill (sim.scene.free_road); 0 keeps the speed (default {default:g})"))
+    # World seeds from WORLD_TRAIN_SEED on, with noise in what the car executes: the roads, traffic, drift and lost
+    # speed the loop shows and the scenes do not. Without them the default drove at DS 55 where the expert drives
+    # at 98 (docs/drive.md).
+    world_views: int = field(default=4000, metadata=flag(
+        "frames of the closed-loop world's own routes, driven by the expert with noise and labelled with its clean "
+        "plan (sim/world_views.py; default {default})"))
+    # These twins come on top of world_views. Without them the views cost the open loop's speed families 5 points
+    # (the same notebook page).
+    world_dreams: float = field(default=1.0, metadata=flag(
+        "probability that a world view on a clear road comes again, told to slow as the world did not "
+        "(sim/world_views.py, speed dreams; default {default:g})"))
+    # Under an order that leaves the speed to the road (change lanes, drive towards an object); these too come on
+    # top of world_views. Without them a fault that brought the car to a stand under such an order left it
+    # standing for good; at 0.25 the extra frames under objects orders drove the car onto the object
+    # (docs/notebook/2026-12-22-closed-loop-recipes.md, "Drive-off views").
+    world_drive_offs: float = field(default=0.05, metadata=flag(
+        "probability that a camera frame under a lane change or an objects order is also kept at a crawl, labelled "
+        "with the drive-off (sim/world_views.py; default {default:g})"))
+    recovery_crawl: float = field(default=P_CRAWL, metadata=flag(
+        "share of the recovery scenes at a crawl, 0 .. 1 m/s (default {default})"))
     # 5,000 since 2026-12-17 (late): 33-36 min on 2 cores against 39-42 at 6,000, with every open-loop C2F target
     # (objects >= 85 %, mean >= 92 %, scene reactions >= 85 %) still met; what it cost (the AR plans' stop line once
     # quantized) is in docs/model-card.md
-    steps: int = 5000
-    batch: int = 32
-    lr: float = 2e-3
+    steps: int = field(default=5000, metadata=flag("optimiser steps (default {default})"))
+    batch: int = field(default=32, metadata=flag("sequences per step (default {default})"))
+    lr: float = field(default=2e-3, metadata=flag("peak learning rate (default {default})"))
     warmup: int = 200
     weight_decay: float = 0.01
     grad_clip: float = 1.0
-    seed: int = 0
+    seed: int = field(default=0, metadata=flag("initialisation and batch-order seed"))
     init_std: float = 0.02
     # The vision tower starts from nothing and learns only from what the plans and words need of the picture
     # (an object's side, a stop line), a small share of every batch; a larger step lets it keep up.
     vision_lr_scale: float = 1.0
-    threads: int = 2
+    threads: int = field(default=2, metadata=flag(
+        "torch threads, and threads that render the scene pool (default {default})"))
     log_every: int = 25
     save_every: int = 500
     time_limit_s: float = 0.0  # > 0: stop (resumably) after this long, whatever `steps` says
-    # "fused": the action term, attention and AdamW in fewer passes (docs/training.md, the loop); "reference":
-    # autograd's written-out forms, as the default before 2026-12-17 was trained. The same functions, not the same bits.
-    kernels: str = "fused"
-    # "random": as every other row; "geometric": the action tokens' embedding rows start as sinusoids of their
-    # cells' place on the ground (train/action_init.py). Its one full run was not adopted (docs/model-card.md)
-    action_init: str = "random"
+    kernels: str = field(default="fused", metadata=flag(
+        "how the action term, attention and AdamW are computed (default {default}): fused, in fewer passes; "
+        "reference, autograd's written-out forms, as the default before 2026-12-17 was trained (the same functions, "
+        "not the same bits; docs/training.md)", choices=KERNELS))
+    # Its one full run with geometric was not adopted (docs/model-card.md)
+    action_init: str = field(default="random", metadata=flag(
+        "how the action tokens' embedding rows start (default {default}): random, as every other row; geometric, as "
+        "sinusoids of their cells' place on the ground (docs/training.md)", choices=ACTION_INITS))
     loss: LossConfig = field(default_factory=LossConfig)
     sequences: SequenceOptions = field(default_factory=SequenceOptions)
 

@@ -19,7 +19,7 @@ q of ActionCodebook.soft_label without a (Na, K) target matrix.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -27,21 +27,29 @@ import torch.nn.functional as F
 from linkvla.core.codebook import SOFT_LABEL_RADIUS, SOFT_LABEL_SIGMA, ActionCodebook
 from linkvla.export.model import LinkVLA
 
+from .flags import flag
 from .sequences import Batch, sequence_mask
 
 
 @dataclass(frozen=True)
 class LossConfig:
-    soft_labels: bool = True  # False: one-hot targets (the paper's ablation)
+    # False: the paper's ablation
+    soft_labels: bool = field(default=True, metadata=flag("one-hot action targets instead of spatial soft labels",
+                                                          name="--one-hot", negate=True))
     sigma: float = SOFT_LABEL_SIGMA
     radius: float = SOFT_LABEL_RADIUS
-    understanding_weight: float = 0.5  # lambda
-    # mu: the image-grounding term (train.grounding); 0 trains without it, as the default did before 2026-12-16
-    grounding_weight: float = 1.0
+    understanding_weight: float = field(default=0.5, metadata=flag(  # lambda
+        "weight of the action-understanding loss (default {default})", name="--lambda"))
+    # mu: the image-grounding term (train.grounding); 0 as the default did before 2026-12-16
+    grounding_weight: float = field(default=1.0, metadata=flag(
+        "weight of the image-grounding term, 0 to train without it (default {default}; docs/training.md)",
+        name="--grounding"))
     grounding_class_weight: float = 8.0  # w_c of the classes other than background
     # nu: the motion-grounding term (train.motion); 0, the recipe: its one full run left the captions where they
     # were and cost the plans (docs/model-card.md)
-    motion_weight: float = 0.0
+    motion_weight: float = field(default=0.0, metadata=flag(
+        "weight of the motion-grounding term on the understanding sequences' speed tokens, 0 to train without it "
+        "(default {default}; docs/training.md)", name="--motion"))
 
     def __post_init__(self) -> None:
         if self.sigma <= 0 or self.radius < 0 or min(self.understanding_weight, self.grounding_weight,

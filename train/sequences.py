@@ -43,6 +43,7 @@ from linkvla.sim.scene import DREAM_MODES, Scene, redream
 from linkvla.sim.world_views import WorldView
 from tokenizers import Tokenizer
 
+from .flags import flag
 from .motion import motion_labels
 
 # The families an understanding sequence may caption on any scene's road (sim.scene.dream): the dream modes but
@@ -53,20 +54,28 @@ REDREAM_ROADS = ("all", "clear")
 
 @dataclass(frozen=True)
 class SequenceOptions:
-    p_understanding: float = 0.3  # share of [V, A, L] sequences; the rest are [V, L, A]
-    p_commentary: float = 0.5  # share of generation sequences with commentary before the goal tokens
+    # the rest are [V, L, A]
+    p_understanding: float = field(default=0.3, metadata=flag(
+        "share of [V, A, L] understanding sequences (default {default})"))
+    # commentary before the goal tokens
+    p_commentary: float = field(default=0.5, metadata=flag(
+        "share of generation sequences with commentary (default {default})"))
     coarse_jitter: float = 0.3  # probability, per endpoint, of a one-cell move before interpolation
-    # Share of understanding sequences that caption a freshly drawn dreamer trajectory of redream_modes on
-    # the scene's road instead of its own ground truth. 0 in the default's recipe: in three full runs it lifted
-    # the captions' families by about 4 points and lowered the scene reactions below 85 % (docs/model-card.md,
-    # "Why the speed families' captions miss").
-    p_redream: float = 0.0
-    # The families a redreamed caption is drawn from, each as likely. Lane change and stop are captioned right
-    # without redreaming; faster, slower and target speed are the ones mistaken for one another.
-    redream_modes: tuple[str, ...] = REDREAM_MODES
-    # "clear": redream only on roads whose picture shows no stop line and no lead car, so that on those roads an
-    # understanding sequence's caption always says what the picture makes the plan do (docs/model-card.md)
-    redream_roads: str = "all"
+    # A freshly drawn dreamer trajectory of redream_modes instead of the scene's own ground truth. 0 in the
+    # default's recipe: in three full runs it lifted the captions' families by about 4 points and lowered the scene
+    # reactions below 85 % (docs/model-card.md, "Why the speed families' captions miss").
+    p_redream: float = field(default=0.0, metadata=flag(
+        "share of understanding sequences that caption another family's trajectory on the scene's road (default "
+        "{default}: the scenes' own; docs/training.md)"))
+    # Each as likely. Lane change and stop are captioned right without redreaming; faster, slower and target speed
+    # are the ones mistaken for one another.
+    redream_modes: tuple[str, ...] = field(default=REDREAM_MODES, metadata=flag(
+        "the families a redreamed caption is drawn from (default: all of them)", choices=REDREAM_MODES))
+    # "clear": on those roads an understanding sequence's caption always says what the picture makes the plan do
+    # (docs/model-card.md)
+    redream_roads: str = field(default="all", metadata=flag(
+        "the roads a caption is redreamed on: all, or clear ones (no stop line, no lead car; default {default})",
+        choices=REDREAM_ROADS))
 
     def __post_init__(self) -> None:
         for name in ("p_understanding", "p_commentary", "coarse_jitter", "p_redream"):
