@@ -5,11 +5,13 @@ The layout of a bundle and how the runtime reads it: linkvla/runtime/bundle.py.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import shutil
 import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -168,11 +170,31 @@ def write_bundle(
     """Export `model` into the bundle directory `out`; returns `out`. calibration_images: camera frames that
     calibrate a quantized vision graph (calibration_set); default, the synthetic world's. graph_cache: a
     folder that keeps the float32 graphs torch.onnx wrote, for the next export of the same weights
-    (export/graph_cache.py)."""
+    (export/graph_cache.py). The bundle is written in a staging folder beside `out` and renamed into place
+    last, so `out` never holds half a bundle."""
     if recipe not in RECIPES:
         raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
-    out = Path(out)
-    template = template or PromptTemplate()
+    if recipe == "float32" and calibration_images is not None:
+        raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
+    out, template = Path(out), template or PromptTemplate()
+    _clear_output(out, overwrite)
+    calibration, calibrated = calibration_set(model.cfg, calibration_images) if recipe != "float32" else (None, None)
+    with _staging(out) as (staging, final):
+        graphs = _write_graphs(model, recipe, opset, staging, final, calibration,
+                               GraphCache(graph_cache) if graph_cache is not None else None, progress)
+        shutil.copyfile(tokenizer_file, final / TOKENIZER_FILE)
+        progress("golden inputs and PyTorch outputs")
+        cases = golden_inputs(model, tokenizer_file, template, n=golden_cases)
+        _save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
+        manifest = _manifest(model, recipe, opset, template, graphs, calibrated, source)
+        manifest["files"] = {f.name: {"bytes": f.stat().st_size, "sha256": sha256(f)} for f in sorted(final.iterdir())}
+        (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+    return out
+
+
+def _clear_output(out: Path, overwrite: bool) -> None:
+    """Make room for the bundle at `out`: refuse a folder that holds anything but a bundle, replace a bundle only
+    when told to."""
     if out.exists() and any(out.iterdir()):
         if not overwrite:
             raise ExportError(f"{out} exists and is not empty; pass --overwrite to replace it or choose another -o")
@@ -180,69 +202,87 @@ def write_bundle(
             raise ExportError(f"{out} is not a bundle directory (no {MANIFEST_FILE}); refusing to overwrite it")
         shutil.rmtree(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cfg, lc = model.cfg, model.cfg.language
-    table = graph_table(cfg.graph_dims())
-    head_widths = {model.layout.text_vocab, model.layout.vocab_size - model.layout.text_vocab}
-    if recipe == "float32" and calibration_images is not None:
-        raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
-    calibration, calibrated = calibration_set(cfg, calibration_images) if recipe != "float32" else (None, None)
+
+
+@contextlib.contextmanager
+def _staging(out: Path):
+    """(staging folder, the bundle folder inside it) beside `out` on its file system; the bundle folder is renamed
+    to `out` when the block ends without an exception, and the staging folder is removed either way."""
     staging = Path(tempfile.mkdtemp(prefix=".linkvla-export-", dir=out.parent))
     try:
         final = staging / "bundle"
         final.mkdir()
-        reports, written = {}, []
-        cache = GraphCache(graph_cache) if graph_cache is not None else None
-        key = model_key(model, opset) if cache else ""
-        with WeightStore(final / WEIGHTS_FILE) as store:
-            for name in GRAPH_NAMES:
-                raw = staging / "raw" / f"{name}.onnx"
-                if cache and cache.fetch(key, name, raw):
-                    progress(f"{name}: from the graph cache")
-                else:
-                    progress(f"{name}: export")
-                    export_graph(model, name, raw, opset=opset)
-                    if cache:
-                        cache.store(key, name, raw)
-                progress(f"{name}: {recipe}")
-                heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == "vision" else (lc.heads, lc.hidden)
-                done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths,
-                                     calibration=calibration if name == VISION else None)
-                reports[name] = report.to_dict()
-                onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
-                written.append(name)
-                shutil.rmtree(staging / "raw")  # GBs at real size: keep one graph's intermediates at a time
-                shutil.rmtree(staging / "work", ignore_errors=True)
-            weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
-                       "tensor_bytes": store.bytes_written, "alignment": ALIGN}
-        shutil.copyfile(tokenizer_file, final / TOKENIZER_FILE)
-        progress("golden inputs and PyTorch outputs")
-        cases = golden_inputs(model, tokenizer_file, template, n=golden_cases)
-        _save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
-        manifest = {
-            "format": BUNDLE_FORMAT,
-            "bundle_version": BUNDLE_VERSION,
-            "toolkit_version": linkvla.__version__,
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "model": cfg.to_dict(),
-            "parameters": sum(p.numel() for p in model.parameters()),
-            "codebook": model.codebook.to_dict(),
-            "layout": model.layout.to_dict(),
-            "prompt": {"template": template.to_dict(), "tokenizer": TOKENIZER_FILE, "special_tokens": list(SPECIAL_TOKENS)},
-            "image": image_section(cfg),
-            "plan": cfg.action.schedule().to_dict(),
-            "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in written},
-            "opset": opset,
-            "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
-            "weights": weights,
-            "quantization": {"recipe": recipe, "description": RECIPE_TEXT[recipe], "graphs": reports,
-                             **({"calibration": {"graph": VISION, **calibrated}} if calibrated else {})},
-            "source": source,
-            "golden": GOLDEN_FILE,
-        }
-        files = sorted(p.name for p in final.iterdir())
-        manifest["files"] = {f: {"bytes": (final / f).stat().st_size, "sha256": sha256(final / f)} for f in files}
-        (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+        yield staging, final
         final.rename(out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return out
+
+
+@dataclass(frozen=True)
+class WrittenGraphs:
+    """What _write_graphs leaves in the bundle folder, as bundle.json records it."""
+
+    names: list[str]  # in GRAPH_NAMES order
+    reports: dict[str, dict]  # graph -> its quantization report
+    weights: dict  # the shared weights file: tensors, references, bytes, alignment
+
+
+def _write_graphs(model: LinkVLA, recipe: str, opset: int, staging: Path, final: Path,
+                  calibration: list[np.ndarray] | None, cache: GraphCache | None,
+                  progress: Callable[[str], None]) -> WrittenGraphs:
+    """Each graph exported (or taken from the graph cache), fused and quantized by `recipe`, its weights moved
+    into the one shared weights file; one graph's intermediates on disk at a time (GBs at real size)."""
+    cfg, lc = model.cfg, model.cfg.language
+    head_widths = {model.layout.text_vocab, model.layout.vocab_size - model.layout.text_vocab}
+    key = model_key(model, opset) if cache else ""
+    reports, names = {}, []
+    with WeightStore(final / WEIGHTS_FILE) as store:
+        for name in GRAPH_NAMES:
+            raw = staging / "raw" / f"{name}.onnx"
+            if cache and cache.fetch(key, name, raw):
+                progress(f"{name}: from the graph cache")
+            else:
+                progress(f"{name}: export")
+                export_graph(model, name, raw, opset=opset)
+                if cache:
+                    cache.store(key, name, raw)
+            progress(f"{name}: {recipe}")
+            heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == VISION else (lc.heads, lc.hidden)
+            done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths,
+                                 calibration=calibration if name == VISION else None)
+            reports[name] = report.to_dict()
+            onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
+            names.append(name)
+            shutil.rmtree(staging / "raw")
+            shutil.rmtree(staging / "work", ignore_errors=True)
+        weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
+                   "tensor_bytes": store.bytes_written, "alignment": ALIGN}
+    return WrittenGraphs(names, reports, weights)
+
+
+def _manifest(model: LinkVLA, recipe: str, opset: int, template: PromptTemplate, graphs: WrittenGraphs,
+              calibrated: dict | None, source: dict) -> dict:
+    """bundle.json without its file table: what the bundle holds and how it was made."""
+    cfg = model.cfg
+    table = graph_table(cfg.graph_dims())
+    return {
+        "format": BUNDLE_FORMAT,
+        "bundle_version": BUNDLE_VERSION,
+        "toolkit_version": linkvla.__version__,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "model": cfg.to_dict(),
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "codebook": model.codebook.to_dict(),
+        "layout": model.layout.to_dict(),
+        "prompt": {"template": template.to_dict(), "tokenizer": TOKENIZER_FILE, "special_tokens": list(SPECIAL_TOKENS)},
+        "image": image_section(cfg),
+        "plan": cfg.action.schedule().to_dict(),
+        "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in graphs.names},
+        "opset": opset,
+        "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
+        "weights": graphs.weights,
+        "quantization": {"recipe": recipe, "description": RECIPE_TEXT[recipe], "graphs": graphs.reports,
+                         **({"calibration": {"graph": VISION, **calibrated}} if calibrated else {})},
+        "source": source,
+        "golden": GOLDEN_FILE,
+    }
