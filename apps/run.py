@@ -16,7 +16,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -26,7 +26,8 @@ from linkvla.core.prompt import PromptError
 from linkvla.profiling.profile_spec import Profile, ProfileError
 from linkvla.runtime.bundle import BundleError
 from linkvla.runtime.bundle_cache import default_bundle
-from linkvla.runtime.engine import DEFAULT_TARGET, PLANS, Engine
+from linkvla.runtime.emit import Emitted, Sink, plan_and_emit
+from linkvla.runtime.engine import DEFAULT_TARGET, PLANS, Engine, Plan
 from linkvla.runtime.openvino_vision import BACKENDS
 from linkvla.runtime.overlay import draw
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
@@ -224,61 +225,103 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
-    sink = open(args.json, "w") if args.json else None
-    failed: list[str] = []
-    compared: list[dict] = []
-    started, count = time.monotonic(), 0
+    lines = open(args.json, "w") if args.json else None
     try:
-        for i, f in enumerate(replayed(args) if args.replay else frames(args)):
-            name, frame, count = f.name, f.image, i + 1
-            stamp = f.stamp_ns if f.stamp_ns is not None else time.time_ns()
-            inputs = _inputs(args, target, f.inputs)
-            try:
-                if isinstance(frame, Exception):
-                    raise frame
-                nav = {"target": inputs["target"], "command": inputs["command"]}
-                if trajectory is not None:
-                    explained = engine.explain(frame, speed=inputs["speed"], path=trajectory[0], speed_waypoints=trajectory[1], **nav)
-                    record = {"frame": i, "source": name, **explained.to_dict()}
-                else:
-                    plan = engine.plan(frame, speed=inputs["speed"], instruction=inputs["instruction"], plan=args.plan,
-                                       cot=args.cot, **nav)
-                    record = {"frame": i, "source": name, **({"stamp_ns": stamp} if recorder or args.replay else {}),
-                              **plan.to_dict()}
-                    if f.recorded is not None:
-                        record["replay"] = compare_plans(record, f.recorded)
-                        compared.append(record["replay"])
-                    if recorder is not None:
-                        recorder.frame(stamp, frame, f.encoded, inputs)
-                        recorder.plan(stamp, record, inputs)
-                if args.overlay and trajectory is None:
-                    cv2.imwrite(str(args.overlay / f"{Path(name).stem.replace('#', '_')}.png"),
-                                draw(frame, plan, engine.bundle.image["camera"]))
-            except (InputError, PromptError) as e:
-                failed.append(name)
-                record = {"frame": i, "source": name, "valid": False, "error": str(e)}
-                print(f"linkvla-run: {name}: {e}", file=sys.stderr)
-            line = json.dumps(record)
-            print(line, flush=True)
-            if sink:
-                sink.write(line + "\n")
-            if not args.image and "timings_ms" in record:
-                print(f"\rlinkvla-run: frame {i + 1} ({name}) {record['timings_ms']['total']:.0f} ms", end="",
-                      file=sys.stderr, flush=True)
-        if not args.image:
-            print(file=sys.stderr)
-        if args.replay:
-            _replay_summary(count, time.monotonic() - started, compared, args.rate)
+        return _frame_loop(args, engine, target, trajectory, recorder, lines)
     except InputError as e:
         print(f"linkvla-run: {e}", file=sys.stderr)
         return 2
     finally:
-        if sink:
-            sink.close()
+        if lines:
+            lines.close()
         if recorder is not None:
             recorder.close()
             print(f"linkvla-run: recorded {args.record} ({recorder.counts.get('camera', 0)} frames)", file=sys.stderr)
+
+
+def _frame_loop(args, engine: Engine, target, trajectory, recorder, lines) -> int:
+    """Every frame of the source planned (or, with --explain, captioned) and written out: 1 if any failed."""
+    failed: list[str] = []
+    compared: list[dict] = []
+    started, count = time.monotonic(), 0
+
+    def json_line(out: Emitted, name: str) -> None:  # the last sink: stdout, --json and the progress line
+        if out.error is not None:
+            failed.append(name)
+            print(f"linkvla-run: {name}: {out.error}", file=sys.stderr)
+        line = json.dumps(out.record)
+        print(line, flush=True)
+        if lines:
+            lines.write(line + "\n")
+        if not args.image and "timings_ms" in out.record:
+            print(f"\rlinkvla-run: frame {out.record['frame'] + 1} ({name}) {out.record['timings_ms']['total']:.0f} ms",
+                  end="", file=sys.stderr, flush=True)
+
+    for i, f in enumerate(replayed(args) if args.replay else frames(args)):
+        count = i + 1
+        stamp = f.stamp_ns if f.stamp_ns is not None else time.time_ns()
+        inputs = _inputs(args, target, f.inputs)
+        if trajectory is not None:
+            json_line(_explained(engine, f, i, inputs, trajectory, stamp), f.name)
+            continue
+        sinks = [*_sinks(args, engine, recorder, f, compared), lambda out, name=f.name: json_line(out, name)]
+        plan_and_emit(engine, f.image, inputs, plan=args.plan, cot=args.cot, sinks=sinks, stamp_ns=stamp,
+                      fields=_fields(i, f.name, stamp, stamped=recorder is not None or args.replay is not None),
+                      encoded=f.encoded)
+    if not args.image:
+        print(file=sys.stderr)
+    if args.replay:
+        _replay_summary(count, time.monotonic() - started, compared, args.rate)
     return 1 if failed else 0
+
+
+def _fields(i: int, name: str, stamp: int, stamped: bool) -> Callable[[Plan | None], dict]:
+    """A frame's leading JSON fields; its stamp where the run records or replays, and the frame was planned."""
+    return lambda plan: {"frame": i, "source": name, **({"stamp_ns": stamp} if stamped and plan is not None else {})}
+
+
+def _sinks(args, engine: Engine, recorder, f: FrameIn, compared: list[dict]) -> list[Sink]:
+    """Where a planned frame goes before its JSON line, in this order: the replay's comparison (which the record
+    then carries), the recording, the overlay picture."""
+    sinks: list[Sink] = []
+    if f.recorded is not None:
+        sinks.append(lambda out: _compare(out, f.recorded, compared))
+    if recorder is not None:
+        sinks.append(lambda out: _record(out, recorder))
+    if args.overlay:
+        sinks.append(lambda out: _overlay(out, args.overlay, f.name, engine.bundle.image["camera"]))
+    return sinks
+
+
+def _explained(engine: Engine, f: FrameIn, i: int, inputs: dict, trajectory, stamp: int) -> Emitted:
+    """--explain: the frame's caption of the given trajectory, as the record the JSON lines write."""
+    try:
+        if isinstance(f.image, Exception):
+            raise f.image
+        explained = engine.explain(f.image, speed=inputs["speed"], target=inputs["target"], command=inputs["command"],
+                                   path=trajectory[0], speed_waypoints=trajectory[1])
+        record = {"frame": i, "source": f.name, **explained.to_dict()}
+    except (InputError, PromptError) as e:
+        record = {"frame": i, "source": f.name, "valid": False, "error": str(e)}
+    return Emitted(record, None, None, inputs, stamp)
+
+
+def _compare(out: Emitted, recorded: dict, compared: list[dict]) -> None:
+    """--replay: the plan against the one the recording holds, into the record for the sinks after it."""
+    if out.plan is not None:
+        out.record["replay"] = compare_plans(out.record, recorded)
+        compared.append(out.record["replay"])
+
+
+def _record(out: Emitted, recorder) -> None:
+    if out.plan is not None:
+        recorder.frame(out.stamp_ns, out.image, out.encoded, out.inputs)
+        recorder.plan(out.stamp_ns, out.record, out.inputs)
+
+
+def _overlay(out: Emitted, folder: Path, name: str, camera: dict) -> None:
+    if out.plan is not None:
+        cv2.imwrite(str(folder / f"{Path(name).stem.replace('#', '_')}.png"), draw(out.image, out.plan, camera))
 
 
 def _inputs(args, target, recorded: dict | None) -> dict:

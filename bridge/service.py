@@ -23,6 +23,7 @@ are applied one at a time in the order they arrive: the later input always wins.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import threading
@@ -33,8 +34,8 @@ from linkvla.bridge import payloads
 from linkvla.core.can_layout import INVALID_PLAN, VALID
 from linkvla.core.prompt import PromptError
 from linkvla.core.schedule import SPEED_INTERVAL_S
+from linkvla.runtime.emit import Emitted, plan_and_emit
 from linkvla.runtime.engine import Engine
-from linkvla.runtime.preprocess import InputError
 
 from .canbus import CanSender, PlanFrameInput
 from .config import NO_INPUTS_YET, InitialState, ServiceConfig
@@ -297,76 +298,136 @@ class PlanService:
             return
         self._seq += 1
         seq = frame.seq if frame.seq is not None else self._seq
-        try:
-            plan = self.engine.plan(frame.image, speed=inputs["speed"], target=inputs["target"],
-                                    command=inputs["command"] if inputs["target"] is None else None,
-                                    instruction=inputs["instruction"], plan=self.plan_kind, cot=self.cot)
-        except (InputError, PromptError) as e:
-            with self._cond:
-                self.counters.plan_errors += 1
-                self.counters.last_error = f"plan: {e}"
-            return
-        latency_ms = (time.monotonic() - arrived) * 1000
-        record = {"seq": seq, "frame_stamp_ns": frame.stamp_ns if frame.stamp_ns is not None else arrived_ns,
-                  "plan_stamp_ns": time.time_ns(), "latency_ms": round(latency_ms, 2), "frame_kind": frame.kind,
-                  **plan.to_dict()}
-        with self._cond:  # before publishing, so a status query after a plan arrives already counts it
-            self.counters.plans_out += 1
-            self.counters.last_latency_ms = round(latency_ms, 2)
-            self.counters.by_kind[frame.kind] = self.counters.by_kind.get(frame.kind, 0) + 1
-        self._pub["json"].put(payloads.plan_json(record))
-        self._pub["bin"].put(payloads.plan_binary(record))
-        self._pub["ros"].put(payloads.plan_ros_path(record))
+        stamp = frame.stamp_ns if frame.stamp_ns is not None else arrived_ns
+
+        def fields(plan) -> dict:  # after planning: the latency is the frame's whole time in the service
+            return {"seq": seq, "frame_stamp_ns": stamp, "plan_stamp_ns": time.time_ns(),
+                    "latency_ms": round((time.monotonic() - arrived) * 1000, 2), "frame_kind": frame.kind}
+
+        plan_and_emit(self.engine, frame.image, inputs, plan=self.plan_kind, cot=self.cot, fields=fields,
+                      sinks=self._sinks(from_ros, arrived), stamp_ns=stamp,
+                      encoded=payload if frame.kind in ("jpeg", "png") else None)
+
+    # ---- the sinks of a planned frame, in the order they run ----------------------------------------------------
+    def _sinks(self, from_ros: bool, arrived: float) -> list:
+        """Counted first, so a status query after a plan arrives already counts it; then the zenoh keys and ROS
+        topics; then the recording, which never delays a plan; CAN last."""
+        sinks = [self._count, self._publish]
         if self.ros is not None:
-            stamp = record["frame_stamp_ns"]
-            self.ros.publish("plan", self.ros.path(stamp, record["path"]))
-            self.ros.publish("speed_profile", self.ros.path(stamp, record["speed_waypoints"], dt_ns=int(SPEED_INTERVAL_S * 1e9)))
-        if self.recorder is not None:  # after publishing: recording never delays a plan
-            stamp = record["frame_stamp_ns"]
-            if not from_ros:
-                # under --ros2 the inputs' ROS topics hold them as they arrived; the plan's JSON, the ones used
-                self.recorder.frame(stamp, frame.image, payload if frame.kind in ("jpeg", "png") else None,
-                                    inputs if self.ros is None else None)
-            self.recorder.plan(stamp, record, inputs, path=self.ros is None)
+            sinks.append(self._publish_ros)
+        if self.recorder is not None:
+            sinks.append(lambda out: self._record(out, from_ros))
         if self.sender is not None:
-            self._trajectory_id = (self._trajectory_id + 1) % 256
-            self.sender.submit(PlanFrameInput(
-                trajectory_id=self._trajectory_id, status=VALID if plan.valid else INVALID_PLAN,
-                points=[tuple(p) for p in plan.path.tolist() + plan.speed.tolist()], n_path=len(plan.path),
-                desired_speed=plan.controls.desired_speed, frame_time=arrived))
+            sinks.append(lambda out: self._send_can(out, arrived))
+        return sinks
+
+    def _count(self, out: Emitted) -> None:
+        with self._cond:
+            if out.plan is None:
+                self.counters.plan_errors += 1
+                self.counters.last_error = f"plan: {out.error}"
+                return
+            kind = out.record["frame_kind"]
+            self.counters.plans_out += 1
+            self.counters.last_latency_ms = out.record["latency_ms"]
+            self.counters.by_kind[kind] = self.counters.by_kind.get(kind, 0) + 1
+
+    def _publish(self, out: Emitted) -> None:
+        if out.plan is not None:
+            self._pub["json"].put(payloads.plan_json(out.record))
+            self._pub["bin"].put(payloads.plan_binary(out.record))
+            self._pub["ros"].put(payloads.plan_ros_path(out.record))
+
+    def _publish_ros(self, out: Emitted) -> None:
+        if out.plan is not None:
+            self.ros.publish("plan", self.ros.path(out.stamp_ns, out.record["path"]))
+            self.ros.publish("speed_profile", self.ros.path(out.stamp_ns, out.record["speed_waypoints"],
+                                                            dt_ns=int(SPEED_INTERVAL_S * 1e9)))
+
+    def _record(self, out: Emitted, from_ros: bool) -> None:
+        if out.plan is None:
+            return
+        if not from_ros:
+            # under --ros2 the inputs' ROS topics hold them as they arrived; the plan's JSON, the ones used
+            self.recorder.frame(out.stamp_ns, out.image, out.encoded, out.inputs if self.ros is None else None)
+        self.recorder.plan(out.stamp_ns, out.record, out.inputs, path=self.ros is None)
+
+    def _send_can(self, out: Emitted, arrived: float) -> None:
+        if out.plan is None:
+            return
+        plan = out.plan
+        self._trajectory_id = (self._trajectory_id + 1) % 256
+        self.sender.submit(PlanFrameInput(
+            trajectory_id=self._trajectory_id, status=VALID if plan.valid else INVALID_PLAN,
+            points=[tuple(p) for p in plan.path.tolist() + plan.speed.tolist()], n_path=len(plan.path),
+            desired_speed=plan.controls.desired_speed, frame_time=arrived))
+
+
+class CannotStart(RuntimeError):
+    """The service cannot start as configured; the message says why and what to change."""
 
 
 def serve(engine: Engine, config: ServiceConfig) -> int:
     """Run until SIGINT or SIGTERM; then undeclare, close the bus, print the final counters. Returns 0, or 2
-    before starting anything when the initial inputs could never make a prompt or the CAN log cannot be opened."""
+    before planning anything when the initial inputs could never make a prompt, or the CAN log, the recording or
+    the zenoh session cannot be opened; whatever was opened by then is closed again."""
     import signal
 
-    import zenoh
+    keys = Keys.under(config.prefix, camera=config.camera_key)
+    stop = threading.Event()
+    with contextlib.ExitStack() as stack:
+        try:
+            engine.check_inputs(**asdict(config.initial))
+        except PromptError as e:
+            print(f"linkvla-run: the service's initial inputs (--speed, --target, --command, --instruction) cannot "
+                  f"make a prompt: {e}", file=sys.stderr)
+            return 2
+        try:
+            recorder, sender = _open_outputs(config, stack)
+            session = _open_session(config, stack)
+        except CannotStart as e:
+            print(f"linkvla-run: {e}", file=sys.stderr)
+            return 2
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        service = PlanService(engine, session, keys, sender=sender, plan=config.plan, cot=config.cot,
+                              initial=config.initial, recorder=recorder, ros2=config.ros2).start()
+        final: dict = {}
+        stack.callback(lambda: final.update(service.stop()))  # first out: the worker and CAN stop before the rest
+        if sender is not None:
+            sender.start()
+        print(json.dumps({"serving": config.prefix, "keys": asdict(keys), "can": config.can.bus,
+                          "can_log": config.can.log, "deadline_ms": config.deadline_ms,
+                          "initial": asdict(config.initial), "plan": config.plan, "cot": config.cot}), flush=True)
+        while not stop.wait(0.2):
+            pass
+    if recorder is not None:
+        final["recorded"] = recorder.counts
+    print(json.dumps({"stopped": final}), flush=True)
+    return 0
+
+
+def _open_outputs(config: ServiceConfig, stack: contextlib.ExitStack) -> tuple:
+    """(recorder, CAN sender): the bus, its log and the recording opened, each closed by `stack` when it unwinds.
+    No bus named but a log: a private virtual bus, so the frames go to the log only."""
+    import can
 
     from .canbus import LOG_ONLY_CHANNEL, bus_channel, parse_bus
 
-    keys = Keys.under(config.prefix, camera=config.camera_key)
-    try:
-        engine.check_inputs(**asdict(config.initial))
-    except PromptError as e:
-        print(f"linkvla-run: the service's initial inputs (--speed, --target, --command, --instruction) cannot "
-              f"make a prompt: {e}", file=sys.stderr)
-        return 2
-    can_opts = config.can
-    bus = parse_bus(can_opts.bus, fd=can_opts.fd) if can_opts.bus else None
+    opts = config.can
+    bus = parse_bus(opts.bus, fd=opts.fd) if opts.bus else None
+    if bus is not None:
+        stack.callback(bus.shutdown)
     logger = None
-    if can_opts.log:
-        import can
-
+    if opts.log:
         try:
-            logger = can.Logger(can_opts.log)
+            logger = can.Logger(opts.log)
         except OSError as e:
-            print(f"linkvla-run: cannot open the CAN log {can_opts.log}: {e}", file=sys.stderr)
-            if bus is not None:
-                bus.shutdown()
-            return 2
-        if bus is None:  # no bus named: a private virtual bus, so the frames go to the log only
-            bus = can.Bus(interface="virtual", channel=f"{LOG_ONLY_CHANNEL}-{id(logger)}", fd=can_opts.fd)
+            raise CannotStart(f"cannot open the CAN log {opts.log}: {e}") from None
+        stack.callback(logger.stop)
+        if bus is None:
+            bus = can.Bus(interface="virtual", channel=f"{LOG_ONLY_CHANNEL}-{id(logger)}", fd=opts.fd)
+            stack.callback(bus.shutdown)
     recorder = None
     if config.record is not None:
         from .recording import Recorder, RecordingError
@@ -374,38 +435,23 @@ def serve(engine: Engine, config: ServiceConfig) -> int:
         try:
             recorder = Recorder(config.record)
         except RecordingError as e:
-            print(f"linkvla-run: {e}", file=sys.stderr)
-            if bus is not None:
-                bus.shutdown()
-            return 2
+            raise CannotStart(str(e)) from None
+        stack.callback(recorder.close)
     sender = None
     if bus is not None:
-        sender = CanSender(bus, fd=can_opts.fd, heartbeat_s=config.heartbeat_ms / 1000,
+        sender = CanSender(bus, fd=opts.fd, heartbeat_s=config.heartbeat_ms / 1000,
                            deadline_s=config.deadline_ms / 1000, logger=logger, recorder=recorder,
-                           channel=bus_channel(can_opts.bus) if can_opts.bus else LOG_ONLY_CHANNEL)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    session = zenoh.open(config.zenoh.config())
-    service = PlanService(engine, session, keys, sender=sender, plan=config.plan, cot=config.cot,
-                          initial=config.initial, recorder=recorder, ros2=config.ros2).start()
-    if sender is not None:
-        sender.start()
-    print(json.dumps({"serving": config.prefix, "keys": asdict(keys), "can": can_opts.bus, "can_log": can_opts.log,
-                      "deadline_ms": config.deadline_ms, "initial": asdict(config.initial), "plan": config.plan,
-                      "cot": config.cot}), flush=True)
+                           channel=bus_channel(opts.bus) if opts.bus else LOG_ONLY_CHANNEL)
+    return recorder, sender
+
+
+def _open_session(config: ServiceConfig, stack: contextlib.ExitStack):
+    """The zenoh session, closed by `stack`."""
+    import zenoh
+
     try:
-        while not stop.wait(0.2):
-            pass
-    finally:
-        final = service.stop()
-        session.close()
-        if bus is not None:
-            bus.shutdown()
-        if logger is not None:
-            logger.stop()
-        if recorder is not None:
-            recorder.close()
-            final["recorded"] = recorder.counts
-        print(json.dumps({"stopped": final}), flush=True)
-    return 0
+        session = zenoh.open(config.zenoh.config())
+    except zenoh.ZError as e:
+        raise CannotStart(f"cannot open the zenoh session ({e}); check --connect, --listen and --zenoh-config") from None
+    stack.callback(session.close)
+    return session

@@ -333,6 +333,21 @@ def test_the_service_refuses_to_start_on_initial_inputs_that_cannot_plan_or_an_u
         PlanService(engine, None, Keys.under("x"), initial=InitialState(target=(1e9, 0.0)))
 
 
+def test_a_session_that_cannot_open_exits_2_and_closes_the_log_and_the_recording_it_opened(engine, capsys, tmp_path):
+    from linkvla.bridge.config import ServiceConfig
+    from linkvla.bridge.link_options import CanOptions, ZenohOptions
+    from linkvla.bridge.service import serve
+    from rosbags.rosbag2 import Reader
+
+    config = ServiceConfig(can=CanOptions(log=str(tmp_path / "plans.log")), record=tmp_path / "drive",
+                           zenoh=ZenohOptions(listen=("tcp/999.1.1.1:1",), multicast_scouting=False))
+    assert serve(engine, config) == 2
+    assert "cannot open the zenoh session" in capsys.readouterr().err
+    with Reader(tmp_path / "drive") as bag:  # rosbags reads it: the recording was closed, its metadata written
+        assert bag.message_count == 0
+    assert (tmp_path / "plans.log").read_text() == ""  # the log was opened, and closed with nothing sent
+
+
 def test_in_client_mode_the_service_comes_back_by_itself_when_its_router_restarts(engine, loopback):
     free_port, config = loopback
     port = free_port()
