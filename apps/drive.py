@@ -137,71 +137,85 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
-        if args.routes < 1 or args.camera_hz <= 0 or args.max_age <= 0 or args.videos < 0:
-            raise UsageError("--routes >= 1, --camera-hz > 0, --max-age > 0 and --videos >= 0")
-        latency = parse_latency(args.latency)
-        faults = tuple(parse_fault(f) for f in args.fault)
-        if any(f.kind == "can" for f in faults) and not args.through_service:
-            raise UsageError("a can fault takes the service's CAN bus down: it needs --through-service")
-        if args.can_resolution and args.through_service:
-            raise UsageError("--can-resolution rounds plans made in process; --through-service reads them off the "
-                             "bus, rounded already")
-        args.jobs = args.threads if args.jobs is None else args.jobs
-        if not 1 <= args.jobs <= args.threads:
-            raise UsageError(f"--jobs {args.jobs}: each job takes a core of --threads {args.threads}; give 1 to {args.threads}")
-        if args.through_service:
-            try:
-                import linkvla.bridge.vehicle_link  # noqa: F401
-            except ModuleNotFoundError as e:
-                raise UsageError(f"{e.name} is missing: --through-service needs the bridge extra, "
-                                 "pip install 'linkvla-edge[bridge]'") from None
+        run, jobs = _run(args)
         restrict_cores(args.threads)
-        bundle = args.bundle if args.bundle is not None else default_bundle()
-        engine = Engine.load(bundle, threads=args.threads, vision_backend=args.vision_backend)
+        engine = Engine.load(run.bundle, threads=args.threads, vision_backend=args.vision_backend)
     except (UsageError, BundleError) as e:
         print(f"linkvla-drive: {e}", file=sys.stderr)
         return 2
-    run = Run(bundle=str(bundle), plan=args.plan, threads=max(1, args.threads // args.jobs),
-              vision_backend=args.vision_backend, latency=latency, faults=faults, camera_hz=args.camera_hz,
-              shift=not args.no_shift, max_age=args.max_age, baselines=not args.no_baselines, videos=args.videos,
-              video_dir=str(args.video_dir), through_service=args.through_service, can_resolution=args.can_resolution)
     seeds = route_seeds(args.seed, args.routes)
     t0 = time.perf_counter()
-    n_planners = 1 + 2 * run.baselines
-    with tqdm(total=len(seeds) * n_planners, desc="linkvla-drive", unit="route", file=sys.stderr) as bar:
+    with tqdm(total=len(seeds) * (1 + 2 * run.baselines), desc="linkvla-drive", unit="route", file=sys.stderr) as bar:
         def progress(update: tuple[str, float]) -> None:
             bar.set_postfix_str(f"{update[0]}: DS {update[1]:.0f}")
             bar.update()
 
-        if args.jobs == 1:
+        if jobs == 1:
             driven = drive_routes(run, seeds, progress, engine=engine)
         else:
-            driven = drive_parallel(run, seeds, args.jobs, progress)
-    results = driven.results
-    summaries = {name: summary(rs) for name, rs in results.items()}
-    print(f"linkvla-drive: {args.routes} routes (seed {args.seed}), {args.plan}, latency {latency.label()}, camera "
+            driven = drive_parallel(run, seeds, jobs, progress)
+    summaries = {name: summary(rs) for name, rs in driven.results.items()}
+    print(f"linkvla-drive: {args.routes} routes (seed {args.seed}), {args.plan}, latency {run.latency.label()}, camera "
           f"{args.camera_hz:g} Hz, plans {'as made' if args.no_shift else 'shifted to the present'}"
-          f"{', faults ' + ' '.join(args.fault) if faults else ''}"
+          f"{', faults ' + ' '.join(args.fault) if run.faults else ''}"
           f"{', through the service (zenoh + CAN)' if args.through_service else ''}; {time.perf_counter() - t0:.0f} s")
     print(table(summaries))
-    videos = [path for _, _, path in driven.videos]
-    for v in videos:
-        print(f"  video: {v}")
+    for _, _, path in driven.videos:
+        print(f"  video: {path}")
     if args.json:
-        report = {**header(["linkvla-drive", *(sys.argv[1:] if argv is None else argv)]),
-                  "settings": {"bundle": str(bundle), "plan": args.plan, "latency": latency.label(),
-                               "camera_hz": args.camera_hz, "shift": not args.no_shift, "max_age_s": args.max_age,
-                               "faults": args.fault, "routes": args.routes, "seed": args.seed, "threads": args.threads,
-                               "vision_backend": engine.phases.backends.get("vision"),
-                               "through_service": args.through_service, "can_resolution": args.can_resolution,
-                               "jobs": args.jobs, "threads_per_job": run.threads},
-                  "seconds": round(time.perf_counter() - t0, 1), "summary": summaries,
-                  "routes": {name: [r.to_dict() for r in rs] for name, rs in results.items()}, "videos": videos}
-        if driven.through:
-            report["through_service"] = driven.through
+        command = ["linkvla-drive", *(sys.argv[1:] if argv is None else argv)]
+        report = _report(command, args, run, jobs, engine, summaries, driven, time.perf_counter() - t0)
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0
+
+
+def _run(args: argparse.Namespace) -> tuple[Run, int]:
+    """(how every route is driven, how many processes drive them) from the flags; UsageError for flags that
+    contradict each other or need an extra that is not installed."""
+    if args.routes < 1 or args.camera_hz <= 0 or args.max_age <= 0 or args.videos < 0:
+        raise UsageError("--routes >= 1, --camera-hz > 0, --max-age > 0 and --videos >= 0")
+    latency = parse_latency(args.latency)
+    faults = tuple(parse_fault(f) for f in args.fault)
+    if any(f.kind == "can" for f in faults) and not args.through_service:
+        raise UsageError("a can fault takes the service's CAN bus down: it needs --through-service")
+    if args.can_resolution and args.through_service:
+        raise UsageError("--can-resolution rounds plans made in process; --through-service reads them off the "
+                         "bus, rounded already")
+    jobs = args.threads if args.jobs is None else args.jobs
+    if not 1 <= jobs <= args.threads:
+        raise UsageError(f"--jobs {jobs}: each job takes a core of --threads {args.threads}; give 1 to {args.threads}")
+    if args.through_service:
+        try:
+            import linkvla.bridge.vehicle_link  # noqa: F401
+        except ModuleNotFoundError as e:
+            raise UsageError(f"{e.name} is missing: --through-service needs the bridge extra, "
+                             "pip install 'linkvla-edge[bridge]'") from None
+    bundle = args.bundle if args.bundle is not None else default_bundle()
+    run = Run(bundle=str(bundle), plan=args.plan, threads=max(1, args.threads // jobs),
+              vision_backend=args.vision_backend, latency=latency, faults=faults, camera_hz=args.camera_hz,
+              shift=not args.no_shift, max_age=args.max_age, baselines=not args.no_baselines, videos=args.videos,
+              video_dir=str(args.video_dir), through_service=args.through_service, can_resolution=args.can_resolution)
+    return run, jobs
+
+
+def _report(command: list[str], args: argparse.Namespace, run: Run, jobs: int, engine: Engine, summaries: dict,
+            driven, seconds: float) -> dict:
+    """The --json report: the settings, the summaries, every route, the videos, and under --through-service the
+    vehicle's and the service's counters."""
+    report = {**header(command),
+              "settings": {"bundle": run.bundle, "plan": args.plan, "latency": run.latency.label(),
+                           "camera_hz": args.camera_hz, "shift": not args.no_shift, "max_age_s": args.max_age,
+                           "faults": args.fault, "routes": args.routes, "seed": args.seed, "threads": args.threads,
+                           "vision_backend": engine.phases.backends.get("vision"),
+                           "through_service": args.through_service, "can_resolution": args.can_resolution,
+                           "jobs": jobs, "threads_per_job": run.threads},
+              "seconds": round(seconds, 1), "summary": summaries,
+              "routes": {name: [r.to_dict() for r in rs] for name, rs in driven.results.items()},
+              "videos": [path for _, _, path in driven.videos]}
+    if driven.through:
+        report["through_service"] = driven.through
+    return report
 
 
 if __name__ == "__main__":
