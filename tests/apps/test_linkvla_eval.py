@@ -1,9 +1,11 @@
-"""linkvla-eval through onnxruntime on the committed default model: held-out seeds, every number present,
-and the instruction following the default model card reports (a regression guard on a small sample)."""
+"""linkvla-eval through onnxruntime on the committed default model: every number present, and the instruction
+following the default model card reports (a regression guard on a small sample)."""
 
 import json
 
+import numpy as np
 from linkvla.apps.eval import main
+from linkvla.sim.evaluate import table
 from linkvla.sim.scene import DREAM_MODES, MODES
 from linkvla.sim.seeds import REACTIONS
 
@@ -35,17 +37,6 @@ def test_eval_cli_reports_every_mode_plan_and_the_explanation(bundles, tmp_path,
         for mode, called in plans["explain"]["missed"].items():  # every miss is counted once, under its family
             assert sum(called.values()) == round(8 * (1 - plans["explain"]["accuracy"][mode] / 100)), (name, mode)
     assert table(report["results"]).count("\n") == 5
-
-
-class _Captions:
-    """An engine whose captions are given in the order they will be asked for, one per captioned scene: a
-    caption asked for a scene that should not be captioned shifts every later one and exhausts the list."""
-
-    def __init__(self, texts: list[str]):
-        self.texts = iter(texts)
-
-    def explain(self, frame, **_):
-        return SimpleNamespace(text=next(self.texts))
 
 
 def test_eval_cli_errors(tmp_path, capsys):
