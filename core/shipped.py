@@ -3,7 +3,7 @@ preset's tokenizer.
 
 They are data, found without importing torch. The int8 bundle (about 4 MB) is what `linkvla-run` plans with
 when no bundle is given, so a vehicle that installs the runtime alone plans without torch and without an
-export; linkvla.export.cache_export loads the model itself from here, and `make default-bundle` exports the
+export; linkvla.export.default_model loads the model itself from here, and `make default-bundle` exports the
 bundle again after the default is retrained.
 """
 

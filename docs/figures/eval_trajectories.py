@@ -18,7 +18,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
-from linkvla.sim.evaluate import held_out  # noqa: E402
+from linkvla.sim.seeds import held_out  # noqa: E402
 from linkvla.sim.language import instruction  # noqa: E402
 from linkvla.sim.metrics import GAP_MIN_M, STOP_MARGIN_M, reaction, reaction_needed, success  # noqa: E402
 from linkvla.sim.render import render  # noqa: E402

@@ -69,7 +69,7 @@ def test_a_profile_with_vision_on_openvino_floors_it_at_openvinos_rates(bundles,
                  "--vision-backend", "openvino", "--roofline", str(roof), "--report", str(out)]) in (0, 1)
     r = json.loads(out.read_text())
     # the tiny frame's vision, 27,983,872 int8 FLOPs at 0.1 TOP/s and 4,326,400 attention FLOPs at 0.05
-    # (tests/runtime/test_floors.py): 0.366 ms, where onnxruntime's rates would give 0.023 ms
+    # (tests/profiling/test_floors.py): 0.366 ms, where onnxruntime's rates would give 0.023 ms
     assert r["backends"]["vision"].startswith("openvino") and r["floors_ms"]["encode_image"] == 0.366
 
 
