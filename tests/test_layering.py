@@ -347,3 +347,14 @@ def drawn_edges(markdown: str) -> set[tuple[str, str]]:
 @pytest.mark.parametrize("doc", PICTURES)
 def test_the_docs_picture_is_the_measured_graph(doc):
     assert drawn_edges((ROOT / doc).read_text()) == package_edges(source_graph())
+
+
+def drawn_floors(markdown: str) -> dict[str, int]:
+    """package -> the floor its node's label names (`name["floor N · ..."]`) in the Layering picture."""
+    block = re.search(r"#+ [^\n]*[Ll]ayering[^\n]*\n(?:.*?\n)*?```mermaid\n(.*?)```", markdown, re.S)
+    return {name: int(n) for name, n in re.findall(r"(\w+)\[\"floor (\d+) ", block.group(1))}
+
+
+@pytest.mark.parametrize("doc", PICTURES)
+def test_the_docs_picture_puts_each_package_on_its_floor(doc):
+    assert drawn_floors((ROOT / doc).read_text()) == floors()
