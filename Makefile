@@ -1,17 +1,20 @@
 # Two entry points for a fresh machine: `make demo` and `make test`. Both install .venv from requirements.lock
 # alone: every package at an exact version and hash, so a green CI means the locked set works (docs/install.md).
-#   make lock           resolve pyproject.toml again to the newest allowed releases: the three locks below
+#   make lock           resolve pyproject.toml again to the newest allowed releases: the four locks below
 #   make test-latest    the drift check: the suite on the newest releases pyproject.toml allows, in .latest/
-#   make wheelhouse     the runtime's locked wheels, the toolkit's wheel and a bundle, for an offline vehicle
+#   make wheelhouse     the runtime's and the bridge's locked wheels, the toolkit's wheel and a bundle, for an
+#                       offline vehicle that runs the service
 #   make default-bundle export the shipped default bundle again, after the default model is retrained
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 # The locks: development and CI (every extra, torch's CPU build); the vehicle runtime alone, as
-# `pip install linkvla-edge` resolves it; the runtime at its declared lower bounds.
+# `pip install linkvla-edge` resolves it; the vehicle's service, `pip install 'linkvla-edge[bridge]'`, at the
+# runtime lock's pins plus the bridge's; the runtime at its declared lower bounds.
 LOCK   ?= requirements.lock
 RUNTIME_LOCK := requirements-runtime.lock
+BRIDGE_LOCK  := requirements-bridge.lock
 LOWEST_LOCK  := requirements-runtime-lowest.lock
 LATEST ?= .latest
 WHEELHOUSE ?= wheelhouse
@@ -46,21 +49,26 @@ lock: $(STAMP)
 	$(BIN)/uv pip compile --upgrade --custom-compile-command 'make lock' pyproject.toml requirements.in $(EXTRAS) \
 		$(UV_TARGET) $(UV_TORCH) -o requirements.lock
 	$(BIN)/uv pip compile --upgrade --custom-compile-command 'make lock' pyproject.toml $(UV_TARGET) -o $(RUNTIME_LOCK)
+	cp $(RUNTIME_LOCK) $(BRIDGE_LOCK)  # uv keeps an output file's pins where it can: the runtime's, so the two agree
+	$(BIN)/uv pip compile --custom-compile-command 'make lock' pyproject.toml --extra bridge $(UV_TARGET) -o $(BRIDGE_LOCK)
 	$(BIN)/uv pip compile --upgrade --custom-compile-command 'make lock' pyproject.toml $(UV_TARGET) \
 		--resolution lowest-direct -o $(LOWEST_LOCK)
 
 # The newest releases pyproject.toml allows (torch held at its CPU build by requirements.in), in a fresh venv:
-# the whole suite there, its runtime install tests on the newest runtime resolution as well.
+# the whole suite there, its runtime and wheelhouse install tests on the newest runtime and bridge resolutions too.
 test-latest: $(STAMP)
 	rm -rf $(LATEST) && mkdir -p $(LATEST)
 	$(BIN)/uv pip compile pyproject.toml requirements.in $(EXTRAS) $(UV_TARGET) $(UV_TORCH) -o $(LATEST)/requirements.lock
 	$(BIN)/uv pip compile pyproject.toml $(UV_TARGET) -o $(LATEST)/$(RUNTIME_LOCK)
+	cp $(LATEST)/$(RUNTIME_LOCK) $(LATEST)/$(BRIDGE_LOCK)
+	$(BIN)/uv pip compile pyproject.toml --extra bridge $(UV_TARGET) -o $(LATEST)/$(BRIDGE_LOCK)
 	@echo "releases newer than requirements.lock's:"; diff requirements.lock $(LATEST)/requirements.lock | grep -E '^> [a-z0-9]' || echo "  none"
 	$(MAKE) --no-print-directory VENV=$(LATEST)/venv LOCK=$(LATEST)/requirements.lock install
-	LINKVLA_RUNTIME_LOCK=$(LATEST)/$(RUNTIME_LOCK) $(LATEST)/venv/bin/python -m pytest -q
+	LINKVLA_RUNTIME_LOCK=$(LATEST)/$(RUNTIME_LOCK) LINKVLA_BRIDGE_LOCK=$(LATEST)/$(BRIDGE_LOCK) \
+		$(LATEST)/venv/bin/python -m pytest -q
 
 wheelhouse: $(STAMP)
-	$(BIN)/python tools/wheelhouse.py --lock $(RUNTIME_LOCK) --bundle $(BUNDLE) -o $(WHEELHOUSE)
+	$(BIN)/python tools/wheelhouse.py --lock $(BRIDGE_LOCK) --bundle $(BUNDLE) -o $(WHEELHOUSE)
 
 default-bundle: $(STAMP)
 	rm -rf core/assets/default-bundle

@@ -1,16 +1,20 @@
 """The wheel, and the runtime as a vehicle installs it: alone in a fresh venv (no torch, no extras), from the
-runtime's lock, from its lowest allowed versions, and offline from a wheelhouse; each plans on the shipped
-default bundle what the development environment plans.
+runtime's lock, from its lowest allowed versions, and offline from a wheelhouse with the bridge extra; each plans
+on the shipped default bundle what the development environment plans, and the wheelhouse's install runs the
+service: a frame in over zenoh, its plan back over zenoh and in the CAN log.
 
-LINKVLA_RUNTIME_LOCK names another runtime resolution to test in place of requirements-runtime.lock: `make
-test-latest` passes the newest one.
+LINKVLA_RUNTIME_LOCK and LINKVLA_BRIDGE_LOCK name other resolutions to test in place of requirements-runtime.lock
+and requirements-bridge.lock: `make test-latest` passes the newest ones.
 """
 
 import json
 import os
 import re
+import signal
+import socket
 import subprocess
 import sys
+import time
 import venv
 import zipfile
 from pathlib import Path
@@ -22,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBE = Path(__file__).with_name("runtime_probe.py")
 LOCKS = {"locked": Path(os.environ.get("LINKVLA_RUNTIME_LOCK", ROOT / "requirements-runtime.lock")).resolve(),
          "lowest": ROOT / "requirements-runtime-lowest.lock"}
+BRIDGE_LOCK = Path(os.environ.get("LINKVLA_BRIDGE_LOCK", ROOT / "requirements-bridge.lock")).resolve()
 GOLDEN_C2F_MEAN_M = 0.5  # the bundle's own bound on waypoint deviation from PyTorch (export/check.py)
 # The bundle bounds no AR plan: a near-tied token takes the rest of an AR chain elsewhere, and its check records how
 # far its AR waypoints lay from PyTorch's. Another onnxruntime's int8 kernels may flip such a token too, but no plan
@@ -123,12 +128,74 @@ def test_the_runtime_alone_plans_on_the_shipped_default_without_torch(built, her
     assert plan["valid"] and len(plan["path"]) == 20 and len(plan["speed_waypoints"]) == 10
 
 
-def test_the_wheelhouse_installs_with_no_index_and_plans(here, tmp_path):
-    house = tmp_path / "wheelhouse"
-    _run([sys.executable, ROOT / "tools" / "wheelhouse.py", "--lock", LOCKS["locked"], "-o", house], cwd=tmp_path)
+@pytest.fixture(scope="module")
+def offline(tmp_path_factory) -> tuple[Path, Path]:
+    """(wheelhouse, the venv it installed into): the bridge lock's wheelhouse, installed with `pip --isolated
+    install --no-index` (no pip.conf and no PIP_* variables, so no index or other folder than the wheelhouse is
+    seen), as an offline vehicle installs it."""
+    tmp = tmp_path_factory.mktemp("offline")
+    house = tmp / "wheelhouse"
+    _run([sys.executable, ROOT / "tools" / "wheelhouse.py", "--lock", BRIDGE_LOCK, "-o", house], cwd=tmp)
     assert (house / "bundle" / "bundle.json").is_file() and len(list(house.glob("linkvla_edge-*.whl"))) == 1
-    # --isolated: no pip.conf and no PIP_* variables, so no index or other folder than the wheelhouse is seen
-    py = tmp_path / "venv" / "bin" / "python"
+    assert "'linkvla-edge[bridge]'" in (house / "INSTALL.txt").read_text()
+    py = tmp / "venv" / "bin" / "python"
     venv.create(py.parents[1], with_pip=True)
-    _run([py, "-m", "pip", "--isolated", "install", "-q", "--no-index", "--find-links", house, "linkvla-edge"])
-    _same_plans(json.loads(_run([py, PROBE, house / "bundle"], cwd=tmp_path).stdout), here)
+    _run([py, "-m", "pip", "--isolated", "install", "-q", "--no-index", "--find-links", house, "linkvla-edge[bridge]"])
+    return house, py.parents[1]
+
+
+def test_the_wheelhouse_installs_with_no_index_and_plans(here, offline, tmp_path):
+    house, env = offline
+    _same_plans(json.loads(_run([env / "bin" / "python", PROBE, house / "bundle"], cwd=tmp_path).stdout), here)
+
+
+def test_the_wheelhouse_runs_the_service_offline(offline, tmp_path):
+    """linkvla-run --zenoh from the offline venv: a JPEG in over loopback zenoh, its plan back, the plan's frames in
+    the CAN log as the DBC lays them out (decoded by cantools and python-can, not by the toolkit), and SIGTERM
+    exits 0."""
+    import can
+    import cantools
+    import cv2
+    import zenoh
+    from linkvla.sim.render import road_frame
+
+    house, env = offline
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = tmp_path / "plans.log"
+    proc = subprocess.Popen([env / "bin" / "linkvla-run", house / "bundle", "--zenoh", "--listen",
+                             f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--can-log", log],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        assert json.loads(proc.stdout.readline())["serving"] == "linkvla/car0"
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps("peer"))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        plans: list[dict] = []
+        with zenoh.open(conf) as client:
+            client.declare_subscriber("linkvla/car0/plan", lambda s: plans.append(json.loads(s.payload.to_bytes())))
+            deadline = time.monotonic() + 60
+            while not plans and time.monotonic() < deadline:  # until the subscription has met the service
+                client.put("linkvla/car0/camera", cv2.imencode(".jpg", road_frame(0.001))[1].tobytes())
+                time.sleep(0.5)
+        assert plans, "no plan came back"
+        time.sleep(0.5)  # the CAN sender's thread writes the plan's frames
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert json.loads(out.strip().splitlines()[-1])["stopped"]["plans_out"] >= 1
+    assert len(plans[0]["path"]) == 20 and len(plans[0]["speed_waypoints"]) == 10
+    db = cantools.database.load_file(ROOT / "bridge" / "assets" / "linkvla.dbc")
+    decoded = [(db.get_message_by_frame_id(m.arbitration_id).name, db.decode_message(m.arbitration_id, m.data))
+               for m in can.LogReader(str(log))]
+    assert {"LINKVLA_PLAN_HEADER", "LINKVLA_PLAN_POINT", "LINKVLA_STATUS"} <= {name for name, _ in decoded}
+    first = {d["PointIndex"]: (d["X"], d["Y"]) for name, d in decoded
+             if name == "LINKVLA_PLAN_POINT" and d["TrajectoryId"] == plans[0]["seq"] % 256}  # each frame planned, so
+    # the n-th plan is the n-th frame and the n-th trajectory on CAN
+    np.testing.assert_allclose([first[i] for i in sorted(first)], plans[0]["path"] + plans[0]["speed_waypoints"],
+                               atol=0.005 + 1e-9)

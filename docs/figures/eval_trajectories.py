@@ -18,12 +18,15 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from linkvla.runtime import Engine  # noqa: E402
-from linkvla.sim.seeds import held_out  # noqa: E402
 from linkvla.sim.language import instruction  # noqa: E402
 from linkvla.sim.metrics import GAP_MIN_M, STOP_MARGIN_M, reaction, reaction_needed, success  # noqa: E402
 from linkvla.sim.render import render  # noqa: E402
 from linkvla.sim.scene import MODES, Trajectory  # noqa: E402
-from linkvla.sim.seeds import REACTIONS, reaction_scenes  # noqa: E402
+from linkvla.sim.seeds import (  # noqa: E402
+    REACTIONS,
+    held_out,  # noqa: E402
+    reaction_scenes,
+)
 
 OUT = Path(__file__).with_name("eval-trajectories.png")
 

@@ -57,3 +57,13 @@ def test_the_command_exits_non_zero_saying_why(tmp_path, text, code, message):
     lock.write_text(text)
     out = subprocess.run([sys.executable, TOOLS / "check_lock.py", lock], capture_output=True, text=True)
     assert out.returncode == code and message in out.stderr
+
+
+def test_the_bridge_lock_holds_the_runtime_locks_pins_and_the_bridge_extra():
+    """make lock writes the bridge lock from the runtime lock's pins: a vehicle that adds the service to the
+    runtime gets the same numpy, onnxruntime, OpenCV and tokenizers."""
+    root = TOOLS.parent
+    runtime = locked((root / "requirements-runtime.lock").read_text())
+    bridge = locked((root / "requirements-bridge.lock").read_text())
+    assert {name: bridge.get(name) for name in runtime} == runtime
+    assert {"eclipse-zenoh", "python-can", "cantools", "rosbags"} <= set(bridge)
