@@ -30,7 +30,7 @@ from linkvla.bench.closed_loop import Run, drive_parallel, drive_routes
 from linkvla.core.can_layout import POINT_SCALE_M
 from linkvla.profiling.profile_run import restrict_cores
 from linkvla.profiling.profile_spec import Profile, ProfileError
-from linkvla.profiling.report import header
+from linkvla.profiling.report import cpu_name, header
 from linkvla.runtime.bundle import BundleError
 from linkvla.runtime.bundle_cache import default_bundle
 from linkvla.runtime.engine import PLANS, Engine
@@ -63,10 +63,12 @@ def parse_latency(text: str) -> Latency:
             m = Profile.load_measured(path)
         except ProfileError as e:
             raise UsageError(f"--latency {text}: {e}") from None
-        return Latency("profile", p50_ms=m.total_p50_ms, p99_ms=m.total_p99_ms, source=path.stem)
+        return Latency("profile", p50_ms=m.total_p50_ms, p99_ms=m.total_p99_ms, source=path.stem, cpu=m.cpu or "")
     try:
-        total = json.loads(path.read_text())["phases_ms"]["total"]
-        return Latency("profile", p50_ms=float(total["p50"]), p99_ms=float(total["p99"]), source=path.stem)
+        report = json.loads(path.read_text())
+        total = report["phases_ms"]["total"]
+        return Latency("profile", p50_ms=float(total["p50"]), p99_ms=float(total["p99"]), source=path.stem,
+                       cpu=cpu_name(report["cpu"]) if "cpu" in report else "")
     except (KeyError, TypeError, ValueError) as e:
         raise UsageError(f"--latency {text}: a linkvla-profile report needs its phases_ms.total p50 and p99 "
                          f"({type(e).__name__}: {e})") from None

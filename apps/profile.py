@@ -25,7 +25,7 @@ from linkvla.profiling.profile_budget import check
 from linkvla.profiling.profile_run import restrict_cores, run, table
 from linkvla.profiling.profile_spec import Profile, ProfileError
 from linkvla.profiling.profiler import measured_roofline, profile_bundle, roofline_from_report, write_chart
-from linkvla.profiling.report import ISA_FLAGS, header
+from linkvla.profiling.report import cpu_name, header
 from linkvla.profiling.tune import profile_toml, tune, tuned_profile
 from linkvla.runtime.bundle import BundleError
 from linkvla.runtime.openvino_vision import BACKENDS
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     out.write_text(json.dumps(report, indent=1) + "\n")
     png = write_chart(report, out.with_suffix(".png"))
     print(table(report).markdown())
-    print(f"  cpu {report['cpu']['model']} ({', '.join(report['cpu']['flags']) or 'none of ' + ', '.join(ISA_FLAGS)})")
+    print(f"  cpu {cpu_name(report['cpu'])}")
     print(f"  prompt {report['prompt_tokens']} tokens; peak RSS {report['peak_rss_mb']:.0f} MB (bundle "
           f"{report['bundle_mb']:.0f} MB); throughput GOPS {report['throughput_gops']}")
     print(f"report: {out}" + (f" and {png}" if png else ""))

@@ -11,7 +11,8 @@
                   runs on (profiling/floors.py): a budget that carries across CPUs, where milliseconds do not
     [service]  deadline_ms (optional): how long `linkvla-run --zenoh --profile` lets a plan stay fresh on CAN
     [measured]  total_p50_ms, total_p99_ms (optional): what the whole frame took where the deployment was
-                measured (`linkvla-profile --tune` writes it; `linkvla-drive --latency PROFILE.toml` reads it)
+                measured, and cpu: the CPU it was measured on, since another CPU class takes several times as
+                long (`linkvla-profile --tune` writes it; `linkvla-drive --latency PROFILE.toml` reads it)
 
 Profile.load reads a file and Profile.to_toml writes one: the one place that knows the layout.
 """
@@ -49,10 +50,11 @@ def _chunk(name: str, value) -> int | None:
 
 @dataclass(frozen=True)
 class Measured:
-    """[measured]: the whole frame's p50 and p99 where this deployment ran, in ms."""
+    """[measured]: the whole frame's p50 and p99 where this deployment ran, in ms, and the CPU it ran on."""
 
     total_p50_ms: float
     total_p99_ms: float
+    cpu: str | None = None  # as profiling.report.cpu_name names it; a hand-written profile may say it in words
 
     def __post_init__(self) -> None:
         if not 0 < self.total_p50_ms <= self.total_p99_ms:
@@ -62,7 +64,7 @@ class Measured:
     @classmethod
     def from_table(cls, table: dict) -> "Measured":
         try:
-            return cls(float(table["total_p50_ms"]), float(table["total_p99_ms"]))
+            return cls(float(table["total_p50_ms"]), float(table["total_p99_ms"]), table.get("cpu"))
         except (KeyError, TypeError, ValueError) as e:
             raise ProfileError(f"a profile needs a [measured] table with total_p50_ms and total_p99_ms "
                                f"({type(e).__name__}: {e})") from None

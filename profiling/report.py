@@ -33,6 +33,11 @@ def cpu(info: Path = Path("/proc/cpuinfo")) -> dict:
     return {"model": fields.get("model name", "unknown"), "flags": [f for f in ISA_FLAGS if f in flags]}
 
 
+def cpu_name(c: dict) -> str:
+    """A CPU as reports and profiles name it: its model and the ISA flags that decide its int8 and bf16 rates."""
+    return f"{c['model']} ({', '.join(c['flags']) or 'none of ' + ', '.join(ISA_FLAGS)})"
+
+
 def revision(where: Path = Path(__file__).parent) -> str:
     """The short git revision of the checkout `where` lies in, with "-dirty" where tracked files outside docs/
     differ from it (the report then came from code no commit holds), or why there is none (an installed wheel)."""

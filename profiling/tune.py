@@ -15,8 +15,9 @@ saved 0-9 % of a decode step on the EPYC (docs/runtime.md). So the search runs o
 
 one knob at a time, each candidate planning `frames` frames after a warm-up in this process, ranked by p50 of the
 whole frame. The tuned profile is the given one with the winning settings, its budgets unchanged, a [measured]
-table of the winner's p50 and p99 (which `linkvla-drive --latency` reads), and every candidate's numbers in
-its comments. `linkvla-run --profile TUNED.toml` and the service then run with its settings.
+table of the winner's p50 and p99 and of this CPU (which `linkvla-drive --latency` reads), a service deadline of
+DEADLINE_MARGIN times the winner's p99, and every candidate's numbers in its comments. `linkvla-run --profile
+TUNED.toml` and the service then run with its settings.
 """
 
 from __future__ import annotations
@@ -33,9 +34,12 @@ from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, SPIN
 
 from .profile_run import FRAME_INPUTS, plan_prompt_ids
 from .profile_spec import Measured, Profile
-from .report import cpu, revision
+from .report import cpu, cpu_name, revision
 
 CHUNKS = (None, DEFAULT_PREFILL_CHUNK, 256, 192)  # None: the whole prompt in one call
+# The tuned service deadline over the measured p99: a plan as slow as the p99 is still fresh on CAN, with a quarter
+# to spare for a slower minute on the same CPU; a frame slower than that is one the deployment calls late.
+DEADLINE_MARGIN = 1.25
 
 
 @dataclass(frozen=True)
@@ -113,20 +117,22 @@ def tune(profile: Profile, bundle: Path, frame: np.ndarray, frames: int = 5) -> 
 
 
 def tuned_profile(profile: Profile, tuning: Tuning) -> Profile:
-    """The profile with the winner's settings and what it measured; its budgets unchanged."""
+    """The profile with the winner's settings, what it measured on this CPU, and the deadline that implies; its
+    budgets unchanged."""
     b = tuning.best
     return replace(profile, name=f"{profile.name}-tuned", threads=b.threads, vision_backend=b.vision_backend,
-                   prefill_chunk=b.prefill_chunk, spin=b.spin, measured=Measured(b.p50_ms, b.p99_ms))
+                   prefill_chunk=b.prefill_chunk, spin=b.spin, service_deadline_ms=round(b.p99_ms * DEADLINE_MARGIN, 1),
+                   measured=Measured(b.p50_ms, b.p99_ms, cpu_name(cpu())))
 
 
 def profile_toml(profile: Profile, tuning: Tuning, source: Path) -> str:
     """The tuned profile as TOML, with what was measured in its comments."""
-    c = cpu()
-    comments = [f"Tuned by `linkvla-profile --tune {source}` on {c['model']} ({', '.join(c['flags']) or 'none of the ISA flags'}),",
+    comments = [f"Tuned by `linkvla-profile --tune {source}` on {cpu_name(cpu())},",
                 f"{datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, revision {revision()}: "
                 "the settings below are the fastest of these",
                 "(whole-frame ms, one knob at a time; profiling/tune.py):"]
     comments += [f"  {t.settings():<84} p50 {t.p50_ms:>10.2f}  p99 {t.p99_ms:>10.2f}" for t in tuning.trials]
     comments += [f"Not tried: {why}" for why in tuning.left_out]
-    comments += ["The budgets are the source profile's; [measured] is the fastest's, which linkvla-drive --latency reads."]
+    comments += ["The budgets are the source profile's; [measured] is the fastest's, which linkvla-drive --latency reads;",
+                 f"[service] deadline_ms is {DEADLINE_MARGIN:g} x its p99 (profiling/tune.py, DEADLINE_MARGIN)."]
     return profile.to_toml(comments)

@@ -28,6 +28,7 @@ class Latency:
     p50_ms: float = 0.0
     p99_ms: float = 0.0
     source: str = ""
+    cpu: str = ""  # the CPU a profile's numbers were measured on, where it says
 
     def seconds(self, wall_s: float, rng: np.random.Generator) -> float:
         if self.kind == "measured":
@@ -38,8 +39,9 @@ class Latency:
         return float(self.p50_ms * math.exp(sigma * rng.standard_normal())) / 1e3
 
     def label(self) -> str:
+        on = f", measured on {self.cpu}" if self.cpu else ""
         return {"measured": "measured", "fixed": f"{self.ms:g} ms"}.get(
-            self.kind, f"{self.source} (p50 {self.p50_ms:g}, p99 {self.p99_ms:g} ms)")
+            self.kind, f"{self.source} (p50 {self.p50_ms:g}, p99 {self.p99_ms:g} ms{on})")
 
 
 @dataclass(frozen=True)

@@ -52,9 +52,12 @@ def test_a_profile_gives_its_measured_p50_and_p99(tmp_path):
     p.write_text('name = "x"\n[measured]\ntotal_p50_ms = 2300.0\ntotal_p99_ms = 2507.0\n')
     lat = parse_latency(str(p))
     assert (lat.kind, lat.p50_ms, lat.p99_ms) == ("profile", 2300.0, 2507.0)
+    p.write_text('name = "x"\n[measured]\ntotal_p50_ms = 2300.0\ntotal_p99_ms = 2507.0\ncpu = "Xeon (amx_int8)"\n')
+    assert parse_latency(str(p)).label() == "p (p50 2300, p99 2507 ms, measured on Xeon (amx_int8))"
     r = tmp_path / "r.json"
-    r.write_text(json.dumps({"phases_ms": {"total": {"p50": 4.5, "p90": 5.0, "p99": 7.0}}}))
-    assert parse_latency(str(r)).p99_ms == 7.0
+    r.write_text(json.dumps({"phases_ms": {"total": {"p50": 4.5, "p90": 5.0, "p99": 7.0}},
+                             "cpu": {"model": "EPYC", "flags": ["avx2"]}}))
+    assert parse_latency(str(r)).p99_ms == 7.0 and parse_latency(str(r)).cpu == "EPYC (avx2)"
 
 
 @pytest.mark.parametrize("argv, says", [(["--latency", "soon"], "expected 'measured', milliseconds"),

@@ -50,3 +50,9 @@ def test_the_measured_table_alone_is_read_and_a_missing_or_bad_one_is_named(tmp_
     p.write_text('name = "x"\n[measured]\ntotal_p50_ms = 9.0\ntotal_p99_ms = 3.0\n')
     with pytest.raises(ProfileError, match="total_p50_ms <= total_p99_ms"):
         Profile.load_measured(p)
+
+
+@pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.stem)
+def test_a_shipped_profiles_measured_latency_names_the_cpu_it_was_measured_on(path):
+    measured = Profile.load(path).measured
+    assert measured is not None and measured.cpu, f"{path.name}: [measured] needs cpu = \"...\" beside its numbers"

@@ -12,6 +12,7 @@ import pytest
 from linkvla.core.shipped import DEFAULT_BUNDLE_DIR
 from linkvla.profiling import tune
 from linkvla.profiling.profile_spec import Profile
+from linkvla.profiling.report import ISA_FLAGS, cpu
 from linkvla.sim.render import road_frame
 
 TINY = Path(__file__).resolve().parents[2] / "profiles" / "tiny-2core.toml"
@@ -53,9 +54,12 @@ def test_the_written_profile_loads_with_the_winners_settings_and_the_sources_bud
         best.threads, best.vision_backend, best.prefill_chunk, best.spin)
     assert (tuned.p50_ms, tuned.p99_ms, tuned.peak_rss_vs_bundle, tuned.vs_floor) == (
         source.p50_ms, source.p99_ms, source.peak_rss_vs_bundle, source.vs_floor)
-    assert tuned.name == "tiny-2core-tuned" and tuned.deadline_ms == source.deadline_ms
+    assert tuned.name == "tiny-2core-tuned"
+    assert tuned.deadline_ms == round(best.p99_ms * tune.DEADLINE_MARGIN, 1) > best.p99_ms  # not stale at its p99
     measured = tomllib.loads(out.read_text())["measured"]  # what linkvla-drive --latency reads
-    assert measured == {"total_p50_ms": best.p50_ms, "total_p99_ms": best.p99_ms}
+    here = cpu()
+    assert measured == {"total_p50_ms": best.p50_ms, "total_p99_ms": best.p99_ms,
+                        "cpu": f"{here['model']} ({', '.join(here['flags']) or 'none of ' + ', '.join(ISA_FLAGS)})"}
     assert all(t.settings() in out.read_text() for t in tuning.trials)
 
 
