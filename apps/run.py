@@ -257,7 +257,9 @@ def _frame_loop(args, engine: Engine, target, trajectory, recorder, lines) -> in
             print(f"\rlinkvla-run: frame {out.record['frame'] + 1} ({name}) {out.record['timings_ms']['total']:.0f} ms",
                   end="", file=sys.stderr, flush=True)
 
-    for i, f in enumerate(replayed(args) if args.replay else frames(args)):
+    source = replayed(args) if args.replay else frames(image=args.image, images=args.images, video=args.video,
+                                                        keep_bytes=args.record is not None)
+    for i, f in enumerate(source):
         count = i + 1
         stamp = f.stamp_ns if f.stamp_ns is not None else time.time_ns()
         inputs = _inputs(args, target, f.inputs)

@@ -29,27 +29,32 @@ class FrameIn:
     recorded: dict | None = None  # a replayed frame's recorded plan
 
 
-def frames(args) -> Iterator[FrameIn]:
-    if args.image:
-        yield FrameIn(Path(args.image).name, _read(args.image), _bytes(args.image) if args.record else None)
-    elif args.images:
-        files = sorted(p for p in Path(args.images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+def frames(*, image: Path | None = None, images: Path | None = None, video: Path | None = None,
+           keep_bytes: bool = False) -> Iterator[FrameIn]:
+    """The frames of one source: an image file, a folder of image files in name order, or a video. keep_bytes:
+    each image file's bytes too, as a recording keeps them (a video's frames have none)."""
+    if image is not None:
+        yield FrameIn(Path(image).name, _read(image), _bytes(image) if keep_bytes else None)
+    elif images is not None:
+        files = sorted(p for p in Path(images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
-            raise InputError(f"no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in {args.images}")
+            raise InputError(f"no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in {images}")
         for f in files:
-            yield FrameIn(f.name, _read(f), _bytes(f) if args.record else None)
-    else:
-        cap = cv2.VideoCapture(str(args.video))
+            yield FrameIn(f.name, _read(f), _bytes(f) if keep_bytes else None)
+    elif video is not None:
+        cap = cv2.VideoCapture(str(video))
         if not cap.isOpened():
-            raise InputError(f"cannot open video {args.video}")
+            raise InputError(f"cannot open video {video}")
         i = 0
         while True:
             ok, frame = cap.read()
             if not ok:
                 break
-            yield FrameIn(f"{Path(args.video).name}#{i}", frame)
+            yield FrameIn(f"{Path(video).name}#{i}", frame)
             i += 1
         cap.release()
+    else:
+        raise ValueError("frames() needs one source: image, images or video")
 
 
 def _bytes(path: Path) -> bytes | None:
