@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -266,8 +267,9 @@ def _frame_loop(args, engine: Engine, target, trajectory, recorder, lines) -> in
         if trajectory is not None:
             json_line(_explained(engine, f, i, inputs, trajectory, stamp), f.name)
             continue
-        sinks = [*_sinks(args, engine, recorder, f, compared), lambda out, name=f.name: json_line(out, name)]
-        plan_and_emit(engine, f.image, inputs, plan=args.plan, cot=args.cot, sinks=sinks, stamp_ns=stamp,
+        line = functools.partial(json_line, name=f.name)
+        plan_and_emit(engine, f.image, inputs, plan=args.plan, cot=args.cot,
+                      sinks=[*_sinks(args, engine, recorder, f, compared), line], refused=line, stamp_ns=stamp,
                       fields=_fields(i, f.name, stamp, stamped=recorder is not None or args.replay is not None),
                       encoded=f.encoded)
     if not args.image:
@@ -284,7 +286,7 @@ def _fields(i: int, name: str, stamp: int, stamped: bool) -> Callable[[Plan | No
 
 def _sinks(args, engine: Engine, recorder, f: FrameIn, compared: list[dict]) -> list[Sink]:
     """Where a planned frame goes before its JSON line, in this order: the replay's comparison (which the record
-    then carries), the recording, the overlay picture."""
+    then carries), the recording, the overlay picture. A refused frame goes to its JSON line alone."""
     sinks: list[Sink] = []
     if f.recorded is not None:
         sinks.append(lambda out: _compare(out, f.recorded, compared))
@@ -310,20 +312,17 @@ def _explained(engine: Engine, f: FrameIn, i: int, inputs: dict, trajectory, sta
 
 def _compare(out: Emitted, recorded: dict, compared: list[dict]) -> None:
     """--replay: the plan against the one the recording holds, into the record for the sinks after it."""
-    if out.plan is not None:
-        out.record["replay"] = compare_plans(out.record, recorded)
-        compared.append(out.record["replay"])
+    out.record["replay"] = compare_plans(out.record, recorded)
+    compared.append(out.record["replay"])
 
 
 def _record(out: Emitted, recorder) -> None:
-    if out.plan is not None:
-        recorder.frame(out.stamp_ns, out.image, out.encoded, out.inputs)
-        recorder.plan(out.stamp_ns, out.record, out.inputs)
+    recorder.frame(out.stamp_ns, out.image, out.encoded, out.inputs)
+    recorder.plan(out.stamp_ns, out.record, out.inputs)
 
 
 def _overlay(out: Emitted, folder: Path, name: str, camera: dict) -> None:
-    if out.plan is not None:
-        cv2.imwrite(str(folder / f"{Path(name).stem.replace('#', '_')}.png"), draw(out.image, out.plan, camera))
+    cv2.imwrite(str(folder / f"{Path(name).stem.replace('#', '_')}.png"), draw(out.image, out.plan, camera))
 
 
 def _inputs(args, target, recorded: dict | None) -> dict:

@@ -23,7 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from linkvla.bridge import payloads
+
+from . import payloads
 
 ADMIN_SPACE = "@ros2_lv"
 GID_SIZE = 16  # RMW_GID_STORAGE_SIZE (rmw/types.h) since ROS 2 Iron

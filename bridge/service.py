@@ -30,13 +30,13 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 
-from linkvla.bridge import payloads
 from linkvla.core.can_layout import INVALID_PLAN, VALID
 from linkvla.core.prompt import PromptError
 from linkvla.core.schedule import SPEED_INTERVAL_S
 from linkvla.runtime.emit import Emitted, plan_and_emit
 from linkvla.runtime.engine import Engine
 
+from . import payloads
 from .canbus import CanSender, PlanFrameInput
 from .config import NO_INPUTS_YET, InitialState, ServiceConfig
 
@@ -141,7 +141,7 @@ class PlanService:
     def _start_ros2(self) -> None:
         """The node, its publishers and its subscriptions (bridge/ros2.py); inputs from ROS go through the same
         checks, and frames into the same mailbox, as the plain keys'."""
-        from linkvla.bridge import ros2
+        from . import ros2
 
         o = self.ros2_options
         node = self.ros = ros2.Ros2Node(self.session, domain=o.domain, namespace=o.namespace,
@@ -305,7 +305,7 @@ class PlanService:
                     "latency_ms": round((time.monotonic() - arrived) * 1000, 2), "frame_kind": frame.kind}
 
         plan_and_emit(self.engine, frame.image, inputs, plan=self.plan_kind, cot=self.cot, fields=fields,
-                      sinks=self._sinks(from_ros, arrived), stamp_ns=stamp,
+                      sinks=self._sinks(from_ros, arrived), refused=self._count_refused, stamp_ns=stamp,
                       encoded=payload if frame.kind in ("jpeg", "png") else None)
 
     # ---- the sinks of a planned frame, in the order they run ----------------------------------------------------
@@ -321,40 +321,35 @@ class PlanService:
             sinks.append(lambda out: self._send_can(out, arrived))
         return sinks
 
+    def _count_refused(self, out: Emitted) -> None:
+        with self._cond:
+            self.counters.plan_errors += 1
+            self.counters.last_error = f"plan: {out.error}"
+
     def _count(self, out: Emitted) -> None:
         with self._cond:
-            if out.plan is None:
-                self.counters.plan_errors += 1
-                self.counters.last_error = f"plan: {out.error}"
-                return
             kind = out.record["frame_kind"]
             self.counters.plans_out += 1
             self.counters.last_latency_ms = out.record["latency_ms"]
             self.counters.by_kind[kind] = self.counters.by_kind.get(kind, 0) + 1
 
     def _publish(self, out: Emitted) -> None:
-        if out.plan is not None:
-            self._pub["json"].put(payloads.plan_json(out.record))
-            self._pub["bin"].put(payloads.plan_binary(out.record))
-            self._pub["ros"].put(payloads.plan_ros_path(out.record))
+        self._pub["json"].put(payloads.plan_json(out.record))
+        self._pub["bin"].put(payloads.plan_binary(out.record))
+        self._pub["ros"].put(payloads.plan_ros_path(out.record))
 
     def _publish_ros(self, out: Emitted) -> None:
-        if out.plan is not None:
-            self.ros.publish("plan", self.ros.path(out.stamp_ns, out.record["path"]))
-            self.ros.publish("speed_profile", self.ros.path(out.stamp_ns, out.record["speed_waypoints"],
-                                                            dt_ns=int(SPEED_INTERVAL_S * 1e9)))
+        self.ros.publish("plan", self.ros.path(out.stamp_ns, out.record["path"]))
+        self.ros.publish("speed_profile", self.ros.path(out.stamp_ns, out.record["speed_waypoints"],
+                                                        dt_ns=int(SPEED_INTERVAL_S * 1e9)))
 
     def _record(self, out: Emitted, from_ros: bool) -> None:
-        if out.plan is None:
-            return
         if not from_ros:
             # under --ros2 the inputs' ROS topics hold them as they arrived; the plan's JSON, the ones used
             self.recorder.frame(out.stamp_ns, out.image, out.encoded, out.inputs if self.ros is None else None)
         self.recorder.plan(out.stamp_ns, out.record, out.inputs, path=self.ros is None)
 
     def _send_can(self, out: Emitted, arrived: float) -> None:
-        if out.plan is None:
-            return
         plan = out.plan
         self._trajectory_id = (self._trajectory_id + 1) % 256
         self.sender.submit(PlanFrameInput(

@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
-from linkvla.bridge import payloads
 from linkvla.core.can_layout import INVALID_DEADLINE, INVALID_PLAN, STATE_NAMES, VALID
 from linkvla.core.schedule import N_PATH, N_SPEED
 from linkvla.runtime.engine import Engine
 
+from . import payloads
 from .can_check import Checker
 from .canbus import CanSender
 from .config import InitialState

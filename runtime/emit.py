@@ -3,9 +3,9 @@
 
 plan_and_emit plans one frame with the inputs in force and hands an Emitted to each sink in order. A sink is
 one output: a JSON line, an overlay picture, a recording, a zenoh key, a ROS topic, CAN. A frame whose inputs
-or pixels the runtime refuses is emitted too, with no plan and the reason in its record, so each sink decides
-whether a refusal is news to its reader (the JSON lines say it; the service counts it and publishes nothing).
-A sink may add to the record for the sinks after it (the replay's comparison with the recorded plan does).
+or pixels the runtime refuses goes to the caller's `refused` sink alone, with no plan and the reason in its
+record: the JSON lines say it, the service counts it and publishes nothing. A sink may add to the record for
+the sinks after it (the replay's comparison with the recorded plan does).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ class Emitted:
     """One frame as its sinks see it."""
 
     record: dict  # the caller's fields, then the plan's (Plan.to_dict); refused: valid False and the error
-    plan: Plan | None  # None when the frame or its inputs were refused
+    plan: Plan | None  # None when the frame or its inputs were refused (only the refused sink sees that)
     image: np.ndarray | None  # the BGR frame planned on; None when it could not be read
     inputs: dict  # speed, target, command, instruction as planned with
     stamp_ns: int  # the frame's time
@@ -40,9 +40,10 @@ Sink = Callable[[Emitted], None]
 
 
 def plan_and_emit(engine: Engine, image: np.ndarray | Exception, inputs: dict, *, plan: str, cot: bool,
-                  fields: Callable[[Plan | None], dict], sinks: Sequence[Sink], stamp_ns: int,
+                  fields: Callable[[Plan | None], dict], sinks: Sequence[Sink], refused: Sink, stamp_ns: int,
                   encoded: bytes | None = None) -> Emitted:
-    """Plan `image` with `inputs` (a command counts only where no target is given) and emit it to `sinks`.
+    """Plan `image` with `inputs` (a command counts only where no target is given) and emit it to `sinks`, or,
+    where the runtime refuses the frame or its inputs, to `refused`.
     image: the frame, or the InputError its source raised reading it. fields(plan): the record's leading fields,
     asked for once the plan is made (a latency, a stamp), with the plan or None where it was refused."""
     try:
@@ -57,6 +58,6 @@ def plan_and_emit(engine: Engine, image: np.ndarray | Exception, inputs: dict, *
     else:
         record = {**fields(made), **made.to_dict()}
     out = Emitted(record, made, None if isinstance(image, Exception) else image, inputs, stamp_ns, encoded)
-    for sink in sinks:
+    for sink in (sinks if made is not None else [refused]):
         sink(out)
     return out
