@@ -141,7 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run, jobs = _run(args)
         restrict_cores(args.threads)
-        engine = Engine.load(run.bundle, threads=args.threads, vision_backend=args.vision_backend)
+        # default_bundle() hands back a bundle it has just verified: hash its files only once, as linkvla-run does
+        engine = Engine.load(run.bundle, threads=args.threads, vision_backend=args.vision_backend,
+                             verify=args.bundle is not None)
     except (UsageError, BundleError) as e:
         print(f"linkvla-drive: {e}", file=sys.stderr)
         return 2
