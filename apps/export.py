@@ -5,6 +5,7 @@
     linkvla-export CKPT --quantize int4 -o bundle  # a toolkit checkpoint or an InternVL2 directory
     linkvla-export BASE --lora ADAPTER --quantize -o bundle   # a PEFT LoRA adapter merged into BASE first
     linkvla-export CKPT --quantize --calibration FRAMES_DIR -o bundle   # calibrate on your camera's frames
+    linkvla-export SIMLINGO_DIR --base INTERNVL2_DIR --quantize -o bundle   # SimLingo's published checkpoint
     linkvla-export --check bundle
 """
 
@@ -28,6 +29,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="toolkit checkpoint (linkvla.json) or InternVL2 directory (config.json + safetensors); "
                         "default: the embedded default model")
     p.add_argument("-o", "--output", type=Path, help="bundle directory to write")
+    p.add_argument("--base", type=Path, metavar="INTERNVL2_DIR",
+                   help="with SimLingo's checkpoint directory (.hydra/config.yaml + checkpoints/*/pytorch_model.pt): "
+                        "the InternVL2-1B directory it was trained from, for its config.json and tokenizer")
     p.add_argument("--lora", type=Path, metavar="ADAPTER_DIR",
                    help="a PEFT LoRA adapter directory (adapter_config.json + adapter_model.safetensors) to merge "
                         "into the InternVL2 checkpoint first, scaled by its lora_alpha / r")
@@ -113,9 +117,25 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from linkvla.export.bundle import ExportError, write_bundle
     from linkvla.export.checkpoint import CheckpointError
+    from linkvla.export.simlingo_checkpoint import SimLingoError, is_simlingo_dir
 
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
+    simlingo = args.checkpoint is not None and is_simlingo_dir(args.checkpoint)
+    if args.base is not None and not simlingo:
+        print(f"linkvla-export: --base goes with SimLingo's checkpoint directory (.hydra/config.yaml and "
+              f"checkpoints/*/pytorch_model.pt); {args.checkpoint} is not one", file=sys.stderr)
+        return 2
+    if simlingo:
+        try:
+            _export_simlingo(args)
+        except SimLingoError as e:
+            print(f"linkvla-export: {e}", file=sys.stderr)
+            return 2
+        except (ExportError, ValueError) as e:
+            print(f"linkvla-export: {e}", file=sys.stderr)
+            return 1
+        return _golden_into_manifest(args, t0)
     try:
         calibration = _calibration_frames(args.calibration)
         with tempfile.TemporaryDirectory(prefix="linkvla-export-") as workdir:
@@ -128,6 +148,31 @@ def main(argv: list[str] | None = None) -> int:
     except (ExportError, CheckpointError, ValueError) as e:
         print(f"linkvla-export: {e}", file=sys.stderr)
         return 1
+    return _golden_into_manifest(args, t0)
+
+
+def _export_simlingo(args: argparse.Namespace) -> None:
+    """SimLingo's checkpoint (with its --base) -> an MLP-head bundle; SimLingoError names what does not fit."""
+    from linkvla.export.simlingo_bundle import write_simlingo_bundle
+    from linkvla.export.simlingo_checkpoint import SimLingoError, import_simlingo
+
+    if args.lora is not None or args.graph_cache is not None:
+        raise SimLingoError("--lora and --graph-cache are for InternVL2 and toolkit checkpoints; SimLingo's checkpoint "
+                            "carries its LoRA, merged at export")
+    calibration = _calibration_frames(args.calibration)
+    imported = import_simlingo(args.checkpoint, args.base)
+    model = imported.model
+    if args.tiles:
+        model.cfg = dataclasses.replace(model.cfg, tiles_per_frame=args.tiles)
+    with tempfile.TemporaryDirectory(prefix="linkvla-export-") as workdir:
+        tokenizer = Path(workdir) / "tokenizer.json"
+        imported.tokenizer.save(str(tokenizer))
+        write_simlingo_bundle(model, tokenizer, args.output, recipe=args.quantize, opset=args.opset,
+                              source=imported.source, overwrite=args.overwrite, calibration_images=calibration,
+                              progress=lambda s: print(f"  {s}", flush=True))
+
+
+def _golden_into_manifest(args: argparse.Namespace, t0: float) -> int:
     size = sum(f.stat().st_size for f in args.output.iterdir())
     print(f"wrote {args.output} ({args.quantize}, {size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s")
     from linkvla.export.check import check_golden_into_manifest

@@ -5,8 +5,11 @@
 
 Rows: the whole plan and the action part alone (C2F: interpolation, the refinement pass and token decoding;
 AR: the token-by-token decode), with the paper's GPU ratio beside (48 ms against 361 ms, docs/facts.md); then
-the vision encoder, prefill and the C2F plan of the runtime (int8 bundle, onnxruntime) against the reference
-model in PyTorch eager (float32, the bundle's source weights), both on the same threads. Needs torch.
+SimLingo's MLP heads on the same backbone (an int8 bundle of the model with random weights, "simlingo-" +
+the model): its action part is the answer SimLingo's checkpoint gives without commentary, "Waypoints:" and
+<|im_end|>, one decode step a token, then the driving queries (the paper's 34 ms beside); then the vision
+encoder, prefill and the C2F plan of the runtime (int8 bundle, onnxruntime) against the reference model in
+PyTorch eager (float32, the bundle's source weights), both on the same threads. Needs torch.
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ NAME = "plans"
 HELP = "C2F against AR, and the runtime against PyTorch eager, per phase"
 RUNS = 30
 FRAME = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
-PAPER_C2F_MS, PAPER_AR_MS = 48.0, 361.0  # the paper's latency table (docs/facts.md)
+PAPER_C2F_MS, PAPER_AR_MS, PAPER_MLP_MS = 48.0, 361.0, 34.0  # the paper's latency table (docs/facts.md)
+# SimLingo's two route targets for FRAME's target: one halfway, then the target
+SIMLINGO_TARGETS = ((FRAME["target"][0] / 2, FRAME["target"][1] / 2), FRAME["target"])
+SIMLINGO_ANSWER = "Waypoints:"  # its answer without commentary (docs/facts.md, "SimLingo's model")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -84,7 +90,46 @@ def run(args: argparse.Namespace) -> dict:
             "prefill_incl_vision": med(c2f, "encode_image") + med(c2f, "prefill"), "c2f_plan": med(c2f, "total")}
     out["runtime_vs_torch_eager"] = {k: {"runtime_ms": round(ours[k], 2), "torch_ms": round(eager[k], 2)} for k in ours}
     out["prompt_tokens"] = len(prompt.ids)
+    out["mlp_heads"] = mlp_heads(args, frame)
     return out
+
+
+def mlp_heads(args: argparse.Namespace, frame: np.ndarray) -> dict:
+    """SimLingo's plan on its int8 bundle, phase by phase, with its checkpoint's answer (random weights would
+    answer with 100 tokens of noise)."""
+    from linkvla.core.simlingo_prompt import build_simlingo_prompt
+    from linkvla.export.cache_export import ensure_default_bundle
+    from linkvla.runtime import Engine
+    from linkvla.runtime.phases import Timer
+    from linkvla.runtime.preprocess import preprocess
+
+    engine = Engine.load(ensure_default_bundle("int8", f"simlingo-{'tiny' if args.model == 'default' else args.model}"),
+                         threads=args.threads)
+    phases = engine.phases
+    answer = [*engine.tokenizer.encode(SIMLINGO_ANSWER, add_special_tokens=False).ids, engine.special.im_end]
+    timers = []
+    for _ in progress(range(args.runs + 2), "plans: MLP heads"):
+        t = Timer()
+        with t("preprocess"):
+            pixels = preprocess(frame, engine.image_spec)
+        with t("prompt"):
+            prompt = build_simlingo_prompt(engine.tokenizer, engine.template, n_image_tokens=engine.n_image_tokens,
+                                           speed=FRAME["speed"], target=SIMLINGO_TARGETS)
+        with t("encode_image"):
+            image = phases.encode_image(pixels)
+        with t("prefill"):
+            _, cache = phases.language(prompt.ids, 0, phases.empty_cache(), image, prompt.image_positions,
+                                       prompt.target_points, prompt.target_positions)
+        with t("answer"):
+            for i, token in enumerate(answer):
+                _, cache = phases.language(np.array([token]), len(prompt.ids) + i, cache)
+        with t("drive"):
+            phases.drive(len(prompt.ids) + len(answer), cache)
+        timers.append(t.with_total())
+    timers = timers[2:]
+    return {"total_ms": round(statistics.median(t["total"] for t in timers), 2),
+            "action_ms": round(statistics.median(t["answer"] + t["drive"] for t in timers), 2),
+            "answer_tokens": len(answer), "prompt_tokens": len(prompt.ids)}
 
 
 def table(results: dict) -> Table:
@@ -92,6 +137,13 @@ def table(results: dict) -> Table:
     rows = [("whole plan, C2F / AR", c["c2f_total_ms"], c["ar_total_ms"], round(c["c2f_total_ms"] / c["ar_total_ms"], 3), ""),
             ("action part, C2F / AR decode", c["c2f_action_ms"], c["ar_decode_ms"],
              round(c["c2f_action_ms"] / c["ar_decode_ms"], 3), round(PAPER_C2F_MS / PAPER_AR_MS, 3))]
+    if "mlp_heads" in results:  # reports from before the MLP head have no such rows
+        m = results["mlp_heads"]
+        rows += [("whole plan, MLP heads / C2F", m["total_ms"], c["c2f_total_ms"], round(m["total_ms"] / c["c2f_total_ms"], 3), ""),
+                 ("action part, MLP heads / C2F", m["action_ms"], c["c2f_action_ms"], round(m["action_ms"] / c["c2f_action_ms"], 3),
+                  round(PAPER_MLP_MS / PAPER_C2F_MS, 3)),
+                 ("action part, MLP heads / AR decode", m["action_ms"], c["ar_decode_ms"],
+                  round(m["action_ms"] / c["ar_decode_ms"], 3), round(PAPER_MLP_MS / PAPER_AR_MS, 3))]
     rows += [(f"{phase}, runtime / PyTorch eager", r["runtime_ms"], r["torch_ms"], round(r["runtime_ms"] / r["torch_ms"], 3), "")
              for phase, r in results["runtime_vs_torch_eager"].items()]
     return Table(("measure", "ms", "against, ms", "ratio", "paper (GPU)"), tuple(rows))

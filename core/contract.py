@@ -10,6 +10,12 @@ Dimensions are ints (fixed) or names (dynamic):
                   decoder >= 1)
     total         past + seq (past + 30, past + 1)      action_rows / text_rows   rows the decoder returns logits for
 Batch is 1: a vehicle plans one frame at a time.
+
+Two action heads (bundle.json "head"), each with its graphs:
+    action_tokens  LinkVLA: trajectories as codebook tokens, decoded C2F or AR (graph_table)
+    mlp            SimLingo: 20 route and 10 speed queries after the answer, read out by MLP heads
+                   (mlp_graph_table); vision as LinkVLA's, one decoder graph for the prompt and the answer's
+                   decode steps, with the two target points' embeddings spliced in, and the driving block
 """
 
 from __future__ import annotations
@@ -39,6 +45,16 @@ ACTION_ROWS = "action_rows"
 TEXT_ROWS = "text_rows"
 TEXT_LOGITS = "text_logits"
 PAST, PRESENT = "past", "present"  # cache name prefixes: past_key.0, present_value.3, ...
+
+# the MLP head's graphs and the names only they use
+LANGUAGE, DRIVING = "language", "driving"
+TARGET_POINTS = "target_points"
+TARGET_POSITIONS = "target_positions"
+PATH = "path"
+SPEED_WAYPOINTS = "speed_waypoints"
+
+ACTION_TOKENS, MLP = "action_tokens", "mlp"  # bundle.json "head"
+HEAD_GRAPHS = {ACTION_TOKENS: GRAPH_NAMES, MLP: (VISION, LANGUAGE, DRIVING)}
 
 
 @dataclass(frozen=True)
@@ -130,6 +146,55 @@ def graph_table(d: GraphDims) -> dict[str, dict[str, list[dict]]]:
                 _io(ACTION_LOGITS, "float32", [1, "action_rows", k_action]),
                 _io(TEXT_LOGITS, "float32", [1, "text_rows", vocab]),
                 *cache(PRESENT, "total"),
+            ],
+        },
+    }
+
+
+@dataclass(frozen=True)
+class MlpDims:
+    """What the MLP head's table depends on (export derives them from its SimLingoConfig)."""
+
+    tile_size: int  # S
+    hidden: int  # A
+    layers: int
+    kv_heads: int  # Hkv
+    head_dim: int  # hd
+    vocab: int  # V, rows of the text head
+    n_path: int  # route queries (20)
+    n_speed: int  # speed queries (10)
+
+
+def mlp_graph_table(d: MlpDims) -> dict[str, dict[str, list[dict]]]:
+    def cache(kind: str, length: str) -> list[dict]:
+        return [_io(name, "float32", [1, d.kv_heads, length, d.head_dim]) for name in kv_names(d.layers, kind)]
+
+    n = d.n_path + d.n_speed
+    return {
+        VISION: {
+            "inputs": [_io(PIXEL_VALUES, "float32", ["tiles", 3, d.tile_size, d.tile_size])],
+            "outputs": [_io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden])],
+        },
+        LANGUAGE: {  # the prompt (image rows and target points spliced in), then one answer token a call
+            "inputs": [
+                _io(INPUT_IDS, "int64", [1, "seq"]),
+                _io(IMAGE_EMBEDS, "float32", ["image_tokens", d.hidden]),
+                _io(IMAGE_POSITIONS, "int64", ["image_tokens"]),
+                _io(TARGET_POINTS, "float32", ["targets", 2]),  # metres, ego frame; 0 rows after the prompt
+                _io(TARGET_POSITIONS, "int64", ["targets"]),
+                _io(POSITION_IDS, "int64", [1, "seq"]),
+                *cache(PAST, "past"),
+            ],
+            "outputs": [
+                _io(LAST_LOGITS, "float32", [1, d.vocab]),  # text logits at the last position
+                *cache(PRESENT, "total"),
+            ],
+        },
+        DRIVING: {  # the n queries after the prompt and the answer, causal as SimLingo's one forward pass
+            "inputs": [_io(POSITION_IDS, "int64", [1, n]), *cache(PAST, "past")],
+            "outputs": [
+                _io(PATH, "float32", [1, d.n_path, 2]),  # metres, ego frame, cumulative sums of the route head
+                _io(SPEED_WAYPOINTS, "float32", [1, d.n_speed, 2]),
             ],
         },
     }

@@ -63,6 +63,8 @@ def renderer(name: str) -> Callable[[], str]:
             return getattr(figures, f"{what}_table")
     elif kind == "contract" and what in PRESETS:
         return lambda: contract_table(what)
+    elif kind == "contract" and what.startswith("simlingo-") and what.removeprefix("simlingo-") in PRESETS:
+        return lambda: mlp_contract_table(what.removeprefix("simlingo-"))
     elif kind == "can" and (DBC_DIR / f"{what}.dbc").is_file():
         return lambda: can_table(DBC_DIR / f"{what}.dbc")
     elif kind == "cli" and what.partition(".")[0] in SCRIPTS:
@@ -72,7 +74,7 @@ def renderer(name: str) -> Callable[[], str]:
     raise KeyError(f"docs/tables.py: no renderer for table {name!r}; expected drive.NAME (NAME_table among "
                    "docs/figures/drive_figures.py's PAGE_TABLES and NOTEBOOK_TABLES), or eval.NAME, bench.NAME or "
                    "profile.NAME for a report docs/reports/KIND/NAME.json, or cli.PROG for an entry point of pyproject.toml, "
-                   f"or contract.PRESET for one of {PRESETS}")
+                   f"or contract.PRESET (contract.simlingo-PRESET: the MLP head) for one of {PRESETS}")
 
 
 def _eval_table(report: dict) -> str:
@@ -99,6 +101,14 @@ def contract_table(preset_name: str) -> str:
     from linkvla.export.config import preset
 
     return contract_markdown(graph_table(preset(preset_name).graph_dims()))
+
+
+def mlp_contract_table(preset_name: str) -> str:
+    """The MLP head's (SimLingo's) ONNX contract on a preset's backbone."""
+    from linkvla.core.contract import mlp_graph_table
+    from linkvla.export.simlingo import simlingo_preset
+
+    return contract_markdown(mlp_graph_table(simlingo_preset(preset_name).graph_dims()))
 
 
 def contract_markdown(table: dict) -> str:

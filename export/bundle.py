@@ -138,7 +138,7 @@ def golden_outputs(model: LinkVLA, cases: list[dict]) -> list[dict]:
     return out
 
 
-def _save_golden(path: Path, cases: list[dict], outputs: list[dict]) -> None:
+def save_golden(path: Path, cases: list[dict], outputs: list[dict]) -> None:
     arrays = {f"{i}/{k}": v for i, (c, o) in enumerate(zip(cases, outputs, strict=True)) for k, v in {**c, **o}.items()}
     np.savez(path, **arrays)
 
@@ -177,22 +177,22 @@ def write_bundle(
     if recipe == "float32" and calibration_images is not None:
         raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
     out, template = Path(out), template or PromptTemplate()
-    _clear_output(out, overwrite)
+    clear_output(out, overwrite)
     calibration, calibrated = calibration_set(model.cfg, calibration_images) if recipe != "float32" else (None, None)
-    with _staging(out) as (staging, final):
+    with staging_folder(out) as (staging, final):
         graphs = _write_graphs(model, recipe, opset, staging, final, calibration,
                                GraphCache(graph_cache) if graph_cache is not None else None, progress)
         shutil.copyfile(tokenizer_file, final / TOKENIZER_FILE)
         progress("golden inputs and PyTorch outputs")
         cases = golden_inputs(model, tokenizer_file, template, n=golden_cases)
-        _save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
+        save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
         manifest = _manifest(model, recipe, opset, template, graphs, calibrated, source)
         manifest["files"] = {f.name: {"bytes": f.stat().st_size, "sha256": sha256(f)} for f in sorted(final.iterdir())}
         (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
     return out
 
 
-def _clear_output(out: Path, overwrite: bool) -> None:
+def clear_output(out: Path, overwrite: bool) -> None:
     """Make room for the bundle at `out`: refuse a folder that holds anything but a bundle, replace a bundle only
     when told to."""
     if out.exists() and any(out.iterdir()):
@@ -205,7 +205,7 @@ def _clear_output(out: Path, overwrite: bool) -> None:
 
 
 @contextlib.contextmanager
-def _staging(out: Path):
+def staging_folder(out: Path):
     """(staging folder, the bundle folder inside it) beside `out` on its file system; the bundle folder is renamed
     to `out` when the block ends without an exception, and the staging folder is removed either way."""
     staging = Path(tempfile.mkdtemp(prefix=".linkvla-export-", dir=out.parent))

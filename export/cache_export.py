@@ -25,6 +25,10 @@ from .config import LinkVLAConfig, preset
 from .default_model import default_model, default_source
 from .model import LinkVLA, init_weights
 from .qwen2_tokenizer import qwen2_vocabulary, tokenizer_from_slow_files
+from .simlingo import SimLingo, init_simlingo, simlingo_preset
+from .simlingo_bundle import write_simlingo_bundle
+
+SIMLINGO = "simlingo-"  # a model name "simlingo-PRESET": that preset's backbone with SimLingo's heads
 
 GRAPH_CACHE = "graphs"  # beside the cached bundles: the default model's traced graphs (export/graph_cache.py)
 
@@ -34,7 +38,8 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
     and exported again if the cached one fails its check (a file missing, truncated or changed since export).
 
     model "default": the embedded default model; a preset name ("internvl2-1b"): that preset with random
-    weights from seed 0, for profiling real sizes without a checkpoint. Processes that ask at once take
+    weights from seed 0, for profiling real sizes without a checkpoint; "simlingo-" + a preset name: the same
+    with SimLingo's MLP heads (export/simlingo.py). Processes that ask at once take
     turns on a lock file beside the bundle: one exports, the others then find its bundle.
     """
     if (shipped := shipped_bundle(recipe, model)) is not None:
@@ -55,20 +60,32 @@ def ensure_default_bundle(recipe: str = "int8", model: str = "default") -> Path:
             print(f"linkvla:   [{time.perf_counter() - t0:5.0f} s] {step}", file=sys.stderr, flush=True)
 
         with tempfile.TemporaryDirectory(prefix="linkvla-vocab-") as workdir:
-            if model == "default":
-                net, tokenizer = default_model()
-                source, cases = default_source(), 6
-            else:
-                tokenizer = preset_tokenizer(preset(model), Path(workdir))
-                net = init_weights(LinkVLA(preset(model)), seed=0).eval()
-                source, cases = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}, 1
-            # the default's float32 graphs (4 MB) are kept for its other recipes; a real-size preset's (GBs) are not
-            graphs = path.parent / GRAPH_CACHE if model == "default" else None
-            write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases, graph_cache=graphs,
-                         progress=progress)
+            _export(model, recipe, path, Path(workdir), progress)
         progress("golden check")
         check_golden_into_manifest(path)
     return path
+
+
+def _export(model: str, recipe: str, path: Path, workdir: Path, progress) -> None:
+    """One cached bundle: the embedded default, a preset with random weights, or a preset with SimLingo's heads."""
+    if model.startswith(SIMLINGO):
+        name = model.removeprefix(SIMLINGO)
+        tokenizer = simlingo_tokenizer(preset(name), workdir)
+        source = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}
+        write_simlingo_bundle(init_simlingo(SimLingo(simlingo_preset(name)), seed=0).eval(), tokenizer, path,
+                              recipe=recipe, source=source, golden=1, progress=progress)
+        return
+    if model == "default":
+        net, tokenizer = default_model()
+        source, cases = default_source(), 6
+    else:
+        tokenizer = preset_tokenizer(preset(model), workdir)
+        net = init_weights(LinkVLA(preset(model)), seed=0).eval()
+        source, cases = {"kind": "random", "preset": model, "seed": 0, "tokenizer": tokenizer.name}, 1
+    # the default's float32 graphs (4 MB) are kept for its other recipes; a real-size preset's (GBs) are not
+    graphs = path.parent / GRAPH_CACHE if model == "default" else None
+    write_bundle(net, tokenizer, path, recipe=recipe, source=source, golden_cases=cases, graph_cache=graphs,
+                 progress=progress)
 
 
 def preset_tokenizer(cfg: LinkVLAConfig, workdir: Path) -> Path:
@@ -82,6 +99,18 @@ def preset_tokenizer(cfg: LinkVLAConfig, workdir: Path) -> Path:
         raise ValueError(f"preset {cfg.name!r}: Qwen2's tokenizer has {tok.get_vocab_size(with_added_tokens=True)} "
                          f"tokens, the preset's text vocabulary {cfg.language.text_vocab}")
     out = workdir / "qwen2-internvl2-tokenizer.json"
+    tok.save(str(out))
+    return out
+
+
+def simlingo_tokenizer(cfg: LinkVLAConfig, workdir: Path) -> Path:
+    """preset_tokenizer's file with the tokens SimLingo's data pipeline adds (core/simlingo_prompt.py)."""
+    from linkvla.core.simlingo_prompt import SIMLINGO_ADDED
+    from tokenizers import AddedToken, Tokenizer
+
+    tok = Tokenizer.from_file(str(preset_tokenizer(cfg, workdir)))
+    tok.add_special_tokens([AddedToken(t, special=True, normalized=False) for t in SIMLINGO_ADDED])
+    out = workdir / "simlingo-tokenizer.json"
     tok.save(str(out))
     return out
 

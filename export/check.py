@@ -14,19 +14,19 @@ from __future__ import annotations
 import contextlib
 import json
 import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import onnx
 from linkvla.core.bundle_format import MANIFEST_FILE
-from linkvla.core.contract import GRAPH_NAMES, graph_table
-from linkvla.runtime.bundle import Bundle, BundleError
+from linkvla.core.contract import HEAD_GRAPHS, MLP, graph_table, mlp_graph_table
+from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import DECODER_MODES, Phases
 
+from .check_mlp import check_mlp_golden, check_mlp_golden_into_manifest, check_mlp_source
+from .check_report import FLOAT_TOLERANCE, CheckError, CheckReport
 from .config import LinkVLAConfig
 
-FLOAT_TOLERANCE = 1e-4
 # What a quantized bundle must keep of the float32 model on the golden scenes (docs/export.md has the
 # measurements). min_logit_r: Pearson correlation of goal and last-position logits with PyTorch's.
 # c2f_mean_m: mean C2F waypoint deviation in metres; None where no waypoint bound is enforced.
@@ -91,21 +91,6 @@ def onnx_check(path: Path) -> None:
         onnx.checker.check_model(proto)
 
 
-class CheckError(BundleError):
-    """The bundle is readable but wrong: contract, numerics or provenance."""
-
-
-@dataclass
-class CheckReport:
-    lines: list[str] = field(default_factory=list)
-    deviation_m: dict[str, dict[str, float]] = field(default_factory=dict)
-    min_logit_r: float = 1.0
-    backend_deviation_m: dict[str, dict] = field(default_factory=dict)  # another backend's golden deviations
-
-    def add(self, line: str) -> None:
-        self.lines.append(line)
-
-
 def _io_of(proto: onnx.ModelProto) -> dict:
     def entries(values):
         return [{"name": v.name, "dtype": _DTYPES.get(v.type.tensor_type.elem_type, str(v.type.tensor_type.elem_type)),
@@ -114,11 +99,19 @@ def _io_of(proto: onnx.ModelProto) -> dict:
     return {"inputs": entries(proto.graph.input), "outputs": entries(proto.graph.output)}
 
 
+def expected_table(bundle: Bundle) -> dict:
+    """The contract table this toolkit derives from the bundle's model config, for the bundle's head."""
+    if bundle.head == MLP:
+        from .simlingo import SimLingoConfig
+
+        return mlp_graph_table(SimLingoConfig.from_dict(bundle.manifest["model"]).graph_dims())
+    return graph_table(LinkVLAConfig.from_dict(bundle.manifest["model"]).graph_dims())
+
+
 def check_contract(bundle: Bundle, report: CheckReport) -> None:
-    cfg = LinkVLAConfig.from_dict(bundle.manifest["model"])
-    expected = graph_table(cfg.graph_dims())
+    expected = expected_table(bundle)
     graphs = list(bundle.manifest["graphs"])
-    missing = [g for g in GRAPH_NAMES if g not in graphs]
+    missing = [g for g in HEAD_GRAPHS[bundle.head] if g not in graphs]
     unknown = [g for g in graphs if g not in expected]
     if missing or unknown:
         raise CheckError(f"bundle.json lists the graphs {graphs}: missing {missing}, not in the contract {unknown}")
@@ -267,6 +260,8 @@ def check_golden_into_manifest(path: Path, threads: int = 2) -> str:
     """Run the golden cases on a fresh bundle and record the result in its bundle.json (not itself hashed)."""
     bundle = Bundle.open(path, verify=False)
     report = CheckReport()
+    if bundle.head == MLP:
+        return check_mlp_golden_into_manifest(bundle, threads)
     try:
         check_golden(bundle, report, threads)
     finally:
@@ -286,6 +281,10 @@ def check_bundle(path: str | Path, threads: int = 2) -> CheckReport:
     bundle = Bundle.open(path, verify=True)
     report.add(f"files: {len(bundle.manifest['files'])} present, sizes and SHA-256 match bundle.json")
     check_contract(bundle, report)
+    if bundle.head == MLP:
+        check_mlp_golden(bundle, report, threads)
+        check_mlp_source(bundle, report)
+        return report
     check_golden(bundle, report, threads)
     check_source(bundle, report)
     return report

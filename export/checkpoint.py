@@ -114,7 +114,7 @@ class Tensors:
     adapter's modules_to_save) stand in for the checkpoint's."""
 
     def __init__(self, files: tuple[Path, ...] = (), state: dict[str, torch.Tensor] | None = None,
-                 adapter: tuple[dict, dict] | None = None):
+                 adapter: tuple[dict, dict] | None = None, lora_scale: float = INTERNVL_LORA_SCALE):
         self._raw: dict[str, tuple[Path | None, str]] = {}  # plain key -> (file or None: `state`, raw key)
         self._state = state or {}
         self.shapes: dict[str, tuple[int, ...]] = {}
@@ -127,7 +127,7 @@ class Tensors:
                     self._add(key, f, tuple(h.get_slice(key).get_shape()), lora_keys)
         for key, value in self._state.items():
             self._add(key, None, tuple(value.shape), lora_keys)
-        _, self.pairs = split_lora({k: self._read(*where) for k, where in lora_keys.items()})
+        _, self.pairs = split_lora({k: self._read(*where) for k, where in lora_keys.items()}, lora_scale)
         replaced, extra = adapter or ({}, {})
         self.replaced = replaced
         for key, pair in extra.items():

@@ -81,10 +81,14 @@ def _name_dims(proto: onnx.ModelProto, table: dict) -> None:
 
 
 def export_graph(model: LinkVLA, name: str, path: Path, opset: int = 18) -> Path:
-    """Export one graph to `path` with its weights in `path.name + '.data'` beside it."""
-    table = graph_table(model.cfg.graph_dims())[name]
-    module = GRAPH_MODULES[name](model).eval()
+    """Export one of LinkVLA's graphs to `path` with its weights in `path.name + '.data'` beside it."""
     args, spec = _example(model, name)
+    return export_module(GRAPH_MODULES[name](model).eval(), args, spec, graph_table(model.cfg.graph_dims())[name],
+                         path, opset)
+
+
+def export_module(module: torch.nn.Module, args: tuple, spec: tuple, table: dict, path: Path, opset: int = 18) -> Path:
+    """Export a graph's torch function, its inputs and outputs named and shaped as its contract `table` entry."""
     quiet = io.StringIO()
     with torch.no_grad(), warnings.catch_warnings(), contextlib.redirect_stdout(quiet):
         # torch.export prints progress and warns about axis renames we undo below; keep the CLI's output clean

@@ -27,7 +27,8 @@ import onnx
 from linkvla.core.bundle_format import INT4_BLOCK, RECIPES
 from linkvla.core.contract import PIXEL_VALUES, VISION
 
-OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2", "decoder": "gpt2"}
+OPTIMIZER_MODEL_TYPE = {"vision": "vit", "prefill": "gpt2", "refine": "gpt2", "decode": "gpt2", "decoder": "gpt2",
+                        "language": "gpt2", "driving": "gpt2"}
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from linkvla.core.bundle_format import BUNDLE_FORMAT, BUNDLE_VERSION, MANIFEST_FILE, sha256
 from linkvla.core.codebook import ActionCodebook
+from linkvla.core.contract import ACTION_TOKENS, HEAD_GRAPHS
 from linkvla.core.prompt import SPECIAL_TOKENS, PromptError, PromptTemplate, load_tokenizer
 from linkvla.core.schedule import PlanSchedule
 from linkvla.core.text_tokenizer import TextTokenizer
@@ -75,6 +76,16 @@ class Bundle:
     def graph_io(self, name: str) -> dict:
         g = self.manifest["graphs"][name]
         return {"inputs": g["inputs"], "outputs": g["outputs"]}
+
+    @property
+    def head(self) -> str:
+        """The action head the graphs end in (linkvla.core.contract.HEAD_GRAPHS). Version-3 bundles written before
+        the MLP head existed have no "head" and hold action tokens: that is what their graph table gives."""
+        head = self.manifest.get("head", ACTION_TOKENS)
+        if head not in HEAD_GRAPHS:
+            raise BundleError(f"{self.path}: action head {head!r}; this runtime plans with {sorted(HEAD_GRAPHS)}. "
+                              "Update linkvla-edge, or re-export the model with this one")
+        return head
 
     @property
     def codebook(self) -> ActionCodebook:

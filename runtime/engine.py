@@ -14,14 +14,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from linkvla.core.contract import MLP
 from linkvla.core.prompt import PromptError, SpecialIds, build_prompt
 from linkvla.core.schedule import SIMLINGO_SCHEDULE, PlanSchedule, PlanTokens
+from linkvla.core.simlingo_prompt import SimLingoTemplate, build_simlingo_prompt
 
 from .bundle import Bundle
+from .mlp_phases import MlpPhases
 from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, Phases, Timer
 from .preprocess import ImageSpec, InputError, preprocess
 
-PLANS = ("c2f", "ar")
+PLANS = ("c2f", "ar")  # how an action-token bundle decodes; an MLP-head bundle's plan is "mlp"
 DEFAULT_TARGET = (20.0, 0.0)  # metres: where to head when neither a target nor a command is given (linkvla-run)
 # Plausibility of a plan (validity flag), relative to the schedule's spacing (1 m along the path, 0.25 s
 # between speed waypoints): anything far off those is not a trajectory a controller should follow.
@@ -114,13 +117,19 @@ def _points_array(target) -> np.ndarray:
 class Engine:
     def __init__(self, bundle: Bundle, threads: int = 2, vision_backend: str = "onnxruntime",
                  prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK, spin: str = DEFAULT_SPIN):
-        self.bundle = bundle
-        self.phases = Phases(bundle, threads=threads, vision=vision_backend, prefill_chunk=prefill_chunk, spin=spin)
+        self.bundle, self.head = bundle, bundle.head
         self.tokenizer = bundle.tokenizer()
         self.special = SpecialIds.from_tokenizer(self.tokenizer)
         self.image_spec = ImageSpec.from_bundle(bundle.image)
-        self.layout, self.codebook, self.template = bundle.layout, bundle.codebook, bundle.template
         self.schedule = bundle.schedule
+        if self.head == MLP:  # SimLingo: no action tokens, no codebook; its own prompt
+            self.phases = MlpPhases(bundle, threads=threads, vision=vision_backend, spin=spin)
+            self.layout = self.codebook = None
+            self.template = SimLingoTemplate.from_dict(bundle.manifest["prompt"]["template"])
+            self.max_answer = int(bundle.manifest["prompt"]["max_answer"])
+            return
+        self.phases = Phases(bundle, threads=threads, vision=vision_backend, prefill_chunk=prefill_chunk, spin=spin)
+        self.layout, self.codebook, self.template = bundle.layout, bundle.codebook, bundle.template
 
     @classmethod
     def load(cls, bundle_dir: str | Path, threads: int = 2, verify: bool = True,
@@ -151,6 +160,11 @@ class Engine:
         color: str = "bgr",
     ) -> Plan:
         """One frame -> one Plan. Raises InputError / PromptError on bad input, never a deep traceback."""
+        if self.head == MLP:
+            if plan == "ar":  # "c2f", every caller's default, names the fast plan, which for this head is the heads
+                raise InputError("plan 'ar' decodes action tokens; SimLingo's bundle plans with its MLP heads only")
+            return self._plan_mlp(image, speed=speed, target=target, command=command, instruction=instruction, cot=cot,
+                                  color=color)
         if plan not in PLANS:
             raise InputError(f"plan must be one of {PLANS}, got {plan!r}")
         timer = Timer()
@@ -165,12 +179,43 @@ class Engine:
             tokens = self.phases.plan_ar(pixels, prompt.ids, prompt.image_positions, timer)
         return self._finish(tokens, timer, speed, plan, cot)
 
+    def _plan_mlp(self, image, *, speed, target, command, instruction, cot: bool, color: str) -> Plan:
+        """SimLingo's plan: prompt, greedy answer (a commentary with cot), then the driving queries."""
+        timer = Timer()
+        with timer("preprocess"):
+            pixels = self._pixels(image, color)
+        with timer("prompt"):
+            prompt = self._mlp_prompt(speed, target, command, instruction, cot)
+        answer, path, speed_wps = self.phases.plan(pixels, prompt, self.special.im_end, self.max_answer, timer)
+        with timer("decode_tokens"):
+            path, speed_wps = path.astype(np.float64), speed_wps.astype(np.float64)
+            why = plausibility(path, speed_wps, self.schedule)
+            ctl = controls(path, speed_wps, speed, self.schedule)
+        words = [t for t in answer if t != self.special.im_end]
+        return Plan(path=path, speed=speed_wps, tokens=np.zeros(0, np.int64), endpoints=np.zeros(0, np.int64),
+                    commentary=self.tokenizer.decode(words) if cot else None,
+                    commentary_tokens=np.asarray(words if cot else [], np.int64), timings_ms=timer.with_total(),
+                    valid=why is None, reason=why or "ok", controls=ctl, plan="mlp",
+                    extra={"backends": self.phases.backends, "answer": self.tokenizer.decode(words)})
+
+    def _mlp_prompt(self, speed, target, command, instruction, cot: bool):
+        if command is not None or instruction:
+            raise PromptError("SimLingo's bundle plans from its two route targets: give target points, not a command "
+                              "or an instruction (its checkpoint reads no instruction in this prompt)")
+        if target is None:
+            raise PromptError("SimLingo's bundle needs its two route targets: give --target \"X1,Y1;X2,Y2\" in metres")
+        return build_simlingo_prompt(self.tokenizer, self.template, n_image_tokens=self.n_image_tokens, speed=speed,
+                                     target=target, cot=cot)
+
     def check_inputs(self, *, speed: float, target: np.ndarray | tuple | None = None, command: str | None = None,
                      instruction: str | None = None) -> None:
         """Raise PromptError if plan() would refuse these inputs on every frame: the prompt they make does not
         build (speed out of range, not exactly one navigation input, a target off the action grid, text with
         the tokenizer's special tokens). The same code path as plan(), without an image; the zenoh service
         checks each input update with it before taking it (docs/bridge.md)."""
+        if self.head == MLP:
+            self._mlp_prompt(speed, target, command, instruction, cot=False)
+            return
         build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens, speed=speed,
                      target=None if target is None else _points_array(target), command=command,
                      instruction=instruction, template=self.template)
@@ -191,6 +236,9 @@ class Engine:
 
         path (n_path, 2) and speed_waypoints (n_speed, 2) in metres, ego frame, as Plan.path / Plan.speed.
         """
+        if self.head == MLP:
+            raise InputError("explain: SimLingo's MLP heads cannot read a trajectory back; captioning needs an "
+                             "action-token (LinkVLA) bundle")
         path, speed_wps = (np.asarray(a, np.float64) for a in (path, speed_waypoints))
         n_path, n_speed = self.schedule.n_path, self.schedule.n_speed
         if path.shape != (n_path, 2) or speed_wps.shape != (n_speed, 2):
@@ -207,15 +255,19 @@ class Engine:
     def _inputs(self, timer: Timer, image: np.ndarray, color: str, *, speed: float, target, **prompt_kw):
         """The timed preprocess and prompt phases: frame -> (tiles, Prompt); prompt_kw go to build_prompt."""
         with timer("preprocess"):
-            pixels = preprocess(image, self.image_spec, color=color)
-            if pixels.shape[0] != self.image_spec.tiles:
-                raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
-                                 f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
+            pixels = self._pixels(image, color)
         with timer("prompt"):
             prompt = build_prompt(self.tokenizer, self.layout, self.codebook, n_image_tokens=self.n_image_tokens,
                                   speed=speed, target=None if target is None else _points_array(target),
                                   template=self.template, **prompt_kw)
         return pixels, prompt
+
+    def _pixels(self, image: np.ndarray, color: str) -> np.ndarray:
+        pixels = preprocess(image, self.image_spec, color=color)
+        if pixels.shape[0] != self.image_spec.tiles:
+            raise InputError(f"this frame gives {pixels.shape[0]} tiles, the bundle was exported for "
+                             f"{self.image_spec.tiles}; use a wider frame or re-export with --tiles {pixels.shape[0]}")
+        return pixels
 
     def _finish(self, tokens: PlanTokens, timer: Timer, speed: float, plan: str, cot: bool) -> Plan:
         with timer("decode_tokens"):

@@ -48,6 +48,8 @@ def test_plans(capsys, tmp_path):
     r = bench(capsys, tmp_path, "plans", "--runs", "2")["results"]
     assert r["c2f_vs_ar"]["c2f_action_ms"] > 0 and set(r["runtime_vs_torch_eager"]) == {
         "encode_image", "prefill_incl_vision", "c2f_plan"}
+    mlp = r["mlp_heads"]  # SimLingo's heads on the tiny backbone: "Waypoints:" and <|im_end|>, then the queries
+    assert mlp["answer_tokens"] >= 2 and 0 < mlp["action_ms"] < mlp["total_ms"]
 
 
 def test_prefill_in_chunks_keeps_the_golden_logits(capsys, tmp_path):
