@@ -3,6 +3,11 @@ or one arc of constant curvature, and nothing on it unless a test puts it there)
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from linkvla.sim.route import build
@@ -47,6 +52,26 @@ def bundles(tmp_path_factory, graph_cache):
         check_golden_into_manifest(path)
         out[recipe] = path
     return out
+
+
+@pytest.fixture(scope="session")
+def simlingo(tmp_path_factory):
+    """A tiny checkpoint in SimLingo's published layout (tests/export/simlingo_layout.py, which imports nothing of
+    linkvla) and its float32 and int8 bundles, exported once per session: .checkpoint, .base, .tree (the module
+    tree the checkpoint was saved from, for oracles), .bundles."""
+    from linkvla.apps.export import main as export_main
+
+    if "simlingo_layout" not in sys.modules:  # tests/export is not on sys.path for the other folders' tests
+        spec = importlib.util.spec_from_file_location("simlingo_layout", Path(__file__).parent / "export" / "simlingo_layout.py")
+        sys.modules["simlingo_layout"] = module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    root = tmp_path_factory.mktemp("simlingo")
+    ckpt, base, tree = sys.modules["simlingo_layout"].write_layout(root)
+    bundles = {}
+    for recipe in ("float32", "int8"):
+        bundles[recipe] = root / f"bundle-{recipe}"
+        assert export_main([str(ckpt), "--base", str(base), "--quantize", recipe, "-o", str(bundles[recipe])]) == 0
+    return SimpleNamespace(checkpoint=ckpt, base=base, tree=tree, bundles=bundles)
 
 
 @pytest.fixture()

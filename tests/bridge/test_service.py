@@ -383,3 +383,21 @@ def test_in_client_mode_the_service_comes_back_by_itself_when_its_router_restart
         service.stop()
         for s in (client, service_session, router):
             s.close()
+
+
+def test_simlingos_bundle_plans_through_the_service_unchanged(simlingo, loopback):
+    """An MLP-head bundle (SimLingo's checkpoint, tests/conftest.py) on the same service: its plan on every key."""
+    engine = Engine.load(simlingo.bundles["int8"])
+    targets = ((10.0, 0.5), (20.0, 1.0))  # SimLingo's two route targets
+    h = Harness(engine, loopback, initial=InitialState(speed=4.0, target=targets))
+    try:
+        h.camera.put(JPEG, attachment=pl.ATTACHMENT.pack(5, 1_000))
+        (plan,) = h.wait(1)
+        assert until(lambda: h.bins and h.ros)
+    finally:
+        h.close()
+    want = engine.plan(pl.decode_frame(JPEG).image, speed=4.0, target=targets)
+    assert plan["plan"] == "mlp" and plan["seq"] == 5 and plan["tokens"] == []
+    # the record, and the binary plan made from it, round to millimetres
+    np.testing.assert_allclose(plan["path"], want.path, atol=6e-4)
+    np.testing.assert_allclose(pl.decode_plan_binary(h.bins[0])["speed_waypoints"], want.speed, atol=6e-4)

@@ -22,26 +22,20 @@ from linkvla.runtime.bundle import Bundle  # noqa: E402
 from linkvla.runtime.preprocess import ImageSpec, preprocess  # noqa: E402
 from linkvla.sim.render import render  # noqa: E402
 from linkvla.sim.seeds import demo_scenes  # noqa: E402
-from simlingo_layout import Sizes, write_layout  # noqa: E402
+from simlingo_layout import Sizes  # noqa: E402
 
 MAX_ANSWER = 24  # enough answer steps to show a cached decode keeps to SimLingo's uncached one
 
 
 @pytest.fixture(scope="module")
-def layout(tmp_path_factory):
-    root = tmp_path_factory.mktemp("simlingo")
-    ckpt, base, tree = write_layout(root)
-    return root, ckpt, base, tree
+def layout(simlingo):
+    """(checkpoint dir, base dir, module tree) of the session's SimLingo-layout checkpoint (tests/conftest.py)."""
+    return simlingo.checkpoint, simlingo.base, simlingo.tree
 
 
 @pytest.fixture(scope="module")
-def bundles(layout):
-    root, ckpt, base, _ = layout
-    out = {}
-    for recipe in ("float32", "int8"):
-        out[recipe] = root / f"bundle-{recipe}"
-        assert export_main([str(ckpt), "--base", str(base), "--quantize", recipe, "-o", str(out[recipe])]) == 0
-    return out
+def bundles(simlingo):
+    return simlingo.bundles
 
 
 # ---- the oracle ---------------------------------------------------------------------------------------------
@@ -119,7 +113,7 @@ class Oracle:
 
 @pytest.fixture(scope="module")
 def oracle(layout, bundles):
-    _, _, base, tree = layout
+    _, base, tree = layout
     vocab = json.loads((base / "config.json").read_text())["llm_config"]["vocab_size"]
     return Oracle(tree, vocab)
 
@@ -147,7 +141,7 @@ def test_prompt_is_simlingos_template(bundles):
 
 
 def test_lora_is_merged_with_the_checkpoints_own_scale(layout):
-    _, ckpt, base, tree = layout
+    ckpt, base, tree = layout
     imported = import_simlingo(ckpt, base)
     import copy
 
@@ -161,7 +155,7 @@ def test_lora_is_merged_with_the_checkpoints_own_scale(layout):
 
 def test_cached_answer_and_waypoints_are_simlingos_uncached_inference(layout, oracle):
     """The reference plan keeps a KV cache; SimLingo re-runs the whole sequence for each token. Same tokens."""
-    _, ckpt, base, _ = layout
+    ckpt, base, _ = layout
     imported = import_simlingo(ckpt, base)
     tok = imported.tokenizer
     eos = tok.token_to_id("<|im_end|>")
@@ -221,7 +215,7 @@ def _export(args, capsys):
 
 
 def test_a_missing_or_wrong_base_is_named(layout, tmp_path, capsys):
-    root, ckpt, base, _ = layout
+    ckpt, base, _ = layout
     code, err = _export([str(ckpt), "-o", str(tmp_path / "b")], capsys)
     assert code == 2 and "--base INTERNVL2_DIR" in err
     wrong = tmp_path / "wrong-base"
@@ -235,7 +229,7 @@ def test_a_missing_or_wrong_base_is_named(layout, tmp_path, capsys):
 
 
 def test_a_truncated_checkpoint_is_named(layout, tmp_path, capsys):
-    root, ckpt, base, _ = layout
+    ckpt, base, _ = layout
     copy = tmp_path / "simlingo"
     (copy / ".hydra").mkdir(parents=True)
     (copy / ".hydra" / "config.yaml").write_bytes((ckpt / ".hydra" / "config.yaml").read_bytes())
@@ -249,7 +243,7 @@ def test_a_truncated_checkpoint_is_named(layout, tmp_path, capsys):
 
 @pytest.mark.parametrize("change", ["missing", "extra"])
 def test_a_missing_or_extra_key_is_named(layout, tmp_path, capsys, change):
-    root, ckpt, base, _ = layout
+    ckpt, base, _ = layout
     pt = next(ckpt.glob("checkpoints/*/pytorch_model.pt"))
     state = torch.load(pt)
     if change == "missing":
@@ -266,3 +260,23 @@ def test_a_missing_or_extra_key_is_named(layout, tmp_path, capsys, change):
     torch.save(state, out)
     code, err = _export([str(copy), "--base", str(base), "-o", str(tmp_path / "b")], capsys)
     assert code == 2 and change.replace("extra", "unexpected") in err and key in err
+
+
+def test_the_engine_refuses_what_simlingos_prompt_cannot_say(bundles):
+    from linkvla.core.prompt import PromptError
+    from linkvla.runtime.preprocess import InputError
+
+    engine = Engine.load(bundles["int8"])
+    scene, frame, _ = next(_frames(engine))
+    for kw, message in ((dict(target=scene.targets, instruction="go faster"), "not a command or an instruction"),
+                        (dict(target=[[10.0, 0.0]]), r"two route targets as finite \(2, 2\)"),
+                        (dict(target=None, command="turn left"), "not a command"),
+                        (dict(target=None), "needs its two route targets")):
+        with pytest.raises(PromptError, match=message):
+            engine.plan(frame, speed=scene.speed, **kw)
+        with pytest.raises(PromptError, match=message):
+            engine.check_inputs(speed=scene.speed, **kw)
+    with pytest.raises(InputError, match="plan 'ar' decodes action tokens"):
+        engine.plan(frame, speed=scene.speed, target=scene.targets, plan="ar")
+    with pytest.raises(InputError, match="cannot read a trajectory back"):
+        engine.explain(frame, speed=scene.speed, target=scene.targets, path=np.zeros((20, 2)), speed_waypoints=np.zeros((10, 2)))
