@@ -84,23 +84,29 @@ def _looked_for() -> str:
             f"{', '.join(TOOLKIT_FILES)}")
 
 
-def checkpoint_tokenizer(ckpt: CheckpointDir, cfg: LinkVLAConfig) -> Tokenizer:
-    """The checkpoint's tokenizer (its tokenizer.json, else built from Qwen2's slow-tokenizer files),
-    checked against the model: the prompt's special tokens present, every id inside the text vocabulary."""
-    if ckpt.tokenizer == "tokenizer.json":
+def read_tokenizer(directory: Path) -> Tokenizer:
+    """A checkpoint directory's tokenizer: its tokenizer.json, else built from Qwen2's slow-tokenizer files; checked
+    for the prompt's special tokens. CheckpointError names the file that cannot be read."""
+    if (directory / "tokenizer.json").is_file():
         try:
-            tok = Tokenizer.from_file(str(ckpt.path / "tokenizer.json"))
+            tok = Tokenizer.from_file(str(directory / "tokenizer.json"))
         except Exception as e:  # noqa: BLE001 - `tokenizers` raises plain Exception for a file it cannot parse
-            raise CheckpointError(f"{ckpt.path / 'tokenizer.json'} is not a `tokenizers` file: {e}") from None
+            raise CheckpointError(f"{directory / 'tokenizer.json'} is not a `tokenizers` file: {e}") from None
     else:
         try:
-            tok = tokenizer_from_slow_files(ckpt.path)
+            tok = tokenizer_from_slow_files(directory)
         except (TokenizerFilesError, json.JSONDecodeError, KeyError) as e:
-            raise CheckpointError(f"{ckpt.path}: its tokenizer files cannot be read: {e}") from None
+            raise CheckpointError(f"{directory}: its tokenizer files cannot be read: {e}") from None
     try:
         SpecialIds.from_tokenizer(tok)
     except PromptError as e:
-        raise CheckpointError(f"{ckpt.path}: {e}") from None
+        raise CheckpointError(f"{directory}: {e}") from None
+    return tok
+
+
+def checkpoint_tokenizer(ckpt: CheckpointDir, cfg: LinkVLAConfig) -> Tokenizer:
+    """The checkpoint's tokenizer (read_tokenizer), every id inside the model's text vocabulary."""
+    tok = read_tokenizer(ckpt.path)
     size, text = tok.get_vocab_size(with_added_tokens=True), cfg.language.text_vocab
     if size > text:
         raise CheckpointError(f"{ckpt.path}: the tokenizer ({ckpt.tokenizer}) has {size} tokens but config.json's "

@@ -21,14 +21,12 @@ from pathlib import Path
 
 import torch
 import yaml
-from linkvla.core.prompt import PromptError, SpecialIds
 from linkvla.core.simlingo_prompt import SIMLINGO_ADDED
 from tokenizers import AddedToken, Tokenizer
 
-from .checkpoint import CheckpointError, Tensors
+from .checkpoint import CheckpointError, Tensors, read_tokenizer
 from .config import LinkVLAConfig
 from .keymap import internvl_key_map
-from .qwen2_tokenizer import TokenizerFilesError, tokenizer_from_slow_files
 from .simlingo import DrivingHeadConfig, SimLingo, SimLingoConfig
 
 HYDRA_CONFIG = ".hydra/config.yaml"
@@ -125,20 +123,10 @@ def base_files(base: Path | None) -> tuple[dict, Tokenizer]:
     config_file = base / "config.json"
     if not config_file.is_file():
         raise SimLingoError(f"--base {base}: no config.json; give the published InternVL2-1B directory")
-    if (base / "tokenizer.json").is_file():
-        try:
-            tok = Tokenizer.from_file(str(base / "tokenizer.json"))
-        except Exception as e:  # noqa: BLE001 - `tokenizers` raises plain Exception for a file it cannot parse
-            raise SimLingoError(f"{base / 'tokenizer.json'} is not a `tokenizers` file: {e}") from None
-    else:
-        try:
-            tok = tokenizer_from_slow_files(base)
-        except (TokenizerFilesError, json.JSONDecodeError, KeyError) as e:
-            raise SimLingoError(f"--base {base}: no tokenizer.json, and its slow-tokenizer files cannot be read: {e}") from None
     try:
-        SpecialIds.from_tokenizer(tok)
-    except PromptError as e:
-        raise SimLingoError(f"--base {base}: {e}") from None
+        tok = read_tokenizer(base)
+    except CheckpointError as e:
+        raise SimLingoError(f"--base: {e}") from None
     tok.add_special_tokens([AddedToken(t, special=True, normalized=False) for t in SIMLINGO_ADDED])
     return json.loads(config_file.read_text()), tok
 

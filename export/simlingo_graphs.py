@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .graphs import VisionGraph  # LinkVLA's: it reads only model.vision, the same ImageEmbedder
 from .qwen2_decoder import causal_mask
 from .simlingo import SimLingo
 
@@ -46,15 +47,6 @@ class DrivingGraph(nn.Module):
         q = m.driving.queries()  # (1, Q, A)
         hidden, _ = m.decoder(q, position_ids, causal_mask(q.shape[1], past[0].shape[2], q.device), _cache(m, past))
         return m.driving(hidden)  # (1, R, 2), (1, W, 2)
-
-
-class VisionGraph(nn.Module):
-    def __init__(self, model: SimLingo):
-        super().__init__()
-        self.model = model
-
-    def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
-        return self.model.vision(pixel_values)  # (tiles, 3, S, S) -> (tiles * tokens_per_tile, A)
 
 
 MLP_GRAPH_MODULES = {"vision": VisionGraph, "language": LanguageGraph, "driving": DrivingGraph}

@@ -18,7 +18,7 @@ from linkvla.core.simlingo_prompt import SimLingoPrompt
 
 from .bundle import Bundle, BundleError
 from .openvino_vision import BACKENDS, OpenVinoVision
-from .phases import DEFAULT_SPIN, Cache, Timer, session_options
+from .phases import DEFAULT_SPIN, Cache, Timer, run_bound, session_options
 
 BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
          C.LANGUAGE: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.TARGET_POINTS, C.TARGET_POSITIONS,
@@ -62,18 +62,7 @@ class MlpPhases:
         return [ort.OrtValue.ortvalue_from_numpy(empty) for _ in self.past_names]
 
     def _run(self, graph: str, feeds: dict[str, np.ndarray], past: Cache) -> tuple[dict[str, np.ndarray], Cache]:
-        session = self.sessions[graph]
-        io = session.io_binding()
-        for name, value in feeds.items():
-            io.bind_cpu_input(name, value)
-        for name, value in zip(self.past_names, past, strict=True):
-            io.bind_ortvalue_input(name, value)
-        for name in self.outputs[graph]:
-            io.bind_output(name, "cpu")
-        session.run_with_iobinding(io)
-        values = dict(zip(self.outputs[graph], io.get_outputs(), strict=True))
-        present = [values[n] for n in self.outputs[graph] if n.startswith(C.PRESENT + "_")]
-        return {n: v.numpy() for n, v in values.items() if not C.is_cache(n)}, present
+        return run_bound(self.sessions[graph], feeds, self.past_names, past, self.outputs[graph])
 
     # ---- phases ------------------------------------------------------------------------------------
     def encode_image(self, pixels: np.ndarray) -> np.ndarray:

@@ -49,6 +49,23 @@ def decoder_feeds(ids, positions, *, block: bool, action_rows, text_rows, width:
     }
 
 
+def run_bound(session: ort.InferenceSession, feeds: dict[str, np.ndarray], past_names: list[str], past: Cache,
+              outputs: list[str], run_options: ort.RunOptions | None = None) -> tuple[dict[str, np.ndarray], Cache]:
+    """Bind numpy feeds and the cache OrtValues by name, run -> (non-cache outputs by name as numpy, present cache,
+    left in OrtValues for the next call to bind)."""
+    io = session.io_binding()
+    for name, value in feeds.items():
+        io.bind_cpu_input(name, value)
+    for name, value in zip(past_names, past, strict=True):
+        io.bind_ortvalue_input(name, value)
+    for name in outputs:
+        io.bind_output(name, "cpu")
+    session.run_with_iobinding(io, run_options)
+    values = dict(zip(outputs, io.get_outputs(), strict=True))
+    present = [values[name] for name in outputs if name.startswith(C.PRESENT + "_")]
+    return {name: v.numpy() for name, v in values.items() if not C.is_cache(name)}, present
+
+
 # How a session's pool waits for work (session_options): (session.intra_op.allow_spinning,
 # session.force_spinning_stop); `linkvla-bench pools` times each
 SPIN = {"during-run": ("1", "1"), "never": ("0", "0")}
@@ -207,18 +224,8 @@ class Phases:
              release: bool = False) -> tuple[dict[str, np.ndarray], Cache]:
         """Bind numpy feeds and the cache by name, run -> (non-cache outputs by name as numpy, present cache);
         release: give the run's activations back afterwards (once-a-frame runs)."""
-        session = self.sessions[graph]
-        io = session.io_binding()
-        for name, value in feeds.items():
-            io.bind_cpu_input(name, value)
-        for name, value in zip(self.past_names, past, strict=True):
-            io.bind_ortvalue_input(name, value)
-        for name in self.outputs[graph]:
-            io.bind_output(name, "cpu")
-        session.run_with_iobinding(io, self._release if release else None)
-        values = dict(zip(self.outputs[graph], io.get_outputs(), strict=True))
-        present = [values[name] for name in self.outputs[graph] if name.startswith(C.PRESENT + "_")]
-        return {name: v.numpy() for name, v in values.items() if not C.is_cache(name)}, present
+        return run_bound(self.sessions[graph], feeds, self.past_names, past, self.outputs[graph],
+                         self._release if release else None)
 
     def _decoder(self, ids: np.ndarray, positions: np.ndarray, past: Cache, *, block: bool, action_rows, text_rows,
                  image_embeds: np.ndarray | None = None, image_positions: np.ndarray | None = None, release: bool = False):
