@@ -26,6 +26,9 @@ What each phase's graph computes:
                    K' (the goal tokens) and 1 row of V_t + K' (the unified logits)
     refine         the same with n = 30 on the prompt's cache, and the action head on all 30 rows
     decode_step    n = 1 on the prompt's cache, both heads on the one row (commentary, AR, --explain)
+An MLP-head (SimLingo) bundle has no action rows: its prefill is one call with the text head on the last row,
+    answer         each of its A tokens a decode step of n = 1 on the cache so far, the text head on the row
+    drive          n = 30 queries on the cache of prompt and answer; the route and speed MLPs are a few MFLOPs
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from linkvla.core.bundle_format import INT4_BLOCK
+from linkvla.core.contract import MLP
 from linkvla.core.schedule import N_PATH, N_SPEED
 from linkvla.core.vocab import N_GOAL_TOKENS
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, chunk_bounds
@@ -105,8 +109,10 @@ def weight_bytes(recipe: str) -> tuple[float, float, float]:
     raise ValueError(f"no weight size for recipe {recipe!r}; recipes are float32, int8, int4")
 
 
-def phase_work(manifest: dict, prompt_tokens: int, prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK) -> dict[str, Work]:
-    """phase -> its Work, for a frame of the manifest's tiles and a prompt of `prompt_tokens` (module docstring)."""
+def phase_work(manifest: dict, prompt_tokens: int, prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK,
+               answer_tokens: int = 0) -> dict[str, Work]:
+    """phase -> its Work, for a frame of the manifest's tiles and a prompt of `prompt_tokens` (module docstring);
+    answer_tokens: an MLP-head bundle's answer, as long as the frame's was."""
     m = manifest["model"]
     v, lang = m["vision"], m["language"]
     b_vis, b_layer, b_head = weight_bytes(manifest["quantization"]["recipe"])
@@ -122,12 +128,21 @@ def phase_work(manifest: dict, prompt_tokens: int, prefill_chunk: int | None = D
     tile = Work(vision_linear, v["layers"] * 4 * t * t * d, vision_weights * b_vis)
 
     w_l = layers * (2 * a * a + 2 * a * kv + 3 * a * i)  # the decoder layers' weights
-    k_rows = manifest["layout"]["n_action"] + N_GOAL_TOKENS  # head_action's rows
-    v_text = manifest["layout"]["text_vocab"]
 
     def chunk(n: int, past: int) -> Work:
         return Work(2 * n * w_l, layers * 4 * n * (past + n) * a,
                     w_l * b_layer + 2 * layers * kv * (past + n) * CACHE_BYTES)
+
+    vision = Work(tiles * tile.linear_flops, tiles * tile.attn_flops, tiles * tile.bytes)
+    if manifest.get("head") == MLP:
+        text = Work(2 * a * lang["text_vocab"], 0.0, a * lang["text_vocab"] * b_head)  # the text head on one row
+        answer = Work(0.0, 0.0, 0.0)
+        for k in range(answer_tokens):
+            answer = answer + chunk(1, prompt_tokens + k) + text
+        return {"encode_image": vision, "prefill": chunk(prompt_tokens, 0) + text, "answer": answer,
+                "drive": chunk(N_REFINE, prompt_tokens + answer_tokens)}
+    k_rows = manifest["layout"]["n_action"] + N_GOAL_TOKENS  # head_action's rows
+    v_text = manifest["layout"]["text_vocab"]
 
     def head(action_rows: int, text_rows: int) -> Work:
         text = text_rows > 0
@@ -139,7 +154,7 @@ def phase_work(manifest: dict, prompt_tokens: int, prefill_chunk: int | None = D
     prefill = head(2, 1)
     for start, end in zip(edges[:-1], edges[1:], strict=True):
         prefill = prefill + chunk(end - start, start)
-    return {"encode_image": Work(tiles * tile.linear_flops, tiles * tile.attn_flops, tiles * tile.bytes),
+    return {"encode_image": vision,
             "prefill": prefill,
             "refine": chunk(N_REFINE, prompt_tokens) + head(N_REFINE, 0),
             "decode_step": chunk(1, prompt_tokens) + head(1, 1)}
@@ -154,12 +169,11 @@ def floor_ms(work: Work, roof: Roofline, quantized: bool, engine: str = "onnxrun
 
 
 def floors(work: dict[str, Work], roof: Roofline, quantized: bool, vision_engine: str = "onnxruntime") -> dict[str, float]:
-    """phase -> floor ms for the phases a C2F frame profiles, from phase_work's counts: encode_image, prefill,
-    refine; action is the refinement's (interpolation and token decoding are numpy, far below it); total is their
-    sum. quantized: the bundle's recipe is not float32; vision_engine: what runs the vision graph (the decoder
-    graphs always run on onnxruntime)."""
-    out = {k: floor_ms(work[k], roof, quantized, vision_engine if k == "encode_image" else "onnxruntime")
-           for k in ("encode_image", "prefill", "refine", "decode_step")}
-    out["action"] = out["refine"]
+    """phase -> floor ms for the phases a frame profiles, from phase_work's counts: encode_image, prefill, and
+    refine (C2F) or answer and drive (MLP heads); action is the refinement's, or the answer's and the drive's
+    (interpolation and token decoding are numpy, far below them); total is their sum. quantized: the bundle's
+    recipe is not float32; vision_engine: what runs the vision graph (the decoder graphs always run on onnxruntime)."""
+    out = {k: floor_ms(w, roof, quantized, vision_engine if k == "encode_image" else "onnxruntime") for k, w in work.items()}
+    out["action"] = out["refine"] if "refine" in out else out["answer"] + out["drive"]
     out["total"] = out["encode_image"] + out["prefill"] + out["action"]
     return out

@@ -10,8 +10,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from linkvla.core.contract import MLP
 from linkvla.core.prompt import build_prompt
-from linkvla.runtime.engine import Engine
+from linkvla.core.simlingo_prompt import build_simlingo_prompt
+from linkvla.runtime.engine import MLP_PLAN, PLANS, Engine
 
 from .floors import Roofline, bracket, floors, phase_work
 from .profile_spec import PHASES, Profile, ProfileError
@@ -19,6 +21,8 @@ from .report import Table, cpu
 
 # What every profiled frame asks for; the throughput estimate counts the tokens of this same prompt.
 FRAME_INPUTS = {"speed": 6.0, "target": (30.0, -2.0), "instruction": "go faster"}
+# An MLP-head (SimLingo) bundle's prompt takes its two route targets and no instruction: halfway, then the target.
+MLP_FRAME_INPUTS = {"speed": 6.0, "target": ((15.0, -1.0), (30.0, -2.0))}
 
 
 def restrict_cores(n: int) -> list[int]:
@@ -42,8 +46,15 @@ def peak_rss_mb() -> float:
     return rss / 2**20 if sys.platform == "darwin" else rss / 1024
 
 
+def frame_inputs(engine: Engine) -> dict:
+    return MLP_FRAME_INPUTS if engine.head == MLP else FRAME_INPUTS
+
+
 def plan_prompt_ids(engine: Engine) -> np.ndarray:
     """The prompt the profile plans with, for counting its tokens."""
+    if engine.head == MLP:
+        return build_simlingo_prompt(engine.tokenizer, engine.template, n_image_tokens=engine.n_image_tokens,
+                                     **MLP_FRAME_INPUTS).ids
     return build_prompt(engine.tokenizer, engine.layout, engine.codebook, n_image_tokens=engine.n_image_tokens,
                         speed=FRAME_INPUTS["speed"], target=np.array([FRAME_INPUTS["target"]]),
                         instruction=FRAME_INPUTS["instruction"], template=engine.template).ids
@@ -61,14 +72,21 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
                          prefill_chunk=profile.prefill_chunk, spin=profile.spin)
     if engine.image_spec.tiles != profile.tiles_per_frame:
         raise ProfileError(f"{profile.name}: wants {profile.tiles_per_frame} tiles, the bundle has {engine.image_spec.tiles}")
+    if (engine.head == MLP) != (profile.plan == MLP_PLAN):
+        raise ProfileError(f"{profile.name}: deployment.plan {profile.plan!r} does not fit the bundle's {engine.head} head; "
+                           f"an MLP-head bundle's plan is {MLP_PLAN!r}, an action-token bundle's one of {PLANS}")
     samples: dict[str, list[float]] = {}
+    answers = []
     for i in range(warmup + frames):
-        plan = engine.plan(frame, **FRAME_INPUTS, plan=profile.plan, cot=profile.commentary)
+        plan = engine.plan(frame, **frame_inputs(engine), plan=profile.plan, cot=profile.commentary)
         if i < warmup:
             continue
         t = dict(plan.timings_ms)
         if profile.plan == "c2f":
             t["action"] = t["interpolate"] + t["refine"] + t["decode_tokens"]
+        elif profile.plan == MLP_PLAN:
+            t["action"] = t["answer"] + t["drive"] + t["decode_tokens"]
+            answers.append(plan.extra["answer_tokens"])
         for k, v in t.items():
             samples.setdefault(k, []).append(v)
     stats = {k: {q: round(float(np.percentile(v, p)), 3) for q, p in (("p50", 50), ("p90", 90), ("p99", 99))}
@@ -76,7 +94,8 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     after = roofline() if isinstance(before, Roofline) else before
     manifest = engine.bundle.manifest
     prompt_tokens = len(plan_prompt_ids(engine))
-    work = phase_work(manifest, prompt_tokens, profile.prefill_chunk)
+    answer_tokens = int(np.median(answers)) if answers else 0
+    work = phase_work(manifest, prompt_tokens, profile.prefill_chunk, answer_tokens)
     throughput = {k: round((w.linear_flops + w.attn_flops) / (stats[k]["p50"] / 1e3) / 1e9, 2)
                   for k, w in work.items() if k in stats}
     if isinstance(after, Roofline):
@@ -93,7 +112,8 @@ def run(profile: Profile, bundle_dir: Path, frames: int, warmup: int, frame: np.
     return {"profile": profile.name, "bundle": str(bundle_dir), "model": manifest["model"]["name"],
             "quantization": manifest["quantization"]["recipe"], "plan": profile.plan, "cores": cores,
             "threads": profile.threads, "cpu": cpu(), "backends": engine.phases.backends,
-            "prefill_chunk": profile.prefill_chunk, "spin": profile.spin, "prompt_tokens": prompt_tokens, "frames": frames, "warmup": warmup,
+            "prefill_chunk": profile.prefill_chunk, "spin": profile.spin, "prompt_tokens": prompt_tokens,
+            **({"answer_tokens": answer_tokens} if answers else {}), "frames": frames, "warmup": warmup,
             "phases_ms": stats,
             "samples_ms": {k: [round(x, 3) for x in v] for k, v in samples.items()},
             "throughput_gops": throughput, **against, "peak_rss_mb": round(peak_mb, 1), "bundle_mb": round(bundle_mb, 1)}

@@ -25,15 +25,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from linkvla.core.bundle_format import RECIPES
-from linkvla.runtime.engine import PLANS
+from linkvla.runtime.engine import MLP_PLAN, PLANS
 from linkvla.runtime.openvino_vision import BACKENDS
 from linkvla.runtime.phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, SPIN, prefill_chunk_setting
 
+# answer and drive: an MLP-head (SimLingo) bundle's, runtime/mlp_phases.py
 PHASES = ("preprocess", "prompt", "encode_image", "prefill", "commentary", "prefill_goals", "interpolate", "refine",
-          "decode", "decode_tokens", "action", "total")
+          "decode", "answer", "drive", "decode_tokens", "action", "total")
 
 
-FLOOR_PHASES = ("encode_image", "prefill", "refine", "action", "total")  # the phases profiling/floors.py bounds
+FLOOR_PHASES = ("encode_image", "prefill", "refine", "answer", "drive", "action", "total")  # what profiling/floors.py bounds
 
 
 class ProfileError(ValueError):
@@ -96,8 +97,8 @@ class Profile:
             raise ProfileError(f"{self.name}: deployment.threads must be >= 1, got {self.threads}")
         if self.quantization not in RECIPES:
             raise ProfileError(f"{self.name}: deployment.quantization must be one of {RECIPES}, got {self.quantization!r}")
-        if self.plan not in PLANS:
-            raise ProfileError(f"{self.name}: deployment.plan must be one of {PLANS}, got {self.plan!r}")
+        if self.plan not in (*PLANS, MLP_PLAN):
+            raise ProfileError(f"{self.name}: deployment.plan must be one of {(*PLANS, MLP_PLAN)}, got {self.plan!r}")
         if self.vision_backend not in BACKENDS:
             raise ProfileError(f"{self.name}: deployment.vision_backend must be one of {BACKENDS}, got {self.vision_backend!r}")
         if self.prefill_chunk is not None:

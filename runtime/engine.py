@@ -24,7 +24,8 @@ from .mlp_phases import MlpPhases
 from .phases import DEFAULT_PREFILL_CHUNK, DEFAULT_SPIN, Phases, Timer
 from .preprocess import ImageSpec, InputError, preprocess
 
-PLANS = ("c2f", "ar")  # how an action-token bundle decodes; an MLP-head bundle's plan is "mlp"
+PLANS = ("c2f", "ar")  # how an action-token bundle decodes
+MLP_PLAN = "mlp"  # the one plan of an MLP-head bundle (SimLingo's); "c2f", every caller's default, means it too
 DEFAULT_TARGET = (20.0, 0.0)  # metres: where to head when neither a target nor a command is given (linkvla-run)
 # Plausibility of a plan (validity flag), relative to the schedule's spacing (1 m along the path, 0.25 s
 # between speed waypoints): anything far off those is not a trajectory a controller should follow.
@@ -161,8 +162,8 @@ class Engine:
     ) -> Plan:
         """One frame -> one Plan. Raises InputError / PromptError on bad input, never a deep traceback."""
         if self.head == MLP:
-            if plan == "ar":  # "c2f", every caller's default, names the fast plan, which for this head is the heads
-                raise InputError("plan 'ar' decodes action tokens; SimLingo's bundle plans with its MLP heads only")
+            if plan not in ("c2f", MLP_PLAN):
+                raise InputError(f"plan {plan!r} decodes action tokens; SimLingo's bundle plans with its MLP heads only")
             return self._plan_mlp(image, speed=speed, target=target, command=command, instruction=instruction, cot=cot,
                                   color=color)
         if plan not in PLANS:
@@ -195,8 +196,9 @@ class Engine:
         return Plan(path=path, speed=speed_wps, tokens=np.zeros(0, np.int64), endpoints=np.zeros(0, np.int64),
                     commentary=self.tokenizer.decode(words) if cot else None,
                     commentary_tokens=np.asarray(words if cot else [], np.int64), timings_ms=timer.with_total(),
-                    valid=why is None, reason=why or "ok", controls=ctl, plan="mlp",
-                    extra={"backends": self.phases.backends, "answer": self.tokenizer.decode(words)})
+                    valid=why is None, reason=why or "ok", controls=ctl, plan=MLP_PLAN,
+                    extra={"backends": self.phases.backends, "answer": self.tokenizer.decode(words),
+                           "answer_tokens": len(answer)})
 
     def _mlp_prompt(self, speed, target, command, instruction, cot: bool):
         if command is not None or instruction:

@@ -109,3 +109,24 @@ def test_two_probes_bracket_a_run_by_their_mean_and_their_largest_relative_diffe
     mean, spread = bracket(with_ov, Roofline(0.2, 0.4, 20.0, openvino_float_tops=0.1, openvino_int8_tops=0.15))
     assert mean.openvino_int8_tops == pytest.approx(0.125) and spread == pytest.approx(0.5)
     assert bracket(before, before) == (before, 0.0)
+
+
+def test_an_mlp_head_bundles_work_by_hand(simlingo):
+    # the SimLingo-layout fixture (tests/export/simlingo_layout.py), int8: a = 32, I = 64, 2 layers, 4 heads, 2 kv heads
+    # -> kv = 16; text head V = 300 rows. w_l = 2 * (2*32^2 + 2*32*16 + 3*32*64) = 18,432 weights
+    manifest = json.loads((simlingo.bundles["int8"] / "bundle.json").read_text())
+    w = phase_work(manifest, prompt_tokens=20, answer_tokens=3)
+    assert set(w) == {"encode_image", "prefill", "answer", "drive"}
+    # the prompt in one call, the text head on its last row
+    assert w["prefill"].linear_flops == 2 * 20 * 18_432 + 2 * 32 * 300
+    assert w["prefill"].attn_flops == 2 * 4 * 20 * 20 * 32
+    assert w["prefill"].bytes == 18_432 + 2 * 2 * 16 * 20 * 4 + 32 * 300
+    # three answer steps on 20, 21, 22 cached tokens, each the layers and the text head on one row
+    assert w["answer"].linear_flops == 3 * (2 * 18_432 + 2 * 32 * 300)
+    assert w["answer"].attn_flops == sum(2 * 4 * (20 + k + 1) * 32 for k in range(3))
+    assert w["answer"].bytes == sum(18_432 + 2 * 2 * 16 * (20 + k + 1) * 4 + 32 * 300 for k in range(3))
+    # the 30 queries after prompt and answer (23 cached)
+    assert w["drive"].linear_flops == 2 * 30 * 18_432 and w["drive"].attn_flops == 2 * 4 * 30 * 53 * 32
+    roof = Roofline(float32_tops=1.0, int8_tops=2.0, memory_gb_s=10.0)
+    out = floors(w, roof, quantized=True)
+    assert out["action"] == out["answer"] + out["drive"] and out["total"] == out["encode_image"] + out["prefill"] + out["action"]

@@ -174,3 +174,22 @@ def test_without_onnx_the_profile_reports_no_floors_and_says_why(monkeypatch, ca
     reason = profiler.measured_roofline(1)
     assert "needs the 'onnx' package" in reason and "--roofline REPORT" in reason
     assert "no floors" in capsys.readouterr().err
+
+
+def test_an_mlp_head_bundle_profiles_with_its_own_phases(simlingo, tmp_path):
+    """SimLingo's bundle (tests/conftest.py) through linkvla-profile: its answer and drive phases, each against its floor."""
+    toml = tmp_path / "simlingo.toml"
+    toml.write_text('name = "simlingo-tiny"\n\n[deployment]\nthreads = 2\nmodel = "default"\nquantization = "int8"\n'
+                    'tiles_per_frame = 2\nplan = "mlp"\ncommentary = false\n')
+    report = tmp_path / "simlingo.json"
+    out = subprocess.run([sys.executable, "-m", "linkvla.apps.profile", str(toml), "--bundle", str(simlingo.bundles["int8"]),
+                          "--frames", "5", "--report", str(report)], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads(report.read_text())
+    assert {"answer", "drive", "action"} <= set(r["phases_ms"]) and r["answer_tokens"] >= 1
+    assert set(r["floors_ms"]) == {"encode_image", "prefill", "answer", "drive", "action", "total"}
+    assert all(r["vs_floor"][k] >= 1 for k in r["floors_ms"])
+    toml.write_text(toml.read_text().replace('plan = "mlp"', 'plan = "c2f"'))
+    out = subprocess.run([sys.executable, "-m", "linkvla.apps.profile", str(toml), "--bundle", str(simlingo.bundles["int8"]),
+                          "--frames", "2"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode != 0 and "does not fit the bundle's mlp head" in out.stderr
