@@ -28,6 +28,7 @@ from pathlib import Path
 
 from linkvla.bench.closed_loop import Run, drive_parallel, drive_routes
 from linkvla.core.can_layout import POINT_SCALE_M
+from linkvla.core.contract import MLP
 from linkvla.profiling.profile_run import restrict_cores
 from linkvla.profiling.profile_spec import Profile, ProfileError
 from linkvla.profiling.report import cpu_name, header
@@ -146,6 +147,10 @@ def main(argv: list[str] | None = None) -> int:
                              verify=args.bundle is not None)
     except (UsageError, BundleError) as e:
         print(f"linkvla-drive: {e}", file=sys.stderr)
+        return 2
+    if engine.head == MLP:  # refused here rather than as a PromptError on every frame, which would drive nowhere
+        print(f"linkvla-drive: {run.bundle} has SimLingo's MLP heads, whose prompt takes no instruction; the routes "
+              "give the car instructions, so closed loop drives action-token (LinkVLA) bundles only", file=sys.stderr)
         return 2
     seeds = route_seeds(args.seed, args.routes)
     t0 = time.perf_counter()

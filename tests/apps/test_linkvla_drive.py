@@ -111,3 +111,9 @@ def test_can_send_errors_in_the_loop_bring_a_comfortable_stop_not_the_stale_plan
     assert fallback[window].all() and not fallback[t > fault.start + fault.seconds + 0.5].any()
     assert accel[window].min() >= -FALLBACK_BRAKE * BRAKE_DECEL - 0.01  # the fallback's 2.5 m/s^2, no harder
     assert trace.end == "finished"
+
+
+def test_simlingos_bundle_is_refused_before_any_route_is_driven(simlingo, capsys):
+    """Its prompt takes no instruction and the routes give them: refused at start, not a PromptError every frame."""
+    assert main([str(simlingo.bundles["int8"]), "--routes", "1", "--no-baselines"]) == 2
+    assert "SimLingo's MLP heads, whose prompt takes no instruction" in capsys.readouterr().err
