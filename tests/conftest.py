@@ -57,7 +57,7 @@ def bundles(tmp_path_factory, graph_cache):
 @pytest.fixture(scope="session")
 def simlingo(tmp_path_factory):
     """A tiny checkpoint in SimLingo's published layout (tests/export/simlingo_layout.py, which imports nothing of
-    linkvla) and its float32 and int8 bundles, exported once per session: .checkpoint, .base, .tree (the module
+    linkvla) and its float32, int8 and int4 bundles, exported once per session: .checkpoint, .base, .tree (the module
     tree the checkpoint was saved from, for oracles), .bundles."""
     from linkvla.apps.export import main as export_main
 
@@ -68,7 +68,7 @@ def simlingo(tmp_path_factory):
     root = tmp_path_factory.mktemp("simlingo")
     ckpt, base, tree = sys.modules["simlingo_layout"].write_layout(root)
     bundles = {}
-    for recipe in ("float32", "int8"):
+    for recipe in ("float32", "int8", "int4"):
         bundles[recipe] = root / f"bundle-{recipe}"
         assert export_main([str(ckpt), "--base", str(base), "--quantize", recipe, "-o", str(bundles[recipe])]) == 0
     return SimpleNamespace(checkpoint=ckpt, base=base, tree=tree, bundles=bundles)

@@ -386,18 +386,32 @@ def test_in_client_mode_the_service_comes_back_by_itself_when_its_router_restart
 
 
 def test_simlingos_bundle_plans_through_the_service_unchanged(simlingo, loopback):
-    """An MLP-head bundle (SimLingo's checkpoint, tests/conftest.py) on the same service: its plan on every key."""
+    """An MLP-head bundle (SimLingo's checkpoint, tests/conftest.py) on the same service: its plan on every key, CAN
+    included, decoded with the DBC."""
     engine = Engine.load(simlingo.bundles["int8"])
     targets = ((10.0, 0.5), (20.0, 1.0))  # SimLingo's two route targets
-    h = Harness(engine, loopback, initial=InitialState(speed=4.0, target=targets))
+    channel = f"svc-mlp-{os.getpid()}-{time.monotonic_ns()}"
+    tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    sender = CanSender(tx, heartbeat_s=0.05, deadline_s=1.0)
+    h = Harness(engine, loopback, sender=sender, initial=InitialState(speed=4.0, target=targets))
+    sender.start()
     try:
         h.camera.put(JPEG, attachment=pl.ATTACHMENT.pack(5, 1_000))
         (plan,) = h.wait(1)
-        assert until(lambda: h.bins and h.ros)
+        assert until(lambda: h.bins and h.ros and sender.last_id == 1)
     finally:
         h.close()
+    msgs = []
+    while (m := rx.recv(timeout=0.05)) is not None:
+        msgs.append(m)
+    tx.shutdown()
+    rx.shutdown()
     want = engine.plan(pl.decode_frame(JPEG).image, speed=4.0, target=targets)
     assert plan["plan"] == "mlp" and plan["seq"] == 5 and plan["tokens"] == []
     # the record, and the binary plan made from it, round to millimetres
     np.testing.assert_allclose(plan["path"], want.path, atol=6e-4)
     np.testing.assert_allclose(pl.decode_plan_binary(h.bins[0])["speed_waypoints"], want.speed, atol=6e-4)
+    checker = Checker()
+    trajs = [t for m in msgs for t in checker.feed(m)]
+    assert checker.errors == [] and len(trajs) == 1
+    np.testing.assert_allclose(trajs[0]["points"], plan["path"] + plan["speed_waypoints"], atol=0.005 + 1e-9)

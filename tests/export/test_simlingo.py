@@ -188,8 +188,10 @@ def test_bundles_check_and_plan_as_the_oracle(bundles, oracle):
         assert engine.tokenizer.decode([t for t in answer if t != eos]) == plan.extra["answer"]
         np.testing.assert_allclose(plan.path, route, atol=1e-3)
         np.testing.assert_allclose(plan.speed, speed, atol=1e-3)
-    quantized = json.loads((bundles["int8"] / "bundle.json").read_text())["quantization"]
-    assert quantized["golden_deviation_m"]["after_golden_answer"]["mean"] <= quantized["bounds"]["mean_m"]
+    for recipe in ("int8", "int4"):
+        quantized = json.loads((bundles[recipe] / "bundle.json").read_text())["quantization"]
+        assert quantized["golden_deviation_m"]["after_golden_answer"]["mean"] <= quantized["bounds"]["mean_m"]
+        assert quantized["graphs"]["language"]["quantized_ops"], recipe  # the decoder is quantized, not left float
 
 
 def test_linkvla_run_plans_with_no_torch_importable(bundles, tmp_path):
