@@ -124,7 +124,7 @@ class Engine:
         self.image_spec = ImageSpec.from_bundle(bundle.image)
         self.schedule = bundle.schedule
         if self.head == MLP:  # SimLingo: no action tokens, no codebook; its own prompt
-            self.phases = MlpPhases(bundle, threads=threads, vision=vision_backend, spin=spin)
+            self.phases = MlpPhases(bundle, threads=threads, vision=vision_backend, spin=spin, prefill_chunk=prefill_chunk)
             self.layout = self.codebook = None
             self.template = SimLingoTemplate.from_dict(bundle.manifest["prompt"]["template"])
             self.max_answer = int(bundle.manifest["prompt"]["max_answer"])

@@ -1,7 +1,7 @@
 """The MLP head's plan (SimLingo) over onnxruntime sessions, top to bottom (export/simlingo_plan.py is its twin).
 
     encode_image   tiles (N, 3, S, S)                                  -> image embeddings (N * tokens_per_tile, A)
-    prefill        prompt ids + image rows + target points             -> last logits (V,), cache
+    prefill        prompt ids + image rows + target points             -> last logits (V,), cache (in chunks, as LinkVLA's)
     answer         greedy text tokens up to the stop token (kept), each one decode step on the cache
     drive          the Q queries after prompt and answer | cache       -> path (R, 2), speed waypoints (W, 2)
 
@@ -18,7 +18,16 @@ from linkvla.core.simlingo_prompt import SimLingoPrompt
 
 from .bundle import Bundle, BundleError
 from .openvino_vision import BACKENDS, OpenVinoVision
-from .phases import DEFAULT_SPIN, Cache, Timer, run_bound, session_options
+from .phases import (
+    DEFAULT_PREFILL_CHUNK,
+    DEFAULT_SPIN,
+    MIN_PREFILL_CHUNK,
+    Cache,
+    Timer,
+    chunk_bounds,
+    run_bound,
+    session_options,
+)
 
 BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
          C.LANGUAGE: ([C.INPUT_IDS, C.IMAGE_EMBEDS, C.IMAGE_POSITIONS, C.TARGET_POINTS, C.TARGET_POSITIONS,
@@ -27,10 +36,15 @@ BINDS = {C.VISION: ([C.PIXEL_VALUES], [C.IMAGE_EMBEDS]),
 
 
 class MlpPhases:
-    def __init__(self, bundle: Bundle, threads: int = 2, vision: str = "onnxruntime", spin: str = DEFAULT_SPIN):
+    def __init__(self, bundle: Bundle, threads: int = 2, vision: str = "onnxruntime", spin: str = DEFAULT_SPIN,
+                 prefill_chunk: int | None = DEFAULT_PREFILL_CHUNK):
+        """prefill_chunk: the prompt as causal chunks of at most this many tokens (None: one call), as
+        runtime/phases.py prefills LinkVLA's."""
         if vision not in BACKENDS:
             raise ValueError(f"the vision backend must be one of {BACKENDS}, got {vision!r}")
-        self.bundle = bundle
+        if prefill_chunk is not None and prefill_chunk < MIN_PREFILL_CHUNK:
+            raise ValueError(f"prefill_chunk must be >= {MIN_PREFILL_CHUNK} tokens or None, got {prefill_chunk}")
+        self.bundle, self.prefill_chunk = bundle, prefill_chunk
         self._openvino = OpenVinoVision(bundle, threads) if vision == "openvino" else None
         self.backends = {"vision": vision if self._openvino is None else f"openvino {self._openvino.precision}",
                          "decoder": "onnxruntime"}
@@ -86,6 +100,18 @@ class MlpPhases:
         }, past)
         return out[C.LAST_LOGITS][0], present
 
+    def prefill(self, prompt: SimLingoPrompt, image_embeds: np.ndarray) -> tuple[np.ndarray, Cache]:
+        """The prompt from an empty cache -> last logits (V,), cache; with prefill_chunk, as consecutive causal
+        chunks (chunk_bounds), each with the image rows and target points that fall inside it."""
+        cache = self.empty_cache()
+        image_positions, target_positions = np.asarray(prompt.image_positions), np.asarray(prompt.target_positions)
+        edges = chunk_bounds(len(prompt.ids), self.prefill_chunk)
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            rows, targets = (image_positions >= lo) & (image_positions < hi), (target_positions >= lo) & (target_positions < hi)
+            logits, cache = self.language(prompt.ids[lo:hi], lo, cache, image_embeds[rows], image_positions[rows] - lo,
+                                          prompt.target_points[targets], target_positions[targets] - lo)
+        return logits, cache
+
     def drive(self, start: int, past: Cache) -> tuple[np.ndarray, np.ndarray]:
         out, _ = self._run(C.DRIVING, {C.POSITION_IDS: np.arange(start, start + self.n_queries, dtype=np.int64)[None]}, past)
         return out[C.PATH][0], out[C.SPEED_WAYPOINTS][0]
@@ -98,8 +124,7 @@ class MlpPhases:
         with t("encode_image"):
             image = self.encode_image(pixels)
         with t("prefill"):
-            logits, cache = self.language(prompt.ids, 0, self.empty_cache(), image, prompt.image_positions,
-                                          prompt.target_points, prompt.target_positions)
+            logits, cache = self.prefill(prompt, image)
         pos, answer = len(prompt.ids), []
         with t("answer"):
             while len(answer) < max_answer:

@@ -282,3 +282,24 @@ def test_the_engine_refuses_what_simlingos_prompt_cannot_say(bundles):
         engine.plan(frame, speed=scene.speed, target=scene.targets, plan="ar")
     with pytest.raises(InputError, match="cannot read a trajectory back"):
         engine.explain(frame, speed=scene.speed, target=scene.targets, path=np.zeros((20, 2)), speed_waypoints=np.zeros((10, 2)))
+
+
+def test_a_prompt_prefilled_in_chunks_gives_the_one_calls_logits_and_plan(bundles):
+    """Chunks of 16 tokens split the tiny prompt's image rows and target points between calls."""
+    from linkvla.runtime.mlp_phases import MlpPhases
+
+    bundle = Bundle.open(bundles["float32"])
+    one, chunked = MlpPhases(bundle, prefill_chunk=None), MlpPhases(bundle, prefill_chunk=16)
+    engine = Engine.load(bundles["float32"])
+    eos = SpecialIds.from_tokenizer(engine.tokenizer).im_end
+    scene, _, pixels = next(_frames(engine))
+    prompt = build_simlingo_prompt(engine.tokenizer, engine.template, n_image_tokens=engine.n_image_tokens,
+                                   speed=scene.speed, target=scene.targets)
+    assert len(prompt.ids) > 32 and prompt.target_positions.min() >= 16  # at least three chunks, targets past the first
+    image = one.encode_image(pixels)
+    (a, _), (b, _) = one.prefill(prompt, image), chunked.prefill(prompt, image)
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    (ans_a, path_a, speed_a), (ans_b, path_b, speed_b) = (p.plan(pixels, prompt, eos, 8) for p in (one, chunked))
+    assert ans_a == ans_b
+    np.testing.assert_allclose(path_a, path_b, atol=1e-4)
+    np.testing.assert_allclose(speed_a, speed_b, atol=1e-4)
