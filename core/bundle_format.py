@@ -1,9 +1,10 @@
 """What a bundle is on disk: its format name and version, its files, and the quantization recipes it may carry.
 
 A bundle directory (written by `linkvla-export`, read by linkvla.runtime.bundle):
-    bundle.json      manifest: model config, codebook, token layout, prompt template, plan schedule, graph
+    bundle.json      manifest: action head, model config, codebook, token layout, prompt template, plan schedule, graph
                      table, opset, quantization recipe, source, file sizes and SHA-256 hashes, toolkit version
     vision.onnx  decoder.onnx  prefill.onnx  refine.onnx  decode.onnx   graphs; their weights live in weights.bin
+                     (an MLP-head bundle, SimLingo's: vision.onnx  language.onnx  driving.onnx; core/contract.py)
     weights.bin      every weight tensor once (shared by the graphs that use it), 4 KiB aligned
     tokenizer.json   the `tokenizers` file for prompts
     golden.npz       fixed inputs and the PyTorch outputs for them, for `linkvla-export --check`
