@@ -24,7 +24,7 @@ from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.phases import DECODER_MODES, Phases
 
 from .check_mlp import check_mlp_golden, check_mlp_golden_into_manifest, check_mlp_source
-from .check_report import FLOAT_TOLERANCE, CheckError, CheckReport
+from .check_report import FLOAT_TOLERANCE, CheckError, CheckReport, check_fresh_golden, torch_missing
 from .config import LinkVLAConfig
 
 # What a quantized bundle must keep of the float32 model on the golden scenes (docs/export.md has the
@@ -227,10 +227,7 @@ def check_openvino(bundle: Bundle, cases: list[dict], report: CheckReport, threa
 
 
 def check_source(bundle: Bundle, report: CheckReport) -> None:
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        report.add("source: torch not installed, PyTorch re-run skipped (golden outputs were checked)")
+    if torch_missing(report):
         return
     from .bundle import golden_outputs, load_golden
     from .checkpoint import import_internvl, load_checkpoint
@@ -248,11 +245,7 @@ def check_source(bundle: Bundle, report: CheckReport) -> None:
         report.add(f"source: {source} not reachable here, PyTorch re-run skipped")
         return
     cases = load_golden(bundle.path / bundle.manifest["golden"])
-    for i, (case, fresh) in enumerate(zip(cases, golden_outputs(model, cases), strict=True)):
-        for key, value in fresh.items():
-            if value.shape != case[key].shape or not np.allclose(value, case[key], atol=1e-5, rtol=0):
-                raise CheckError(f"golden case {i}: stored {key} is not what the source model computes; the bundle "
-                                 "was exported from other weights than bundle.json names")
+    check_fresh_golden(cases, golden_outputs(model, cases))
     report.add(f"source: PyTorch re-run of {source.get('kind')} model reproduces the golden outputs")
 
 

@@ -17,7 +17,7 @@ from linkvla.core.simlingo_prompt import SimLingoPrompt
 from linkvla.runtime.bundle import Bundle
 from linkvla.runtime.mlp_phases import MlpPhases
 
-from .check_report import FLOAT_TOLERANCE, CheckError, CheckReport
+from .check_report import FLOAT_TOLERANCE, CheckError, CheckReport, check_fresh_golden, torch_missing
 
 WAYPOINT_TOLERANCE_M = 1e-3  # float32 against PyTorch: the heads' cumulative sums add up the rounding of 20 steps
 # What a quantized MLP-head bundle keeps of float32 on the golden scenes: the prompt's text-logit correlation,
@@ -44,12 +44,12 @@ def _golden_pass(bundle: Bundle, phases: MlpPhases, cases: list[dict], exact: bo
     for i, case in enumerate(cases):
         prompt = _case_prompt(case)
         embeds = phases.encode_image(case["pixel_values"])
-        last, cache = phases.language(prompt.ids, 0, phases.empty_cache(), embeds, prompt.image_positions,
-                                      prompt.target_points, prompt.target_positions)
-        _, cache = phases.language(case["answer"], len(prompt.ids), cache)
+        last, prompt_cache = phases.prefill(prompt, embeds)
+        # both continue this one prompt: PyTorch's answer as one chunk, then the bundle's own, as plan() runs it
+        _, cache = phases.language(case["answer"], len(prompt.ids), prompt_cache)
         path, speed = phases.drive(len(prompt.ids) + len(case["answer"]), cache)
         forced.append(np.linalg.norm(np.concatenate([path - case["path"], speed - case["speed_waypoints"]]), axis=-1))
-        answer, path, speed = phases.plan(case["pixel_values"], prompt, stop, max_answer)
+        answer, path, speed = phases.after_prompt(last, prompt_cache, len(prompt.ids), stop, max_answer)
         free.append(np.linalg.norm(np.concatenate([path - case["path"], speed - case["speed_waypoints"]]), axis=-1))
         min_r = min(min_r, float(np.corrcoef(last, case["last_logits"])[0, 1]))
         same_answers += int(np.array_equal(answer, case["answer"]))
@@ -109,10 +109,7 @@ def check_mlp_golden_into_manifest(bundle: Bundle, threads: int = 2) -> str:
 
 
 def check_mlp_source(bundle: Bundle, report: CheckReport) -> None:
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        report.add("source: torch not installed, PyTorch re-run skipped (golden outputs were checked)")
+    if torch_missing(report):
         return
     from .bundle import load_golden
     from .simlingo_bundle import golden_outputs
@@ -124,10 +121,5 @@ def check_mlp_source(bundle: Bundle, report: CheckReport) -> None:
         return
     model = import_simlingo(source["path"], source["base"]).model
     cases = load_golden(bundle.path / bundle.manifest["golden"])
-    stop = SpecialIds.from_tokenizer(bundle.tokenizer()).im_end
-    for i, (case, fresh) in enumerate(zip(cases, golden_outputs(model, cases, stop), strict=True)):
-        for key, value in fresh.items():
-            if value.shape != case[key].shape or not np.allclose(value, case[key], atol=1e-5, rtol=0):
-                raise CheckError(f"golden case {i}: stored {key} is not what the source model computes; the bundle "
-                                 "was exported from other weights than bundle.json names")
+    check_fresh_golden(cases, golden_outputs(model, cases, SpecialIds.from_tokenizer(bundle.tokenizer()).im_end))
     report.add("source: PyTorch re-run of the SimLingo checkpoint reproduces the golden outputs")

@@ -27,12 +27,14 @@ class SimLingoPlan:
     path: np.ndarray  # (R, 2) metres
     speed: np.ndarray  # (W, 2) metres
     last_logits: np.ndarray  # (V,) text logits at the prompt's last position
+    image_embeds: np.ndarray  # (M, A) the vision graph's output for the frame
 
 
 @torch.no_grad()
 def simlingo_plan(model: SimLingo, pixels: torch.Tensor, prompt: SimLingoPrompt, stop_id: int,
                   max_answer: int = MAX_ANSWER) -> SimLingoPlan:
-    embeds = model.embed_prompt(torch.from_numpy(prompt.ids)[None], model.vision(pixels),
+    image = model.vision(pixels)  # (M, A)
+    embeds = model.embed_prompt(torch.from_numpy(prompt.ids)[None], image,
                                 torch.from_numpy(prompt.image_positions), torch.from_numpy(prompt.target_points),
                                 torch.from_numpy(prompt.target_positions))  # (1, T, A)
     hidden, cache = model.step(embeds, 0, model.decoder.empty_cache())
@@ -48,4 +50,5 @@ def simlingo_plan(model: SimLingo, pixels: torch.Tensor, prompt: SimLingoPrompt,
         logits = model.head_text(hidden[0, -1])
     hidden, _ = model.step(model.driving.queries(), pos, cache)
     path, speed = model.driving(hidden)
-    return SimLingoPlan(answer=answer, path=path[0].numpy(), speed=speed[0].numpy(), last_logits=last.numpy())
+    return SimLingoPlan(answer=answer, path=path[0].numpy(), speed=speed[0].numpy(), last_logits=last.numpy(),
+                        image_embeds=image.numpy())

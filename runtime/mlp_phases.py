@@ -125,7 +125,14 @@ class MlpPhases:
             image = self.encode_image(pixels)
         with t("prefill"):
             logits, cache = self.prefill(prompt, image)
-        pos, answer = len(prompt.ids), []
+        return self.after_prompt(logits, cache, len(prompt.ids), stop_id, max_answer, t)
+
+    def after_prompt(self, logits: np.ndarray, cache: Cache, pos: int, stop_id: int, max_answer: int,
+                     timer: Timer | None = None) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """The answer and the drive after a prompt of `pos` tokens whose last logits and cache these are (the cache
+        is left as it was, so one prompt can be continued more than once)."""
+        t = timer or Timer()
+        answer = []
         with t("answer"):
             while len(answer) < max_answer:
                 token = int(logits.argmax())
