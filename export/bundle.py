@@ -172,10 +172,7 @@ def write_bundle(
     folder that keeps the float32 graphs torch.onnx wrote, for the next export of the same weights
     (export/graph_cache.py). The bundle is written in a staging folder beside `out` and renamed into place
     last, so `out` never holds half a bundle."""
-    if recipe not in RECIPES:
-        raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
-    if recipe == "float32" and calibration_images is not None:
-        raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
+    check_recipe(recipe, calibration_images)
     out, template = Path(out), template or PromptTemplate()
     clear_output(out, overwrite)
     calibration, calibrated = calibration_set(model.cfg, calibration_images) if recipe != "float32" else (None, None)
@@ -186,10 +183,15 @@ def write_bundle(
         progress("golden inputs and PyTorch outputs")
         cases = golden_inputs(model, tokenizer_file, template, n=golden_cases)
         save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases))
-        manifest = _manifest(model, recipe, opset, template, graphs, calibrated, source)
-        manifest["files"] = {f.name: {"bytes": f.stat().st_size, "sha256": sha256(f)} for f in sorted(final.iterdir())}
-        (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+        write_manifest(final, _manifest(model, recipe, opset, template, graphs, calibrated, source))
     return out
+
+
+def check_recipe(recipe: str, calibration_images: list[np.ndarray] | None) -> None:
+    if recipe not in RECIPES:
+        raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
+    if recipe == "float32" and calibration_images is not None:
+        raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
 
 
 def clear_output(out: Path, overwrite: bool) -> None:
@@ -222,7 +224,7 @@ def staging_folder(out: Path):
 class WrittenGraphs:
     """What _write_graphs leaves in the bundle folder, as bundle.json records it."""
 
-    names: list[str]  # in GRAPH_NAMES order
+    names: list[str]  # in the order they were written
     reports: dict[str, dict]  # graph -> its quantization report
     weights: dict  # the shared weights file: tensors, references, bytes, alignment
 
@@ -230,46 +232,53 @@ class WrittenGraphs:
 def _write_graphs(model: LinkVLA, recipe: str, opset: int, staging: Path, final: Path,
                   calibration: list[np.ndarray] | None, cache: GraphCache | None,
                   progress: Callable[[str], None]) -> WrittenGraphs:
-    """Each graph exported (or taken from the graph cache), fused and quantized by `recipe`, its weights moved
-    into the one shared weights file; one graph's intermediates on disk at a time (GBs at real size)."""
+    """LinkVLA's graphs (GRAPH_NAMES) through write_graphs, each traced or taken from the graph cache."""
     cfg, lc = model.cfg, model.cfg.language
     head_widths = {model.layout.text_vocab, model.layout.vocab_size - model.layout.text_vocab}
-    key = model_key(model, opset) if cache else ""
-    reports, names = {}, []
+    return write_graphs(GRAPH_NAMES, lambda name, raw: export_graph(model, name, raw, opset=opset), recipe, staging,
+                        final, calibration, progress,
+                        widths=lambda name: (cfg.vision.heads, cfg.vision.hidden) if name == VISION else (lc.heads, lc.hidden),
+                        head_widths=lambda name: head_widths, cache=cache, key=model_key(model, opset) if cache else "")
+
+
+def write_graphs(names: tuple[str, ...], export: Callable[[str, Path], None], recipe: str, staging: Path, final: Path,
+                 calibration: list[np.ndarray] | None, progress: Callable[[str], None], *,
+                 widths: Callable[[str], tuple[int, int]], head_widths: Callable[[str], set[int]],
+                 cache: GraphCache | None = None, key: str = "") -> WrittenGraphs:
+    """Each graph exported (export(name, raw path), or taken from the graph cache under `key`), fused and quantized
+    by `recipe`, its weights moved into the one shared weights file; one graph's intermediates on disk at a time
+    (GBs at real size). widths: a graph's (attention heads, width) for the fusions; head_widths: the output widths
+    of the matrices int4 keeps at 8 bit (export/quantize.py)."""
+    reports, written = {}, []
     with WeightStore(final / WEIGHTS_FILE) as store:
-        for name in GRAPH_NAMES:
+        for name in names:
             raw = staging / "raw" / f"{name}.onnx"
             if cache and cache.fetch(key, name, raw):
                 progress(f"{name}: from the graph cache")
             else:
                 progress(f"{name}: export")
-                export_graph(model, name, raw, opset=opset)
+                export(name, raw)
                 if cache:
                     cache.store(key, name, raw)
             progress(f"{name}: {recipe}")
-            heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == VISION else (lc.heads, lc.hidden)
-            done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width, head_widths=head_widths,
-                                 calibration=calibration if name == VISION else None)
+            heads, width = widths(name)
+            done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width,
+                                 head_widths=head_widths(name), calibration=calibration if name == VISION else None)
             reports[name] = report.to_dict()
             onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
-            names.append(name)
+            written.append(name)
             shutil.rmtree(staging / "raw")
             shutil.rmtree(staging / "work", ignore_errors=True)
         weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
                    "tensor_bytes": store.bytes_written, "alignment": ALIGN}
-    return WrittenGraphs(names, reports, weights)
+    return WrittenGraphs(written, reports, weights)
 
 
 def _manifest(model: LinkVLA, recipe: str, opset: int, template: PromptTemplate, graphs: WrittenGraphs,
               calibrated: dict | None, source: dict) -> dict:
     """bundle.json without its file table: what the bundle holds and how it was made."""
     cfg = model.cfg
-    table = graph_table(cfg.graph_dims())
-    return {
-        "format": BUNDLE_FORMAT,
-        "bundle_version": BUNDLE_VERSION,
-        "toolkit_version": linkvla.__version__,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    holds = {
         "model": cfg.to_dict(),
         "parameters": sum(p.numel() for p in model.parameters()),
         "codebook": model.codebook.to_dict(),
@@ -277,6 +286,20 @@ def _manifest(model: LinkVLA, recipe: str, opset: int, template: PromptTemplate,
         "prompt": {"template": template.to_dict(), "tokenizer": TOKENIZER_FILE, "special_tokens": list(SPECIAL_TOKENS)},
         "image": image_section(cfg),
         "plan": cfg.action.schedule().to_dict(),
+    }
+    return manifest(holds, graph_table(cfg.graph_dims()), graphs, recipe, opset, calibrated, source)
+
+
+def manifest(holds: dict, table: dict, graphs: WrittenGraphs, recipe: str, opset: int, calibrated: dict | None,
+             source: dict) -> dict:
+    """bundle.json without its file table: the format, then what the model's bundle `holds` (its config, prompt,
+    image and plan sections), then its graphs by the contract `table` and how they were made."""
+    return {
+        "format": BUNDLE_FORMAT,
+        "bundle_version": BUNDLE_VERSION,
+        "toolkit_version": linkvla.__version__,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        **holds,
         "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in graphs.names},
         "opset": opset,
         "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
@@ -286,3 +309,9 @@ def _manifest(model: LinkVLA, recipe: str, opset: int, template: PromptTemplate,
         "source": source,
         "golden": GOLDEN_FILE,
     }
+
+
+def write_manifest(final: Path, manifest: dict) -> None:
+    """bundle.json with the table of every file beside it: bytes and SHA-256, what Bundle.verify checks."""
+    manifest["files"] = {f.name: {"bytes": f.stat().st_size, "sha256": sha256(f)} for f in sorted(final.iterdir())}
+    (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")

@@ -7,24 +7,15 @@ linkvla.runtime.mlp_phases.
 
 from __future__ import annotations
 
-import datetime as _dt
-import json
 import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import onnx
 import torch
 from linkvla.core.bundle_format import (
-    BUNDLE_FORMAT,
-    BUNDLE_VERSION,
     GOLDEN_FILE,
-    MANIFEST_FILE,
-    RECIPES,
     TOKENIZER_FILE,
-    WEIGHTS_FILE,
-    sha256,
 )
 from linkvla.core.contract import DRIVING, LANGUAGE, MLP, VISION, mlp_graph_table
 from linkvla.core.prompt import SPECIAL_TOKENS, SpecialIds, load_tokenizer
@@ -32,25 +23,23 @@ from linkvla.core.schedule import PlanSchedule
 from linkvla.core.simlingo_prompt import SimLingoPrompt, SimLingoTemplate, build_simlingo_prompt
 from linkvla.sim.seeds import golden_scenes
 
-import linkvla
-
 from .bundle import (
     GOLDEN_MODES,
-    RECIPE_TEXT,
-    ExportError,
     calibration_set,
+    check_recipe,
     clear_output,
     frame_tiles,
     image_section,
+    manifest,
     save_golden,
     staging_folder,
+    write_graphs,
+    write_manifest,
 )
 from .onnx_export import export_module
-from .quantize import apply
 from .simlingo import SimLingo
 from .simlingo_graphs import MLP_GRAPH_MODULES, example_inputs
 from .simlingo_plan import MAX_ANSWER, simlingo_plan
-from .weights import ALIGN, WeightStore
 
 # Golden cases answer with at most this many tokens: SimLingo's own cap, so a model that never says
 # <|im_end|> is checked as the runtime would run it.
@@ -80,11 +69,8 @@ def golden_outputs(model: SimLingo, cases: list[dict], stop_id: int) -> list[dic
     for c in cases:
         prompt = SimLingoPrompt(ids=c["input_ids"], image_positions=c["image_positions"],
                                 target_points=c["target_points"], target_positions=c["target_positions"])
-        pixels = torch.from_numpy(c["pixel_values"])
-        with torch.no_grad():
-            image = model.vision(pixels).numpy()
-        plan = simlingo_plan(model, pixels, prompt, stop_id, GOLDEN_ANSWER)
-        out.append({"image_embeds": image, "last_logits": plan.last_logits, "answer": np.asarray(plan.answer, np.int64),
+        plan = simlingo_plan(model, torch.from_numpy(c["pixel_values"]), prompt, stop_id, GOLDEN_ANSWER)
+        out.append({"image_embeds": plan.image_embeds, "last_logits": plan.last_logits, "answer": np.asarray(plan.answer, np.int64),
                     "path": plan.path, "speed_waypoints": plan.speed})
     return out
 
@@ -94,55 +80,33 @@ def write_simlingo_bundle(model: SimLingo, tokenizer_file: Path, out: Path, *, r
                           golden: int = len(GOLDEN_MODES), progress: Callable[[str], None] = lambda s: None) -> Path:
     """`model` into the bundle directory `out`, as export/bundle.py's write_bundle does for LinkVLA; golden: how
     many golden scenes to store (the real-size benchmark's random weights keep one)."""
-    if recipe not in RECIPES:
-        raise ExportError(f"unknown quantization {recipe!r}; choose one of {', '.join(RECIPES)}")
-    if recipe == "float32" and calibration_images is not None:
-        raise ExportError("calibration frames apply to a quantized bundle (int8, int4); float32 has nothing to calibrate")
-    out, cfg = Path(out), model.cfg
+    check_recipe(recipe, calibration_images)
+    out, cfg, lc = Path(out), model.cfg, model.cfg.language
     clear_output(out, overwrite)
     calibration, calibrated = calibration_set(cfg, calibration_images) if recipe != "float32" else (None, None)
     table = mlp_graph_table(cfg.graph_dims())
-    lc = cfg.language
-    reports = {}
+
+    def export(name: str, raw: Path) -> None:
+        args, spec = example_inputs(model, name)
+        export_module(MLP_GRAPH_MODULES[name](model).eval(), args, spec, table[name], raw, opset)
+
     with staging_folder(out) as (staging, final):
-        with WeightStore(final / WEIGHTS_FILE) as store:
-            for name in (VISION, LANGUAGE, DRIVING):
-                raw = staging / "raw" / f"{name}.onnx"
-                progress(f"{name}: export")
-                args, spec = example_inputs(model, name)
-                export_module(MLP_GRAPH_MODULES[name](model).eval(), args, spec, table[name], raw, opset)
-                progress(f"{name}: {recipe}")
-                heads, width = (cfg.vision.heads, cfg.vision.hidden) if name == VISION else (lc.heads, lc.hidden)
-                done, report = apply(recipe, name, raw, staging / "work", heads=heads, hidden=width,
-                                     head_widths=HEAD_WIDTHS.get(name, {lc.text_vocab}),
-                                     calibration=calibration if name == VISION else None)
-                reports[name] = report.to_dict()
-                onnx.save(store.externalize(done), str(final / f"{name}.onnx"))
-                shutil.rmtree(staging / "raw")
-                shutil.rmtree(staging / "work", ignore_errors=True)
-            weights = {"file": WEIGHTS_FILE, "unique_tensors": store.unique_tensors, "references": store.references,
-                       "tensor_bytes": store.bytes_written, "alignment": ALIGN}
+        graphs = write_graphs(
+            (VISION, LANGUAGE, DRIVING), export, recipe, staging, final, calibration, progress,
+            widths=lambda name: (cfg.vision.heads, cfg.vision.hidden) if name == VISION else (lc.heads, lc.hidden),
+            head_widths=lambda name: HEAD_WIDTHS.get(name, {lc.text_vocab}))
         shutil.copyfile(tokenizer_file, final / TOKENIZER_FILE)
         progress("golden inputs and PyTorch outputs")
         stop = SpecialIds.from_tokenizer(load_tokenizer(tokenizer_file)).im_end
         cases = golden_cases(model, tokenizer_file, golden)
         save_golden(final / GOLDEN_FILE, cases, golden_outputs(model, cases, stop))
-        manifest = {
-            "format": BUNDLE_FORMAT, "bundle_version": BUNDLE_VERSION, "toolkit_version": linkvla.__version__,
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        holds = {
             "head": MLP, "model": {"family": "simlingo", **cfg.to_dict()},
             "parameters": sum(p.numel() for p in model.parameters()),
             "prompt": {"template": SimLingoTemplate().to_dict(), "tokenizer": TOKENIZER_FILE,
                        "special_tokens": list(SPECIAL_TOKENS), "stop": "<|im_end|>", "max_answer": MAX_ANSWER},
             "image": image_section(cfg),
             "plan": PlanSchedule(n_path=cfg.head.n_path, n_speed=cfg.head.n_speed).to_dict(),
-            "graphs": {name: {"file": f"{name}.onnx", **table[name]} for name in (VISION, LANGUAGE, DRIVING)},
-            "opset": opset, "onnx_versions": {"onnx": onnx.__version__, "torch": torch.__version__},
-            "weights": weights,
-            "quantization": {"recipe": recipe, "description": RECIPE_TEXT[recipe], "graphs": reports,
-                             **({"calibration": {"graph": VISION, **calibrated}} if calibrated else {})},
-            "source": source, "golden": GOLDEN_FILE,
         }
-        manifest["files"] = {f.name: {"bytes": f.stat().st_size, "sha256": sha256(f)} for f in sorted(final.iterdir())}
-        (final / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+        write_manifest(final, manifest(holds, table, graphs, recipe, opset, calibrated, source))
     return out
