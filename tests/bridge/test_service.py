@@ -51,6 +51,26 @@ def until(condition, timeout=15.0):
     return condition()
 
 
+def virtual_can(tag: str):
+    """(sender bus, reader bus, CanSender on the first) on a python-can virtual channel of this test's own."""
+    channel = f"{tag}-{os.getpid()}-{time.monotonic_ns()}"
+    tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    return tx, rx, CanSender(tx, heartbeat_s=0.05, deadline_s=1.0)
+
+
+def decoded_trajectories(tx, rx) -> list[dict]:
+    """Every frame the reader got, decoded with the DBC (bridge/can_check.py), both buses shut; no decode errors."""
+    msgs = []
+    while (m := rx.recv(timeout=0.05)) is not None:
+        msgs.append(m)
+    tx.shutdown()
+    rx.shutdown()
+    checker = Checker()
+    trajs = [t for m in msgs for t in checker.feed(m)]
+    assert checker.errors == []
+    return trajs
+
+
 class Harness:
     def __init__(self, engine, loopback, sender=None, **service_kw):
         free_port, peer_config = loopback
@@ -197,9 +217,7 @@ def test_a_burst_drops_frames_but_every_plan_names_a_real_frame(engine, loopback
 
 
 def test_can_frames_on_a_second_bus_handle_decode_to_the_plan(engine, loopback):
-    channel = f"svc-{os.getpid()}-{time.monotonic_ns()}"
-    tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    sender = CanSender(tx, heartbeat_s=0.05, deadline_s=1.0)
+    tx, rx, sender = virtual_can("svc")
     h = Harness(engine, loopback, sender=sender)
     sender.start()
     try:
@@ -208,14 +226,8 @@ def test_can_frames_on_a_second_bus_handle_decode_to_the_plan(engine, loopback):
         assert until(lambda: sender.last_id == 1)  # set once the sender thread has sent the plan's 31 frames
     finally:
         h.close()
-    msgs = []
-    while (m := rx.recv(timeout=0.05)) is not None:
-        msgs.append(m)
-    tx.shutdown()
-    rx.shutdown()
-    checker = Checker()
-    trajs = [t for m in msgs for t in checker.feed(m)]
-    assert checker.errors == [] and len(trajs) == 1
+    trajs = decoded_trajectories(tx, rx)
+    assert len(trajs) == 1
     assert trajs[0]["status"] == ("VALID" if plan["valid"] else "INVALID_PLAN")
     np.testing.assert_allclose(trajs[0]["points"], plan["path"] + plan["speed_waypoints"], atol=0.005 + 1e-9)
 
@@ -390,9 +402,7 @@ def test_simlingos_bundle_plans_through_the_service_unchanged(simlingo, loopback
     included, decoded with the DBC."""
     engine = Engine.load(simlingo.bundles["int8"])
     targets = ((10.0, 0.5), (20.0, 1.0))  # SimLingo's two route targets
-    channel = f"svc-mlp-{os.getpid()}-{time.monotonic_ns()}"
-    tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    sender = CanSender(tx, heartbeat_s=0.05, deadline_s=1.0)
+    tx, rx, sender = virtual_can("svc-mlp")
     h = Harness(engine, loopback, sender=sender, initial=InitialState(speed=4.0, target=targets))
     sender.start()
     try:
@@ -401,17 +411,11 @@ def test_simlingos_bundle_plans_through_the_service_unchanged(simlingo, loopback
         assert until(lambda: h.bins and h.ros and sender.last_id == 1)
     finally:
         h.close()
-    msgs = []
-    while (m := rx.recv(timeout=0.05)) is not None:
-        msgs.append(m)
-    tx.shutdown()
-    rx.shutdown()
+    trajs = decoded_trajectories(tx, rx)
     want = engine.plan(pl.decode_frame(JPEG).image, speed=4.0, target=targets)
     assert plan["plan"] == "mlp" and plan["seq"] == 5 and plan["tokens"] == []
     # the record, and the binary plan made from it, round to millimetres
     np.testing.assert_allclose(plan["path"], want.path, atol=6e-4)
     np.testing.assert_allclose(pl.decode_plan_binary(h.bins[0])["speed_waypoints"], want.speed, atol=6e-4)
-    checker = Checker()
-    trajs = [t for m in msgs for t in checker.feed(m)]
-    assert checker.errors == [] and len(trajs) == 1
+    assert len(trajs) == 1
     np.testing.assert_allclose(trajs[0]["points"], plan["path"] + plan["speed_waypoints"], atol=0.005 + 1e-9)
